@@ -111,7 +111,7 @@ def _run(args, argv) -> int:
             times.append(time.perf_counter() - t0)
         ok = (
             cert.status != "certified"
-            or verify_common_stabilizer(S, cert.K, cert.P, margin=cert.margin, gamma=cert.decay_rate)["ok"]
+            or verify_common_stabilizer(S, cert.K, cert.P, margin=cert.margin, gamma=cert.decay_rate).ok
         )
         row = {
             "set": name,
@@ -152,14 +152,14 @@ def _run(args, argv) -> int:
                 dt = time.perf_counter() - t0
                 lmi[f"{name}/{f.__name__}"] = {
                     "seconds": dt,
-                    "status": out["status"],
-                    "solver_status": out["solver_status"],
-                    "t": out["t"],
+                    "status": out.status,
+                    "solver_status": out.solver_status,
+                    "t": out.t,
                 }
                 print(
-                    f"{name:15s} {f.__name__:12s} {out['status']:12s} "
-                    f"Clarabel {out['solver_status']!s:10s} "
-                    f"t*={out['t']}  {dt:.2f} s"
+                    f"{name:15s} {f.__name__:12s} {out.status:12s} "
+                    f"Clarabel {out.solver_status!s:10s} "
+                    f"t*={out.t}  {dt:.2f} s"
                 )
     load = os.getloadavg()
     print(f"load average: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; cores: {os.cpu_count()}")

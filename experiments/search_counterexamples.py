@@ -24,7 +24,7 @@ import numpy as np
 import scipy
 
 from lqr_meta_analysis._atomic import write_json
-from lqr_meta_analysis.certify._result import to_jsonable
+from lqr_meta_analysis._values import to_jsonable
 from lqr_meta_analysis.certify.hessian_bounds import search_counterexamples
 
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import math
 import os
 import platform
 import sys
@@ -45,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from ._atomic import write_json
+from ._values import to_jsonable
 
 __all__ = [
     "Task",
@@ -78,29 +78,6 @@ class SweepError(RuntimeError):
 
 # --------------------------------------------------------------------------------------------
 # JSON helpers
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Convert ``obj`` to plain JSON types: arrays -> nested lists, numpy scalars -> Python
-    scalars, NaN/inf -> ``None``, tuples -> lists, objects with ``to_dict()`` -> their dict."""
-    if isinstance(obj, Mapping):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, list | tuple):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, bool | np.bool_):
-        return bool(obj)
-    if isinstance(obj, int | np.integer):
-        return int(obj)
-    if isinstance(obj, float | np.floating):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if obj is None or isinstance(obj, str):
-        return obj
-    if hasattr(obj, "to_dict"):
-        return to_jsonable(obj.to_dict())
-    raise TypeError(f"sweep: cannot convert {type(obj).__name__} to JSON")
 
 
 def _canonical(obj: Any) -> str:

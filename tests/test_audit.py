@@ -121,6 +121,23 @@ def test_audit_non_stabilizing_gain_is_reported_per_system():
     assert a.ratio_before is None and a.ratio_after is None and not a.all_stabilizing
 
 
+def test_audit_document_is_built_by_the_library():
+    """The lqr-meta/audit JSON comes from PolicyAudit.to_document: K = 0 leaves |3| unstable, so
+    the document names that system and its max rho is 3 (numpy eigenvalue), 0.5 elsewhere."""
+    import json
+
+    S = SystemSet([LQRSystem([[3.0]], [[4.0]], name="unstable"), LQRSystem([[0.5]], [[1.0]], name="ok")])
+    doc = audit_policy(S, [[0.0]], eta=0.01, lower_bounds=False).to_document(
+        inputs={"systems": "pair"}, provenance=False
+    )
+    assert (doc["format"], doc["version"]) == ("lqr-meta/audit", 1)
+    assert doc["inputs"] == {"systems": "pair", "eta": 0.01}
+    assert doc["failing_systems"] == ["unstable"]
+    assert doc["max_spectral_radius"] == pytest.approx(max(abs(np.linalg.eigvals(s.A)).max() for s in S))
+    assert doc["provenance"] is None and doc["all_stabilizing"] is False
+    json.dumps(doc, allow_nan=False)
+
+
 def test_audit_adapted_gain_not_stabilizing():
     a = audit_policy([LQRSystem([[0.5]], [[1.0]])], [[0.0]], eta=50.0, lower_bounds=False)
     row = a.per_system[0]

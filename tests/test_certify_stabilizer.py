@@ -42,7 +42,7 @@ def paper_scalar() -> SystemSet:
 def test_paper_scalar_example_refuted_with_exact_certificate():
     c = certify_common_stabilizer(paper_scalar())
     assert c.status == "refuted" and c.method == "slab_lp" and c.K is None
-    ref = c.refutation
+    ref = c.refutation.to_dict()
     _check_motzkin(ref)
     # the rows used are true slab inequalities g K < c of the systems: -b K < 1 - a or b K < 1 + a
     true_rows = {(-4.0, -2.0), (4.0, 4.0), (1.0, 0.0), (-1.0, 2.0)}
@@ -74,7 +74,7 @@ def test_pbh_refutes_with_left_eigenvector():
     good = LQRSystem([[0.5, 0.0], [0.0, 0.5]], [[1.0], [1.0]], name="good")
     c = certify_common_stabilizer([good, bad])
     assert c.status == "refuted" and c.method == "pbh"
-    ref = c.refutation
+    ref = c.refutation.to_dict()
     assert ref["name"] == "bad"
     lam = complex(*ref["eigenvalue"])
     w = np.array(ref["left_vector_re"]) + 1j * np.array(ref["left_vector_im"])
@@ -95,16 +95,16 @@ def test_pbh_reports_its_residuals_for_a_nearly_uncontrollable_mode():
 
     s = LQRSystem([[1.5, 0.0], [0.3, 0.5]], [[1e-11], [1.0]], name="weak")
     r = pbh_test(s)
-    assert not r["stabilizable"]
-    lam = complex(*r["eigenvalue"])
-    w = np.array(r["left_vector_re"]) + 1j * np.array(r["left_vector_im"])
+    assert not r.stabilizable and r.eigenvalue is not None and r.left_vector is not None
+    lam = r.eigenvalue
+    w = r.left_vector
     res_A = np.linalg.norm(w @ (s.A - lam * np.eye(2)))
     res_B = np.linalg.norm(w @ s.B)
     assert res_A > 0 and res_B > 0
-    assert r["residual_A"] == pytest.approx(res_A, rel=1e-6)
-    assert r["residual_B"] == pytest.approx(res_B, rel=1e-6)
+    assert r.residual_A == pytest.approx(res_A, rel=1e-6)
+    assert r.residual_B == pytest.approx(res_B, rel=1e-6)
     assert max(res_A, res_B) <= PBH_RTOL * np.linalg.norm(np.hstack([s.A, s.B]), 2)
-    assert r["scale"] == pytest.approx(np.linalg.norm(np.hstack([s.A, s.B]), 2), rel=1e-12)
+    assert r.scale == pytest.approx(np.linalg.norm(np.hstack([s.A, s.B]), 2), rel=1e-12)
 
 
 def _grid_feasible(S, K1, K2) -> bool:
@@ -131,21 +131,21 @@ def test_jury_lp_agrees_with_grid_on_random_2x1_instances():
                        for _ in range(2)])
         st = jury2_system(S)
         out = solve_strict(st)
-        assert out["feasible"] is not None
-        seen[out["feasible"]] += 1
+        assert out.feasible is not None
+        seen[out.feasible] += 1
         grid_ok = _grid_feasible(S, grid, grid)
         if grid_ok:
-            assert out["feasible"] is True
-        if out["feasible"] is False:
+            assert out.feasible is True
+        if out.feasible is False:
             assert not grid_ok
-            _check_motzkin(out["certificate"])
+            _check_motzkin(out.certificate.to_dict())
             continue
         cheb = solve_strict(st, chebyshev_box=1e3)
-        K = cheb["x"].reshape(1, 2)
-        assert verify_common_stabilizer(S, K)["ok"]
+        K = cheb.x.reshape(1, 2)
+        assert verify_common_stabilizer(S, K).ok
         # the Chebyshev ball (radius t in K-space) lies in the open polytope; a disk of radius
         # > step centered in [-3, 3]^2 contains a grid point of [-4, 4]^2
-        if np.all(np.abs(K) < 3) and cheb["t"] > step:
+        if np.all(np.abs(K) < 3) and cheb.t > step:
             interior += 1
             assert grid_ok
     assert seen[True] >= 3 and seen[False] >= 3 and interior >= 2, (seen, interior)
@@ -163,7 +163,7 @@ def test_jury_lp_refutation_rows_are_the_true_jury_quantities():
             break
     else:  # pragma: no cover
         pytest.fail("no infeasible instance found")
-    ref = c.refutation
+    ref = c.refutation.to_dict()
     _check_motzkin(ref)
     for label, g, cj in zip(ref["rows"], ref["G_rows"], ref["c"], strict=True):
         name, cond = label.split(": ")
@@ -183,8 +183,8 @@ def test_necessary_trace_lp_refutes():
     S = SystemSet([LQRSystem(3 * np.eye(2), np.eye(2)), LQRSystem(np.eye(2), np.eye(2))])
     c = certify_common_stabilizer(S)
     assert c.status == "refuted" and c.method == "necessary_lp"
-    _check_motzkin(c.refutation)
-    assert Fraction(c.refutation["combined_rhs_exact"]) == 0  # the two open sets only touch
+    _check_motzkin(c.refutation.to_dict())
+    assert c.refutation.certificate.combined_rhs == 0  # the two open sets only touch
 
 
 def lmi_hard_pair():
@@ -212,14 +212,14 @@ def test_lmis_fail_but_search_certifies():
     S, M1, M2 = lmi_hard_pair()
     assert np.max(np.abs(np.linalg.eigvals(M1 @ M2))) > 1
     assert np.max(np.abs(np.linalg.eigvals(0.5 * (M1 + M2)))) > 1
-    assert not verify_common_stabilizer(S, np.zeros((1, 3)))["ok"]
+    assert not verify_common_stabilizer(S, np.zeros((1, 3))).ok
     c = certify_common_stabilizer(S, methods=("cqlf_lmi", "dilated_lmi", "search"), rng=1)
     status = {a.method: a.status for a in c.attempts}
     assert status == {"cqlf_lmi": "inconclusive", "dilated_lmi": "inconclusive", "search": "certified"}
     assert c.status == "certified" and c.method == "search"
     assert 0.5 < c.K[0, 2] < 2.2
     chk = verify_common_stabilizer(S, c.K, c.P, gamma=c.decay_rate)
-    assert chk["ok"] and c.decay_rate < 1
+    assert chk.ok and c.decay_rate < 1
     # the auto strategy finds it too (LMIs are not needed there)
     assert certify_common_stabilizer(S, rng=1).status == "certified"
 
@@ -231,7 +231,7 @@ def test_both_lmis_certify_an_easy_set_and_pass_the_check():
                    LQRSystem([[1.0, 0.5], [0.2, 1.1]], np.eye(2))])
     c = certify_common_stabilizer(S, methods=("cqlf_lmi", "dilated_lmi"))
     assert [a.status for a in c.attempts] == ["certified", "certified"]
-    assert c.status == "certified" and verify_common_stabilizer(S, c.K, c.P)["ok"]
+    assert c.status == "certified" and verify_common_stabilizer(S, c.K, c.P).ok
 
 
 def test_lmi_solver_error_is_inconclusive(monkeypatch):
@@ -274,7 +274,7 @@ def test_every_certified_witness_passes_the_independent_check(name):
     c = certify_common_stabilizer(S, rng=0)
     assert c.status == "certified"
     chk = verify_common_stabilizer(S, c.K, c.P, margin=c.margin, gamma=c.decay_rate)
-    assert chk["ok"]
+    assert chk.ok
     assert c.max_rho <= c.decay_rate < 1
     rho = [np.max(np.abs(np.linalg.eigvals(s.A - s.B @ c.K))) for s in S]
     assert np.allclose(rho, c.rho, rtol=1e-12)
@@ -314,7 +314,7 @@ def test_necessary_jury_determinant_rows_refute_for_k1():
                    for _ in range(2)])
     c = certify_common_stabilizer(S)
     assert c.status == "refuted" and c.method == "necessary_lp"
-    ref = c.refutation
+    ref = c.refutation.to_dict()
     _check_motzkin(ref)
     assert any("det" in r for r in ref["rows"])
     I = np.eye(3)
@@ -344,4 +344,85 @@ def test_stable_pair_without_cqlf_certifies_with_zero_gain():
     status = {a.method: a.status for a in c.attempts}
     assert status == {"given_gain": "certified", "cqlf_lmi": "inconclusive"}
     assert c.status == "certified" and c.method == "given_gain" and c.max_rho == pytest.approx(0.5)
-    assert verify_common_stabilizer(S, c.K, c.P, gamma=c.decay_rate)["ok"]
+    assert verify_common_stabilizer(S, c.K, c.P, gamma=c.decay_rate).ok
+
+
+# --------------------------------------------------------------------------------------------
+# typed results and the stage loop
+
+
+def test_methods_are_the_stages_in_cost_order():
+    from lqr_meta_analysis.certify import stabilizer as st
+
+    assert st.METHODS == tuple(s.method for s in st.STAGES) == (
+        "pbh", "slab_lp", "jury_lp", "necessary_lp", "given_gain", "search", "cqlf_lmi", "dilated_lmi"
+    )
+    auto_skipped = {s.method for s in st.STAGES if s.only_without_witness}
+    assert auto_skipped == {"necessary_lp", "cqlf_lmi", "dilated_lmi"}
+
+
+def test_stage_outcome_keeps_verdict_and_evidence_consistent():
+    from lqr_meta_analysis.certify.stabilizer import Candidate, StageOutcome
+
+    with pytest.raises(ValueError, match="candidate"):
+        StageOutcome(status="certified", message="no witness attached")
+    with pytest.raises(ValueError, match="candidate"):
+        StageOutcome(status="inconclusive", message="", candidate=Candidate("x", np.zeros((1, 1)), 0.5))
+    with pytest.raises(ValueError, match="refutation"):
+        StageOutcome(status="refuted", message="no certificate attached")
+    with pytest.raises(ValueError, match="status"):
+        StageOutcome(status="maybe", message="")
+
+
+def test_an_added_stage_runs_in_the_loop_and_its_witness_is_rechecked(monkeypatch):
+    """A stage appended to STAGES (the extension point) is selectable by name, runs after the
+    others, and its proposal only certifies through the numpy re-check: K = 0.8 stabilizes
+    |3 - 4K| = 0.2 and |1 - K| = 0.2; K = 5 does not."""
+    from lqr_meta_analysis.certify import stabilizer as st
+
+    S = SystemSet([LQRSystem([[3.0]], [[4.0]]), LQRSystem([[1.0]], [[1.0]])])
+    seen = []
+
+    def propose(K):
+        def run(ctx):
+            seen.append([a.method for a in ctx.attempts])
+            return ctx.propose("oracle", np.array([[K]]), f"oracle gain {K}")
+        return run
+
+    monkeypatch.setattr(st, "STAGES", (*st.STAGES, st.Stage("oracle", propose(0.8))))
+    c = certify_common_stabilizer(S, methods=("pbh", "oracle"))
+    assert seen == [["pbh"]]
+    assert c.status == "certified" and c.method == "oracle" and c.max_rho == pytest.approx(0.2, abs=1e-12)
+    assert [(a.method, a.status) for a in c.attempts] == [("pbh", "inconclusive"), ("oracle", "certified")]
+    monkeypatch.setattr(st, "STAGES", (*st.STAGES[:-1], st.Stage("oracle", propose(5.0))))
+    c = certify_common_stabilizer(S, methods=("oracle",))
+    assert c.status == "inconclusive" and c.attempts[0].evidence["max_rho"] == pytest.approx(17.0)
+
+
+def test_refutation_is_typed_with_exact_multipliers():
+    """The paper's scalar pair: y = (1/4, 1) on the rows -4K < -2 (K > 1/2) and K < 0 sums to
+    0 . K < -1/2, exactly, in the typed certificate (Fractions, not strings)."""
+    from lqr_meta_analysis.certify._lp import MotzkinCertificate
+
+    c = certify_common_stabilizer(paper_scalar())
+    cert = c.refutation.certificate
+    assert isinstance(cert, MotzkinCertificate)
+    assert all(isinstance(y, Fraction) for y in cert.multipliers)
+    y_G = list(zip(cert.multipliers, cert.G_rows, strict=True))
+    assert [sum(y * g[j] for y, g in y_G) for j in range(len(cert.G_rows[0]))] == [0]
+    assert sum(y * cj for y, cj in zip(cert.multipliers, cert.c, strict=True)) == cert.combined_rhs < 0
+    d = c.refutation.to_dict()
+    assert d["method"] == "slab_lp"
+    assert d["multipliers"] == [f"{y.numerator}/{y.denominator}" for y in cert.multipliers]
+    assert Fraction(d["combined_rhs_exact"]) == cert.combined_rhs == Fraction(-1, 2)
+
+
+def test_certificate_results_are_frozen():
+    import dataclasses
+
+    c = certify_common_stabilizer(paper_scalar())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.status = "certified"  # type: ignore[misc]
+    v = verify_common_stabilizer([LQRSystem([[0.5]], [[1.0]])], [[0.0]])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        v.ok = False  # type: ignore[misc]

@@ -140,8 +140,8 @@ def test_phase_diagram_fractions_and_witnesses(tmp_path):
         assert cert.status == status
         if status == "certified":
             check = verify_common_stabilizer(S, cert.K)
-            assert check["ok"] and check["max_rho"] < 1
-            assert cell["max_rho_at_witness"][0] == pytest.approx(check["max_rho"], rel=1e-6)
+            assert check.ok and check.max_rho < 1
+            assert cell["max_rho_at_witness"][0] == pytest.approx(check.max_rho, rel=1e-6)
         elif status == "refuted":
             assert cert.refutation is not None
     assert seen == {"certified", "refuted"}  # the quick grid spans both phases

@@ -43,3 +43,16 @@ def test_all_names_resolve():
     for name in lqr_meta_analysis.__all__:
         assert getattr(lqr_meta_analysis, name) is not None, name
     assert len(set(lqr_meta_analysis.__all__)) == len(lqr_meta_analysis.__all__)
+
+
+def test_cli_command_modules_import_no_sibling_command():
+    """Shared CLI helpers live in cli/_common.py: one command module never imports another."""
+    import ast
+    from pathlib import Path
+
+    cli = Path(lqr_meta_analysis.__file__).parent / "cli"
+    commands = {p.stem for p in cli.glob("_*.py")} - {"_common", "__init__"}
+    for path in sorted(cli / f"{name}.py" for name in commands):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module in commands:
+                raise AssertionError(f"{path.name} imports the sibling command module {node.module}")

@@ -66,14 +66,11 @@ def inconclusive():
 
 @pytest.fixture(scope="module")
 def audit_result(certified_2d):
-    from lqr_meta_analysis.cli._audit import audit_dict
+    from lqr_meta_analysis.certify import audit_policy
     from lqr_meta_analysis.provenance import collect
 
     S = two_state_set()
-    return audit_dict(
-        S,
-        certified_2d["witness_gain"],
-        eta=1e-3,
+    return audit_policy(S, certified_2d["witness_gain"], eta=1e-3).to_document(
         inputs={"systems": "two-state", "n_systems": 3, "d": 2, "k": 1, "gain_file": "K.json"},
         provenance=collect(command="lqr-meta audit two-state --gain K.json --eta 0.001"),
     )
@@ -367,10 +364,12 @@ def test_audit_report(audit_result, tmp_path):
 
 def test_audit_report_of_a_gain_that_does_not_stabilize(tmp_path):
     """K = 3 on paper-1x1 destabilizes some systems: the headline names them, costs are n/a there."""
-    from lqr_meta_analysis.cli._audit import audit_dict
+    from lqr_meta_analysis.certify import audit_policy
 
     S = examples.load("paper-1x1")
-    a = audit_dict(S, [[3.0]], eta=1e-5, inputs={"systems": "paper-1x1", "n_systems": 5}, provenance=None)
+    a = audit_policy(S, [[3.0]], eta=1e-5).to_document(
+        inputs={"systems": "paper-1x1", "n_systems": 5}, provenance=None
+    )
     failing = [s.label for s in S if abs(s.A[0, 0] - 3.0 * s.B[0, 0]) >= 1]
     assert failing and a["failing_systems"] == failing
     text, md, md_path = _render_both(render_audit, a, tmp_path, "bad")

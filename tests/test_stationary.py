@@ -33,7 +33,7 @@ def test_two_scalar_systems_stationary_point_is_stationary():
     fd = (meta_objective(S, r.K + FD_STEP, eta) - meta_objective(S, r.K - FD_STEP, eta)) / (2 * FD_STEP)
     assert abs(fd) < 1e-6
     assert r.objective <= r.initial_objective
-    assert r.stability_margin == pytest.approx(1 - verify_common_stabilizer(S, r.K)["max_rho"])
+    assert r.stability_margin == pytest.approx(1 - verify_common_stabilizer(S, r.K).max_rho)
     adapted = [abs(s.A[0, 0] - s.B[0, 0] * (r.K[0, 0] - eta * evaluate(s, r.K).gradient[0, 0])) for s in S]
     assert r.adapted_max_rho == pytest.approx(max(adapted), rel=1e-12)
     objs = [h["objective"] for h in r.history]

@@ -7,13 +7,22 @@ re-checked in numpy. cvxpy is imported only inside the functions that solve an S
 
 from __future__ import annotations
 
-from ._result import MethodOutcome as MethodOutcome, to_jsonable as to_jsonable
+from .._values import to_jsonable as to_jsonable
+from ._result import MethodOutcome as MethodOutcome
 from .audit import (
     PolicyAudit as PolicyAudit,
     audit_policy as audit_policy,
     riccati_lower_bound as riccati_lower_bound,
 )
-from .check import CheckResult as CheckResult, check_meta_learnability as check_meta_learnability
+from .check import (
+    CandidateGain as CandidateGain,
+    CheckResult as CheckResult,
+    Recommended as Recommended,
+    SetLemma1 as SetLemma1,
+    SystemCheck as SystemCheck,
+    WitnessVerification as WitnessVerification,
+    check_meta_learnability as check_meta_learnability,
+)
 from .hessian_bounds import (
     CounterexampleSearch as CounterexampleSearch,
     Lemma3Check as Lemma3Check,
@@ -30,7 +39,14 @@ from .lemma1 import (
 )
 from .stabilizer import (
     METHODS as METHODS,
+    STAGES as STAGES,
+    Candidate as Candidate,
+    DecayCertificate as DecayCertificate,
+    Refutation as Refutation,
     StabilizerCertificate as StabilizerCertificate,
+    Stage as Stage,
+    StageContext as StageContext,
+    StageOutcome as StageOutcome,
     certified_decay_rate as certified_decay_rate,
     certify_common_stabilizer as certify_common_stabilizer,
 )
@@ -38,20 +54,38 @@ from .stationary import (
     StationaryPointResult as StationaryPointResult,
     check_stationary_point as check_stationary_point,
 )
-from .verify import verify_common_stabilizer as verify_common_stabilizer
+from .verify import (
+    SystemVerification as SystemVerification,
+    Verification as Verification,
+    verify_common_stabilizer as verify_common_stabilizer,
+)
 
 __all__ = [
     "METHODS",
+    "STAGES",
+    "Candidate",
+    "CandidateGain",
     "CheckResult",
     "CounterexampleSearch",
+    "DecayCertificate",
     "Lemma3Check",
     "Lemma4Check",
     "MethodOutcome",
     "PolicyAudit",
+    "Recommended",
+    "Refutation",
+    "SetLemma1",
     "StabilizerCertificate",
+    "Stage",
+    "StageContext",
+    "StageOutcome",
     "StationaryPointResult",
     "StepRadii",
     "StepSizeRecommendation",
+    "SystemCheck",
+    "SystemVerification",
+    "Verification",
+    "WitnessVerification",
     "audit_policy",
     "certified_decay_rate",
     "certify_common_stabilizer",

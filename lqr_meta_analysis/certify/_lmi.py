@@ -27,17 +27,57 @@ Lyapunov matrices.
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .verify import verify_common_stabilizer
+from .verify import Verification, verify_common_stabilizer
 
-__all__ = ["cqlf_lmi", "dilated_lmi", "CAP"]
+__all__ = ["LMIResult", "cqlf_lmi", "dilated_lmi", "CAP"]
 
 #: Norm cap on ``L`` and ``G`` (times ``1 + max ||A_i||``), to keep the SDP bounded.
 CAP = 1e3
+
+
+@dataclass(frozen=True)
+class LMIResult:
+    """Result of :func:`cqlf_lmi` / :func:`dilated_lmi`.
+
+    Attributes
+    ----------
+    status : str
+        ``"certified"`` (the proposal passed :func:`verify_common_stabilizer` with the solver's
+        own Lyapunov matrices) or ``"inconclusive"``.
+    message : str
+    solver, solver_status : str
+    t : float or None
+        Optimal margin ``t*``.
+    K : ndarray or None
+        Proposed gain.
+    P : tuple of ndarray or None
+        Per-system Lyapunov matrices of the proposal.
+    warnings : tuple of str
+        Warnings raised during the solve.
+    verification : Verification or None
+        The numpy re-check of ``(K, P)``.
+    """
+
+    status: str
+    message: str
+    solver: str
+    solver_status: str
+    t: float | None = None
+    K: NDArray[np.float64] | None = None
+    P: tuple[NDArray[np.float64], ...] | None = None
+    warnings: tuple[str, ...] = ()
+    verification: Verification | None = None
+
+    def evidence(self) -> dict[str, Any]:
+        """The JSON-able evidence of the ``methods`` entry."""
+        return {"solver": self.solver, "solver_status": self.solver_status, "t": self.t, "K": self.K,
+                "warnings": list(self.warnings)}
 
 
 def _sym(M):
@@ -66,11 +106,10 @@ def _solve(prob) -> tuple[str, list[str]]:
     return str(prob.status), [str(w.message) for w in caught]
 
 
-def cqlf_lmi(systems, *, margin: float = 1e-9, gamma: float = 1.0) -> dict:
+def cqlf_lmi(systems, *, margin: float = 1e-9, gamma: float = 1.0) -> LMIResult:
     """Common quadratic Lyapunov LMI (one ``P``); ``gamma < 1`` certifies ``rho <= gamma`` for all.
 
-    Returns a dict with ``status`` (certified / inconclusive), ``message``, ``K``, ``P`` (list,
-    the common ``Y^{-1}`` repeated), ``t`` and ``solver_status``.
+    ``LMIResult.P`` is the common ``Y^{-1}`` repeated per system.
     """
     import cvxpy as cp
 
@@ -90,7 +129,7 @@ def cqlf_lmi(systems, *, margin: float = 1e-9, gamma: float = 1.0) -> dict:
                    margin=margin, gamma=gamma, what="common quadratic Lyapunov LMI")
 
 
-def dilated_lmi(systems, *, margin: float = 1e-9, gamma: float = 1.0) -> dict:
+def dilated_lmi(systems, *, margin: float = 1e-9, gamma: float = 1.0) -> LMIResult:
     """Dilated LMI of de Oliveira, Bernussou & Geromel (1999) with per-system ``P_i``."""
     import cvxpy as cp
 
@@ -111,33 +150,29 @@ def dilated_lmi(systems, *, margin: float = 1e-9, gamma: float = 1.0) -> dict:
                    margin=margin, gamma=gamma, what="dilated LMI (de Oliveira et al. 1999)")
 
 
-def _finish(systems, status, warns, t, extract, *, margin, gamma, what) -> dict:
-    out: dict = {"status": "inconclusive", "solver_status": status, "solver": "CLARABEL",
-                 "t": None, "K": None, "P": None, "warnings": warns}
+def _finish(systems, status, warns, t, extract, *, margin, gamma, what) -> LMIResult:
+    def inconclusive(message: str, tv: float | None = None) -> LMIResult:
+        return LMIResult(status="inconclusive", message=message, solver="CLARABEL", solver_status=status,
+                         t=tv, warnings=tuple(warns))
+
     if status != "optimal" or t.value is None:
-        out["message"] = (f"{what}: Clarabel returned status {status!r}"
-                          + (f" ({'; '.join(warns)})" if warns else "")
-                          + "; sufficient condition not established (this does not refute)")
-        return out
+        return inconclusive(f"{what}: Clarabel returned status {status!r}"
+                            + (f" ({'; '.join(warns)})" if warns else "")
+                            + "; sufficient condition not established (this does not refute)")
     tv = float(t.value)
-    out["t"] = tv
     if not tv > 0:
-        out["message"] = (f"{what}: infeasible with a positive margin (t* = {tv:.3g} <= 0, Clarabel "
-                          f"status {status!r}); a sufficient condition fails, which does not refute")
-        return out
+        return inconclusive(f"{what}: infeasible with a positive margin (t* = {tv:.3g} <= 0, Clarabel "
+                            f"status {status!r}); a sufficient condition fails, which does not refute", tv)
     try:
         K, P = extract()
     except np.linalg.LinAlgError as exc:
-        out["message"] = f"{what}: t* = {tv:.3g} but the solution is singular ({exc}); inconclusive"
-        return out
+        return inconclusive(f"{what}: t* = {tv:.3g} but the solution is singular ({exc}); inconclusive", tv)
     chk = verify_common_stabilizer(systems, K, P, margin=margin, gamma=gamma if gamma < 1 else None)
-    out.update(K=K, P=P, verification=chk)
-    if chk["ok"]:
-        out["status"] = "certified"
-        out["message"] = (f"{what}: t* = {tv:.3g} > 0 (Clarabel status {status!r}) and the numpy re-check "
-                          f"of K and the Lyapunov matrices passed; max rho = {chk['max_rho']:.6g}")
+    if chk.ok:
+        message = (f"{what}: t* = {tv:.3g} > 0 (Clarabel status {status!r}) and the numpy re-check "
+                   f"of K and the Lyapunov matrices passed; max rho = {chk.max_rho:.6g}")
     else:
-        out["message"] = (f"{what}: t* = {tv:.3g} (Clarabel status {status!r}) but the numpy "
-                          "re-check failed: "
-                          + "; ".join(chk["reasons"][:3]))
-    return out
+        message = (f"{what}: t* = {tv:.3g} (Clarabel status {status!r}) but the numpy "
+                   "re-check failed: " + "; ".join(chk.reasons[:3]))
+    return LMIResult(status="certified" if chk.ok else "inconclusive", message=message, solver="CLARABEL",
+                     solver_status=status, t=tv, K=K, P=tuple(P), warnings=tuple(warns), verification=chk)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 import scipy.optimize
@@ -32,6 +33,8 @@ from numpy.typing import NDArray
 from ._exact import affine_det_coefficients, frac_matrix, nullspace
 
 __all__ = [
+    "LPResult",
+    "MotzkinCertificate",
     "StrictSystem",
     "slab_system",
     "jury2_system",
@@ -125,7 +128,92 @@ def _q(v: Fraction) -> str:
     return f"{v.numerator}/{v.denominator}"
 
 
-def verify_motzkin(st: StrictSystem, y_float: NDArray[np.float64]) -> dict | None:
+@dataclass(frozen=True)
+class MotzkinCertificate:
+    """Exact proof that strict rows ``G_j x < c_j`` (``j`` in ``row_index``) have no common
+    solution: ``y >= 0``, ``y != 0``, ``sum_j y_j G_j = 0`` and ``sum_j y_j c_j <= 0``.
+
+    Attributes
+    ----------
+    rows : tuple of str
+        The inequalities in words.
+    row_index : tuple of int
+        Their indices in the :class:`StrictSystem`.
+    multipliers : tuple of Fraction
+        ``y`` (exact, nonnegative, largest entry 1).
+    G_rows : tuple of tuple of Fraction
+        The rows ``G_j`` (exact).
+    c : tuple of Fraction
+        The right-hand sides ``c_j`` (exact).
+    combined_rhs : Fraction
+        ``sum_j y_j c_j <= 0``.
+    """
+
+    rows: tuple[str, ...]
+    row_index: tuple[int, ...]
+    multipliers: tuple[Fraction, ...]
+    G_rows: tuple[tuple[Fraction, ...], ...]
+    c: tuple[Fraction, ...]
+    combined_rhs: Fraction
+
+    @property
+    def explanation(self) -> str:
+        return (
+            "sum_j y_j (G_j x) = 0 for every x while strictness requires it to be < sum_j y_j c_j = "
+            f"{float(self.combined_rhs):.6g} <= 0 (exact rational arithmetic)"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Floats and exact ``"p/q"`` strings (the ``refutation`` fields of the check schema)."""
+        return {
+            "rows": list(self.rows),
+            "row_index": list(self.row_index),
+            "multipliers": [_q(v) for v in self.multipliers],
+            "multipliers_float": [float(v) for v in self.multipliers],
+            "G_rows": [[float(v) for v in row] for row in self.G_rows],
+            "c": [float(v) for v in self.c],
+            "G_rows_exact": [[_q(v) for v in row] for row in self.G_rows],
+            "c_exact": [_q(v) for v in self.c],
+            "combined_rhs": float(self.combined_rhs),
+            "combined_rhs_exact": _q(self.combined_rhs),
+            "explanation": self.explanation,
+        }
+
+
+@dataclass(frozen=True)
+class LPResult:
+    """Result of :func:`solve_strict`.
+
+    Attributes
+    ----------
+    feasible : bool or None
+        True (a witness ``x``), False (an exact :class:`MotzkinCertificate`) or None (undecided).
+    t : float or None
+        LP optimum ``t*`` (None when the primal LP did not solve).
+    x : ndarray or None
+        A float witness when feasible.
+    certificate : MotzkinCertificate or None
+        When infeasible.
+    lp_status, dual_lp_status : str or None
+        HiGHS messages of the primal and (when it ran) the dual LP.
+    """
+
+    feasible: bool | None
+    t: float | None
+    x: NDArray[np.float64] | None
+    certificate: MotzkinCertificate | None
+    lp_status: str
+    dual_lp_status: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"lp_status": self.lp_status, "t": self.t, "x": self.x,
+                               "feasible": self.feasible, "certificate": self.certificate}
+        if self.dual_lp_status is not None:
+            out["dual_lp_status"] = self.dual_lp_status
+        return out
+
+
+def verify_motzkin(st: StrictSystem, y_float: NDArray[np.float64]) -> MotzkinCertificate | None:
     """Exact Motzkin certificate from LP multipliers, or None.
 
     On the support of ``y_float`` an exact basis ``N`` of ``{y : G_S^T y = 0}`` is computed in
@@ -157,27 +245,17 @@ def verify_motzkin(st: StrictSystem, y_float: NDArray[np.float64]) -> dict | Non
     if any(v != 0 for v in comb) or cy > 0:
         return None
     scale = max(y)
-    y = [v / scale for v in y]
-    cy = cy / scale
-    return {
-        "rows": [st.labels[j] for j in support],
-        "row_index": support,
-        "multipliers": [_q(v) for v in y],
-        "multipliers_float": [float(v) for v in y],
-        "G_rows": [[float(v) for v in st.G[j]] for j in support],
-        "c": [float(st.c[j]) for j in support],
-        "G_rows_exact": [[_q(v) for v in st.G[j]] for j in support],
-        "c_exact": [_q(st.c[j]) for j in support],
-        "combined_rhs": float(cy),
-        "combined_rhs_exact": f"{cy.numerator}/{cy.denominator}",
-        "explanation": (
-            "sum_j y_j (G_j x) = 0 for every x while strictness requires it to be < sum_j y_j c_j = "
-            f"{float(cy):.6g} <= 0 (exact rational arithmetic)"
-        ),
-    }
+    return MotzkinCertificate(
+        rows=tuple(st.labels[j] for j in support),
+        row_index=tuple(support),
+        multipliers=tuple(v / scale for v in y),
+        G_rows=tuple(tuple(st.G[j]) for j in support),
+        c=tuple(st.c[j] for j in support),
+        combined_rhs=cy / scale,
+    )
 
 
-def solve_strict(st: StrictSystem, *, chebyshev_box: float | None = None) -> dict:
+def solve_strict(st: StrictSystem, *, chebyshev_box: float | None = None) -> LPResult:
     """Decide ``G x < c`` by LP: maximize ``t`` s.t. ``G x + t s <= c``, ``t <= 1``.
 
     With ``chebyshev_box=None``, ``s = 1`` (so for the slab system ``t* = 1 - min_K max_i
@@ -186,9 +264,9 @@ def solve_strict(st: StrictSystem, *, chebyshev_box: float | None = None) -> dic
 
     Returns
     -------
-    dict
+    LPResult
         ``feasible`` (True / False / None if undecided), ``t``, ``x`` (float witness or None),
-        ``certificate`` (from :func:`verify_motzkin`, or None), ``lp_status``.
+        ``certificate`` (from :func:`verify_motzkin`, or None), the LP statuses.
     """
     G, c = st.floats()
     m, n = G.shape
@@ -207,21 +285,16 @@ def solve_strict(st: StrictSystem, *, chebyshev_box: float | None = None) -> dic
         cost, A_ub=np.hstack([G_ub, s[:, None]]), b_ub=c_ub,
         bounds=[(None, None)] * n + [(None, 1.0)], method="highs",
     )
-    out: dict = {"lp_status": res.message, "t": None, "x": None, "feasible": None, "certificate": None}
+    t: float | None = None
     if res.status == 0:
         t = float(res.x[-1])
-        out["t"] = t
         if t > FEAS_TOL:
-            out.update(feasible=True, x=res.x[:n])
-            return out
+            return LPResult(feasible=True, t=t, x=res.x[:n], certificate=None, lp_status=res.message)
     # Motzkin multipliers: min c^T y s.t. G^T y = 0, 1^T y = 1, y >= 0 (its optimum equals t*).
     dual = scipy.optimize.linprog(
         c, A_eq=np.vstack([G.T, np.ones((1, m))]), b_eq=np.concatenate([np.zeros(n), [1.0]]),
         bounds=[(0, None)] * m, method="highs",
     )
-    out["dual_lp_status"] = dual.message
-    if dual.status == 0 and dual.fun <= FEAS_TOL:
-        cert = verify_motzkin(st, dual.x)
-        if cert is not None:
-            out.update(feasible=False, certificate=cert)
-    return out
+    cert = verify_motzkin(st, dual.x) if dual.status == 0 and dual.fun <= FEAS_TOL else None
+    return LPResult(feasible=None if cert is None else False, t=t, x=None, certificate=cert,
+                    lp_status=res.message, dual_lp_status=dual.message)

@@ -20,13 +20,14 @@ The search only proposes gains: every result is re-checked by :mod:`.verify`.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-__all__ = ["max_rho_and_gradient", "bfgs_max_rho", "search_common_stabilizer"]
+__all__ = ["SearchRun", "SearchResult", "max_rho_and_gradient", "bfgs_max_rho", "search_common_stabilizer"]
 
 #: BFGS stops when the best value improved by less than STALL_RTOL (relative) in STALL_ITERS iterations.
 STALL_ITERS = 25
@@ -149,10 +150,35 @@ def _starts(systems, gains, n_starts: int, rng: np.random.Generator) -> list[tup
     return starts[: max(n_starts, 1 + len(gains))]
 
 
+@dataclass(frozen=True)
+class SearchRun:
+    """One start of :func:`search_common_stabilizer`: its label, ``max rho`` before and after,
+    BFGS iterations and whether it was among the polished starts."""
+
+    start: str
+    initial: float
+    final: float
+    iterations: int
+    polished: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"start": self.start, "initial": self.initial, "final": self.final,
+                "iterations": self.iterations, "polished": self.polished}
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Best gain ``K`` found, its ``max_rho`` (not yet re-checked) and every run."""
+
+    K: NDArray[np.float64]
+    max_rho: float
+    runs: tuple[SearchRun, ...]
+
+
 def search_common_stabilizer(
     systems, *, gains=(), n_starts: int = 8, rng=None, max_iter: int = 200, screen_iter: int = 30,
     n_polish: int = 2, target: float = -np.inf, time_budget: float | None = None,
-) -> dict:
+) -> SearchResult:
     """Run :func:`bfgs_max_rho` from ``n_starts`` gains (zero, given gains, LQR gains of the mean
     system and of each system, then random perturbations); return the best gain found.
 
@@ -161,20 +187,19 @@ def search_common_stabilizer(
 
     Returns
     -------
-    dict
-        ``K`` (best gain), ``max_rho``, ``runs`` (per start: ``start``, ``initial``, ``final``,
-        ``iterations``, ``polished``).
+    SearchResult
+        ``K`` (best gain), ``max_rho`` and one :class:`SearchRun` per start.
     """
     rng = np.random.default_rng(rng)
     As = [np.asarray(s.A) for s in systems]
     Bs = [np.asarray(s.B) for s in systems]
     deadline = np.inf if time_budget is None else time.perf_counter() + time_budget
-    runs: list[dict[str, Any]] = []
+    runs: list[SearchRun] = []
     found: list[tuple[float, int, NDArray[np.float64]]] = []
     for label, K0 in _starts(systems, list(gains), n_starts, rng):
         f0, _ = _max_rho(As, Bs, K0)
         K, f, it = bfgs_max_rho(As, Bs, K0, max_iter=screen_iter, target=target, deadline=deadline)
-        runs.append({"start": label, "initial": f0, "final": f, "iterations": it, "polished": False})
+        runs.append(SearchRun(start=label, initial=f0, final=f, iterations=it, polished=False))
         found.append((f, len(runs) - 1, K))
         if f < target or time.perf_counter() > deadline:
             break
@@ -183,8 +208,8 @@ def search_common_stabilizer(
         if f < target or time.perf_counter() > deadline:
             break
         K2, f2, it2 = bfgs_max_rho(As, Bs, K, max_iter=max_iter, target=target, deadline=deadline)
-        runs[j].update(final=min(f, f2), iterations=runs[j]["iterations"] + it2, polished=True)
+        runs[j] = replace(runs[j], final=min(f, f2), iterations=runs[j].iterations + it2, polished=True)
         if f2 < f:
             found.append((f2, j, K2))
     f, _, K = min(found, key=lambda r: r[0])
-    return {"K": K, "max_rho": f, "runs": runs}
+    return SearchResult(K=K, max_rho=f, runs=tuple(runs))

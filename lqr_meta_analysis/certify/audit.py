@@ -23,11 +23,23 @@ from numpy.typing import ArrayLike, NDArray
 
 from .. import lqr
 from .._linalg import SteinSolver
+from .._values import to_jsonable
 from ..errors import NotStabilizableError, NotStabilizingError
 from ..systems import LQRSystem, as_system_set
-from ._result import to_jsonable
 
-__all__ = ["riccati_lower_bound", "LowerBound", "riccati_lower_bound_details", "PolicyAudit", "audit_policy"]
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "riccati_lower_bound",
+    "LowerBound",
+    "riccati_lower_bound_details",
+    "PolicyAudit",
+    "audit_policy",
+]
+
+#: ``"format"`` / ``"version"`` of the audit JSON (:meth:`PolicyAudit.to_document`).
+FORMAT = "lqr-meta/audit"
+VERSION = 1
 
 #: Cholesky margin (relative to ``||M||_2``) for the rounded SDP certificate.
 LMI_MARGIN = 1e-13
@@ -253,8 +265,45 @@ class PolicyAudit:
     all_stabilizing: bool
     message: str
 
+    @property
+    def failing_systems(self) -> tuple[str, ...]:
+        """Names of the systems that ``K`` does not stabilize."""
+        return tuple(r["name"] for r in self.per_system if r["status"] == "not-stabilizing")
+
+    @property
+    def max_rho(self) -> float | None:
+        """``max_i rho(A_i - B_i K)`` (None if no system has a finite value)."""
+        rhos = [r["rho"] for r in self.per_system if r.get("rho") is not None and math.isfinite(r["rho"])]
+        return max(rhos) if rhos else None
+
     def to_dict(self) -> dict:
         return {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
+
+    def to_document(self, *, inputs: dict | None = None, provenance: dict | None | bool = True) -> dict:
+        """The ``lqr-meta/audit`` JSON (version 1, docs/check-schema.md): ``format``,
+        ``version``, ``inputs`` (the given entries and ``eta``), every field of :meth:`to_dict`,
+        then ``failing_systems``, ``max_spectral_radius`` and ``provenance``.
+
+        Parameters
+        ----------
+        inputs : dict, optional
+            What was audited (the CLI passes the systems file, its sha256, the gain file, ...).
+        provenance : dict or bool, optional
+            A dict (e.g. :func:`lqr_meta_analysis.provenance.collect` with the command line),
+            ``True`` (default: collected now) or ``False`` (``null``).
+        """
+        if provenance is True:
+            from ..provenance import collect
+
+            provenance = collect()
+        elif provenance is False:
+            provenance = None
+        out: dict = {"format": FORMAT, "version": VERSION, "inputs": {**(inputs or {}), "eta": self.eta}}
+        out.update(self.to_dict())
+        out["failing_systems"] = list(self.failing_systems)
+        out["max_spectral_radius"] = self.max_rho
+        out["provenance"] = provenance
+        return to_jsonable(out)
 
 
 def exact_suboptimality(system: LQRSystem, K: ArrayLike, K_star, P_star) -> float:
@@ -326,4 +375,7 @@ def audit_policy(systems, K: ArrayLike, *, eta: float, lower_bounds: bool = True
             after = float(w @ (np.array([r["J_adapted"] for r in rows]) - Js) / (w @ Js))
     bad = [r["name"] for r in rows if r["status"] != "ok"]
     msg = "all systems stabilized before and after adaptation" if not bad else f"problems at {bad}"
-    return PolicyAudit(Kg, eta, tuple(rows), before, after, all(r.get("J") is not None for r in rows), msg)
+    return PolicyAudit(
+        K=Kg, eta=eta, per_system=tuple(rows), ratio_before=before, ratio_after=after,
+        all_stabilizing=all(r.get("J") is not None for r in rows), message=msg,
+    )

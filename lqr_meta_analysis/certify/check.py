@@ -29,32 +29,212 @@ user could change.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from functools import partial
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._linalg import spectral_radius_of
 from .._validation import as_gain
+from .._values import ratio, to_jsonable
 from ..lqr import evaluate, optimal_gain
 from ..systems import LQRSystem, SystemSet, as_system_set
-from ._result import to_jsonable
+from .hessian_bounds import CounterexampleSearch, Lemma3Check, Lemma4Check
+from .lemma1 import StepRadii, StepSizeRecommendation
+from .stabilizer import StabilizerCertificate
+from .stationary import StationaryPointResult
+from .verify import Verification
 
-if TYPE_CHECKING:
-    from .lemma1 import StepRadii
-
-__all__ = ["CheckResult", "check_meta_learnability", "FORMAT", "VERSION", "VERDICTS"]
+__all__ = [
+    "CandidateGain",
+    "CheckResult",
+    "Recommended",
+    "SetLemma1",
+    "SystemCheck",
+    "WitnessVerification",
+    "check_meta_learnability",
+    "FORMAT",
+    "VERSION",
+    "VERDICTS",
+]
 
 #: ``"format"`` and ``"version"`` of the JSON written by :meth:`CheckResult.to_dict`.
 FORMAT = "lqr-meta/check"
 VERSION = 1
 #: Possible verdicts (the exit status of ``lqr-meta check`` is their index).
 VERDICTS = ("certified", "refuted", "inconclusive")
+#: The kinds of Lemma 1 radius summarized over the set (:class:`SetLemma1`).
+RADIUS_KINDS = ("paper_radius", "small_gain_radius", "real_stability_radius", "directional_radius")
 
 _NO_WITNESS = "no certified common stabilizer (verdict {verdict}), so there is no witness gain to evaluate at"
+
+_T = TypeVar("_T")
+
+
+def _fields_dict(obj: Any) -> dict[str, Any]:
+    return {k: to_jsonable(getattr(obj, k)) for k in obj.__dataclass_fields__}
+
+
+# --------------------------------------------------------------------------------------------
+# result values
+
+
+@dataclass(frozen=True)
+class CandidateGain:
+    """The numpy check of a user-given gain (schema ``candidate_gain``).
+
+    Attributes
+    ----------
+    gain : ndarray, shape (k, d)
+    verification : Verification
+        :func:`~lqr_meta_analysis.certify.verify.verify_common_stabilizer` with Stein-equation
+        Lyapunov matrices.
+    message : str
+    """
+
+    gain: NDArray[np.float64]
+    verification: Verification
+    message: str
+
+    @property
+    def rho(self) -> tuple[float, ...]:
+        return self.verification.rho
+
+    @property
+    def max_rho(self) -> float:
+        return max(self.rho)
+
+    @property
+    def failing_systems(self) -> tuple[str, ...]:
+        """Names of the systems with ``rho(A_i - B_i K) >= 1``."""
+        return tuple(r.name for r in self.verification.per_system if not r.rho < 1.0)
+
+    @property
+    def stabilizing_all(self) -> bool:
+        return not self.failing_systems
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_jsonable({
+            "gain": self.gain,
+            "rho": self.rho,
+            "max_rho": self.max_rho,
+            "stabilizing_all": self.stabilizing_all,
+            "failing_systems": self.failing_systems,
+            "verification": self.verification,
+            "message": self.message,
+        })
+
+
+@dataclass(frozen=True)
+class WitnessVerification:
+    """The independent numpy re-check of the witness (schema ``verification``).
+
+    Attributes
+    ----------
+    verification : Verification
+    P_source : str
+        ``"certificate"`` (the certificate's ``P_i`` passed) or ``"stein"`` (``P_i`` solving
+        ``P = A_K^T P A_K + I``).
+    P : tuple of ndarray or None
+        The ``P_i`` that were checked when they are the certificate's.
+    certificate_P_reasons : tuple of str or None
+        Why the certificate's own ``P_i`` were not used.
+    """
+
+    verification: Verification
+    P_source: str
+    P: tuple[NDArray[np.float64], ...] | None = None
+    certificate_P_reasons: tuple[str, ...] | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.verification.ok
+
+    @property
+    def reasons(self) -> tuple[str, ...]:
+        return self.verification.reasons
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {**self.verification.to_dict(), "P_source": self.P_source}
+        if self.certificate_P_reasons is not None:
+            out["certificate_P_reasons"] = list(self.certificate_P_reasons)
+        return out
+
+
+@dataclass(frozen=True)
+class SystemCheck:
+    """One system of a check (schema ``systems[i]``); the ``*_at_witness`` and Lyapunov fields
+    are None when there is no witness (``reasons["witness"]`` says why)."""
+
+    name: str
+    weight: float
+    open_loop_rho: float
+    stabilizable: bool
+    optimal_cost: float | None
+    optimal_gain: NDArray[np.float64] | None
+    optimal_rho: float | None
+    rho_at_witness: float | None = None
+    closed_loop_eigenvalues: tuple[complex, ...] | None = None
+    lyapunov_eig_min: float | None = None
+    lyapunov_eig_max: float | None = None
+    lyapunov_decrease_eig_min: float | None = None
+    decay_rate: float | None = None
+    lyapunov_source: str | None = None
+    lyapunov_matrix: NDArray[np.float64] | None = None
+    cost_at_witness: float | None = None
+    gradient_norm_at_witness: float | None = None
+    lemma1: StepRadii | None = None
+    lemma3: Lemma3Check | None = None
+    reasons: Mapping[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _fields_dict(self)
+
+
+@dataclass(frozen=True)
+class SetLemma1:
+    """Set-level Lemma 1 at a gain (schema ``lemma1``): the smallest radius of each kind of
+    :data:`RADIUS_KINDS` over the systems (``radii``), the system attaining it (``argmin``),
+    two ratios of the minima (NaN where undefined) and the recommended steps."""
+
+    radii: Mapping[str, float | None]
+    argmin: Mapping[str, str]
+    paper_over_real: float
+    small_gain_over_real: float
+    step_sizes: StepSizeRecommendation | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for kind in RADIUS_KINDS:
+            out[kind] = self.radii.get(kind)
+            if kind in self.argmin:
+                out[f"{kind}_system"] = self.argmin[kind]
+        out["paper_over_real"] = self.paper_over_real
+        out["small_gain_over_real"] = self.small_gain_over_real
+        if self.step_sizes is not None:
+            out["step_sizes"] = self.step_sizes
+        return to_jsonable(out)
+
+
+@dataclass(frozen=True)
+class Recommended:
+    """Recommended ZO radius ``r``, inner step ``eta`` and meta step ``alpha`` with the reason
+    (schema ``recommended``; all None with the reason when they could not be computed)."""
+
+    r: float | None = None
+    eta: float | None = None
+    alpha: float | None = None
+    why: str | None = None
+
+    @classmethod
+    def of(cls, rec: StepSizeRecommendation) -> Recommended:
+        return cls(r=rec.r, eta=rec.eta, alpha=rec.alpha, why=rec.why)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _fields_dict(self)
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,16 +257,19 @@ class CheckResult:
         The inner step the set-level checks used.
     witness_gain : ndarray or None
         A certified common stabilizer ``K`` (shape ``(k, d)``).
-    stabilizer : object
-        The :class:`~lqr_meta_analysis.certify.stabilizer.StabilizerCertificate`.
-    candidate_gain : dict or None
+    stabilizer : StabilizerCertificate
+    candidate_gain : CandidateGain or None
         The numpy check of a user-given gain (``None`` when none was given).
-    per_system : tuple of dict
-        One JSON-able entry per system (schema ``systems[i]``).
-    lemma1, lemma4, stationary_point, counterexample_search, recommended : dict or None
-        JSON-able set-level entries (schema fields of the same names).
-    verification : dict or None
-        :func:`~lqr_meta_analysis.certify.verify.verify_common_stabilizer` of the witness (numpy).
+    per_system : tuple of SystemCheck
+    lemma1 : SetLemma1 or None
+    lemma4 : Lemma4Check or None
+    stationary_point : StationaryPointResult or None
+    counterexample_search : CounterexampleSearch or None
+    counterexample_scope : str or None
+        What the short counterexample search covered.
+    recommended : Recommended
+    verification : WitnessVerification or None
+        The numpy re-check of the witness.
     reasons : dict
         Why an entry is ``None`` (key: the entry's name).
     timings : dict
@@ -99,22 +282,29 @@ class CheckResult:
     systems: SystemSet
     eta: float
     witness_gain: NDArray[np.float64] | None
-    stabilizer: Any
-    candidate_gain: dict | None
-    per_system: tuple[dict, ...]
-    lemma1: dict | None
-    lemma4: dict | None
-    stationary_point: dict | None
-    counterexample_search: dict | None
-    recommended: dict
-    verification: dict | None = None
-    reasons: dict = field(default_factory=dict)
-    timings: dict = field(default_factory=dict)
+    stabilizer: StabilizerCertificate
+    candidate_gain: CandidateGain | None
+    per_system: tuple[SystemCheck, ...]
+    recommended: Recommended
+    lemma1: SetLemma1 | None = None
+    lemma4: Lemma4Check | None = None
+    stationary_point: StationaryPointResult | None = None
+    counterexample_search: CounterexampleSearch | None = None
+    counterexample_scope: str | None = None
+    verification: WitnessVerification | None = None
+    reasons: Mapping[str, str] = field(default_factory=dict)
+    timings: Mapping[str, float] = field(default_factory=dict)
 
     @property
     def exit_status(self) -> int:
         """0 certified, 1 refuted, 2 inconclusive (the ``lqr-meta check`` exit status)."""
         return VERDICTS.index(self.verdict)
+
+    @property
+    def max_rho(self) -> float | None:
+        """``max_i rho(A_i - B_i K)`` at the witness (None without one)."""
+        rhos = [e.rho_at_witness for e in self.per_system if e.rho_at_witness is not None]
+        return max(rhos) if rhos and self.witness_gain is not None else None
 
     def to_dict(
         self, *, inputs: dict | None = None, provenance: dict | None | bool = True
@@ -151,7 +341,10 @@ class CheckResult:
         if inputs:
             base_inputs.update(inputs)
         cert = self.stabilizer
-        attempts = getattr(cert, "attempts", ()) or ()
+        max_rho = self.max_rho
+        counter = None
+        if self.counterexample_search is not None:
+            counter = {"scope": self.counterexample_scope, **self.counterexample_search.to_dict()}
         out: dict[str, Any] = {
             "format": FORMAT,
             "version": VERSION,
@@ -160,31 +353,25 @@ class CheckResult:
             "message": self.message,
             "inputs": base_inputs,
             "witness_gain": self.witness_gain,
-            "max_spectral_radius": _max_rho(self) if self.witness_gain is not None else None,
-            "decay_rate": getattr(cert, "decay_rate", None) if self.verdict == "certified" else None,
-            "stability_margin": None if self.witness_gain is None else 1.0 - _max_rho(self),  # type: ignore[operator]
-            "lyapunov_margin": getattr(cert, "margin", None),
+            "max_spectral_radius": max_rho,
+            "decay_rate": cert.decay_rate if self.verdict == "certified" else None,
+            "stability_margin": None if max_rho is None else 1.0 - max_rho,
+            "lyapunov_margin": cert.margin,
             "candidate_gain": self.candidate_gain,
             "verification": self.verification,
             "systems": list(self.per_system),
-            "methods": [a.to_dict() if hasattr(a, "to_dict") else a for a in attempts],
-            "refutation": getattr(cert, "refutation", None),
+            "methods": [a.to_dict() for a in cert.attempts],
+            "refutation": cert.refutation,
             "stationary_point": self.stationary_point,
             "lemma1": self.lemma1,
             "lemma4": self.lemma4,
-            "counterexample_search": self.counterexample_search,
+            "counterexample_search": counter,
             "recommended": self.recommended,
             "reasons": dict(self.reasons),
             "timings": dict(self.timings),
             "provenance": provenance,
         }
         return to_jsonable(out)
-
-
-def _max_rho(result: CheckResult) -> float | None:
-    rhos: list[Any] = [e.get("rho_at_witness") for e in result.per_system]
-    rhos = [r for r in rhos if r is not None]
-    return max(rhos) if rhos else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -195,7 +382,7 @@ class _Clock:
     def __init__(self) -> None:
         self.timings: dict[str, float] = {}
 
-    def run(self, name: str, fn: Callable[[], Any]) -> Any:
+    def run(self, name: str, fn: Callable[[], _T]) -> _T:
         t0 = time.perf_counter()
         try:
             return fn()
@@ -203,7 +390,7 @@ class _Clock:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
 
 
-def _guard(fn: Callable[[], Any]) -> tuple[Any, str | None]:
+def _guard(fn: Callable[[], _T]) -> tuple[_T | None, str | None]:
     """Run a secondary analysis; a ValueError (not stabilizing, undefined bound, bad data)
     becomes a reason string instead of aborting the whole check."""
     try:
@@ -212,160 +399,126 @@ def _guard(fn: Callable[[], Any]) -> tuple[Any, str | None]:
         return None, f"{type(exc).__name__}: {exc}"
 
 
-def _as_dict(obj: Any) -> Any:
-    if obj is None:
-        return None
-    if hasattr(obj, "to_dict"):
-        return obj.to_dict()
-    return to_jsonable(obj)
-
-
-def _check_candidate(S: SystemSet, K: NDArray[np.float64]) -> dict[str, Any]:
+def _check_candidate(S: SystemSet, K: NDArray[np.float64]) -> CandidateGain:
     """Numpy check of a user-given gain: ``rho(A_i - B_i K)`` for every system, and the
     independent Lyapunov re-check of :func:`verify_common_stabilizer`."""
     from .verify import verify_common_stabilizer
 
     v = verify_common_stabilizer(S, K)
-    rho = [row["rho"] for row in v["per_system"]]
-    failing = [row["name"] for row in v["per_system"] if not row["rho"] < 1.0]
-    return {
-        "gain": K,
-        "rho": rho,
-        "max_rho": max(rho),
-        "stabilizing_all": not failing,
-        "failing_systems": failing,
-        "verification": v,
-        "message": (
-            f"the given gain stabilizes all {len(S)} systems (max rho = {max(rho):.6g})"
-            if not failing
-            else f"the given gain does not stabilize {', '.join(map(str, failing))} "
-            f"(max rho = {max(rho):.6g} >= 1); the search for a common stabilizer went on (starting from it)"
-        ),
-    }
+    max_rho = v.max_rho
+    failing = [row.name for row in v.per_system if not row.rho < 1.0]
+    message = (
+        f"the given gain stabilizes all {len(S)} systems (max rho = {max_rho:.6g})"
+        if not failing
+        else f"the given gain does not stabilize {', '.join(map(str, failing))} "
+        f"(max rho = {max_rho:.6g} >= 1); the search for a common stabilizer went on (starting from it)"
+    )
+    return CandidateGain(gain=K, verification=v, message=message)
 
 
 def _system_entry(
-    S: SystemSet, i: int, K: NDArray[np.float64] | None, check: dict | None, reason: str | None
-) -> dict[str, Any]:
+    S: SystemSet, i: int, K: NDArray[np.float64] | None, check: WitnessVerification | None, reason: str | None
+) -> SystemCheck:
     from . import lemma1 as _lemma1
     from ._pbh import pbh_test
     from .hessian_bounds import lemma3_check
 
     s = S[i]
-    entry: dict[str, Any] = {
-        "name": s.label,
-        "weight": float(S.weights[i]),
-        "open_loop_rho": spectral_radius_of(s.A),
-        "stabilizable": bool(pbh_test(s)["stabilizable"]),
-    }
     reasons: dict[str, str] = {}
+    optimal_cost = optimal_rho = None
+    K_star = None
     try:
         K_star, P_star = optimal_gain(s)
-        entry["optimal_cost"] = float(np.sum(P_star * s.Psi))
-        entry["optimal_gain"] = K_star
-        entry["optimal_rho"] = spectral_radius_of(s.A - s.B @ K_star)
+        optimal_cost = float(np.sum(P_star * s.Psi))
+        optimal_rho = spectral_radius_of(s.A - s.B @ K_star)
     except ValueError as exc:
-        entry["optimal_cost"] = entry["optimal_gain"] = entry["optimal_rho"] = None
         reasons["optimal_cost"] = f"{type(exc).__name__}: {exc}"
-    keys = (
-        "rho_at_witness",
-        "closed_loop_eigenvalues",
-        "lyapunov_eig_min",
-        "lyapunov_eig_max",
-        "lyapunov_decrease_eig_min",
-        "decay_rate",
-        "lyapunov_source",
-        "lyapunov_matrix",
-        "cost_at_witness",
-        "gradient_norm_at_witness",
-        "lemma1",
-        "lemma3",
+    base = SystemCheck(
+        name=s.label,
+        weight=float(S.weights[i]),
+        open_loop_rho=spectral_radius_of(s.A),
+        stabilizable=bool(pbh_test(s).stabilizable),
+        optimal_cost=optimal_cost,
+        optimal_gain=K_star,
+        optimal_rho=optimal_rho,
     )
-    if K is None:
-        for key in keys:
-            entry[key] = None
+    if K is None or check is None:
         reasons["witness"] = reason or "no witness gain"
-    else:
-        entry["rho_at_witness"] = spectral_radius_of(s.A - s.B @ K)
-        ev = np.linalg.eigvals(s.A - s.B @ K)
-        entry["closed_loop_eigenvalues"] = [[float(z.real), float(z.imag)] for z in ev]
-        row = check["per_system"][i]  # type: ignore[index]
-        entry["lyapunov_eig_min"], entry["lyapunov_eig_max"] = row["P_eig_min"], row["P_eig_max"]
-        entry["lyapunov_decrease_eig_min"] = row["decrease_eig_min"]
-        entry["decay_rate"] = row["decay_rate"]
-        entry["lyapunov_source"] = check["P_source"]  # type: ignore[index]
-        Ps = check.get("_P")  # type: ignore[union-attr]
-        entry["lyapunov_matrix"] = Ps[i] if Ps is not None else None
-        cl = evaluate(s, K)
-        entry["cost_at_witness"] = cl.cost
-        entry["gradient_norm_at_witness"] = float(np.linalg.norm(cl.gradient))
-        # directional radius along the inner gradient step -grad J_i(K): t* = largest stable eta
-        radii, why = _guard(lambda: _lemma1.step_radii(s, K, direction=-cl.gradient))
-        entry["lemma1"] = _as_dict(radii)
-        entry["_step_radii"] = radii  # handed to safe_step_sizes, removed before the result
-        if why:
-            reasons["lemma1"] = why
-        lemma3, why = _guard(lambda: _as_dict(lemma3_check(s, K)))
-        entry["lemma3"] = lemma3
-        if why:
-            reasons["lemma3"] = why
-    entry["reasons"] = reasons
-    return entry
+        return replace(base, reasons=reasons)
+    A_K = s.A - s.B @ K
+    row = check.verification.per_system[i]
+    cl = evaluate(s, K)
+    # directional radius along the inner gradient step -grad J_i(K): t* = largest stable eta
+    radii, why = _guard(lambda: _lemma1.step_radii(s, K, direction=-cl.gradient))
+    if why:
+        reasons["lemma1"] = why
+    lemma3, why = _guard(lambda: lemma3_check(s, K))
+    if why:
+        reasons["lemma3"] = why
+    return replace(
+        base,
+        rho_at_witness=spectral_radius_of(A_K),
+        closed_loop_eigenvalues=tuple(complex(z) for z in np.linalg.eigvals(A_K)),
+        lyapunov_eig_min=row.P_eig_min,
+        lyapunov_eig_max=row.P_eig_max,
+        lyapunov_decrease_eig_min=row.decrease_eig_min,
+        decay_rate=row.decay_rate,
+        lyapunov_source=check.P_source,
+        lyapunov_matrix=check.P[i] if check.P is not None else None,
+        cost_at_witness=cl.cost,
+        gradient_norm_at_witness=float(np.linalg.norm(cl.gradient)),
+        lemma1=radii,
+        lemma3=lemma3,
+        reasons=reasons,
+    )
 
 
-def _verify_witness(S: SystemSet, K: NDArray[np.float64], cert: Any) -> dict[str, Any]:
+def _verify_witness(S: SystemSet, K: NDArray[np.float64], cert: StabilizerCertificate) -> WitnessVerification:
     """Independent numpy re-check of the certified witness with the certificate's own ``P_i``
     (or, when it carries none or they fail, with ``P_i`` solving ``P = A_K^T P A_K + I``)."""
     from .verify import verify_common_stabilizer
 
-    P = getattr(cert, "P", None)
-    margin = getattr(cert, "margin", None)
-    margin = 1e-9 if margin is None else float(margin)
-    gamma = getattr(cert, "decay_rate", None)
+    P, margin, gamma = cert.P, float(cert.margin), cert.decay_rate
+    if P is None:
+        return WitnessVerification(verification=verify_common_stabilizer(S, K, None, margin=margin),
+                                   P_source="stein")
     try:
         v = verify_common_stabilizer(S, K, P, margin=margin, gamma=gamma)
-        v["P_source"] = "certificate" if P is not None else "stein"
-        v["_P"] = None if P is None else [np.asarray(M, dtype=np.float64) for M in P]
+        if v.ok:
+            Ps = tuple(np.asarray(M, dtype=np.float64) for M in P)
+            return WitnessVerification(verification=v, P_source="certificate", P=Ps)
+        failed = v.reasons
     except ValueError as exc:  # malformed P from the certificate
-        v = {"ok": False, "reasons": [f"{type(exc).__name__}: {exc}"], "per_system": []}
-    if not v["ok"] and P is not None:
-        v2 = verify_common_stabilizer(S, K, None, margin=margin)
-        v2["P_source"] = "stein"
-        v2["certificate_P_reasons"] = v["reasons"]
-        v2["_P"] = None
-        v = v2
-    return v
+        failed = (f"{type(exc).__name__}: {exc}",)
+    return WitnessVerification(verification=verify_common_stabilizer(S, K, None, margin=margin),
+                               P_source="stein", certificate_P_reasons=failed)
 
 
-def _set_lemma1(per_system: Sequence[dict]) -> dict[str, Any]:
-    """Set-level Lemma 1: the smallest radius of each kind over the systems."""
-    out: dict[str, Any] = {}
-    for kind in ("paper_radius", "small_gain_radius", "real_stability_radius", "directional_radius"):
-        vals: list[Any] = [(e["lemma1"] or {}).get(kind) for e in per_system]
-        vals = [v for v in vals if v is not None]
-        out[kind] = min(vals) if vals else None
+def _set_lemma1(per_system: Sequence[tuple[str, StepRadii | None]]) -> SetLemma1:
+    """Set-level Lemma 1: the smallest radius of each kind over the ``(name, radii)`` pairs."""
+    radii: dict[str, float | None] = {}
+    argmin: dict[str, str] = {}
+    for kind in RADIUS_KINDS:
+        vals = [(float(getattr(r, kind)), name) for name, r in per_system
+                if r is not None and np.isfinite(getattr(r, kind))]
+        radii[kind] = min(v for v, _ in vals) if vals else None
         if vals:
-            argmin = min(
-                (e for e in per_system if (e["lemma1"] or {}).get(kind) is not None),
-                key=lambda e: e["lemma1"][kind],
-            )
-            out[f"{kind}_system"] = argmin["name"]
-    real, paper = out.get("real_stability_radius"), out.get("paper_radius")
-    out["paper_over_real"] = paper / real if paper is not None and real else None
-    small = out.get("small_gain_radius")
-    out["small_gain_over_real"] = small / real if small is not None and real else None
-    return out
+            argmin[kind] = min(vals, key=lambda p: p[0])[1]
+    real = radii["real_stability_radius"]
+    return SetLemma1(
+        radii=radii,
+        argmin=argmin,
+        paper_over_real=ratio(radii["paper_radius"], real),
+        small_gain_over_real=ratio(radii["small_gain_radius"], real),
+    )
 
 
-def _message(
-    verdict: str, cert: Any, S: SystemSet, candidate: dict | None, max_rho: float | None
-) -> str:
-    base = str(getattr(cert, "message", "") or "").strip().rstrip(".")
-    attempts = getattr(cert, "attempts", ()) or ()
-    tried = ", ".join(f"{a.method} ({a.status})" for a in attempts if a.status != "skipped")
+def _message(verdict: str, cert: StabilizerCertificate, S: SystemSet, candidate: CandidateGain | None) -> str:
+    base = cert.message.strip().rstrip(".")
+    tried = ", ".join(f"{a.method} ({a.status})" for a in cert.attempts if a.status != "skipped")
     cand = ""
-    if candidate is not None and not candidate["stabilizing_all"]:
-        cand = f" Note: {candidate['message']}."
+    if candidate is not None and not candidate.stabilizing_all:
+        cand = f" Note: {candidate.message}."
     if verdict == "certified":
         return f"Assumption 1.1 holds for all {len(S)} systems: {base}.{cand}"
     if verdict == "refuted":
@@ -388,51 +541,46 @@ COUNTEREXAMPLE_RANDOM = 10
 COUNTEREXAMPLE_MAX_DIM = 4
 
 
-def _short_search(S: SystemSet, rng: np.random.Generator) -> tuple[Any, str | None]:
+def _short_search(
+    S: SystemSet, rng: np.random.Generator
+) -> tuple[CounterexampleSearch | None, str, str | None]:
     from .hessian_bounds import search_counterexamples
 
     size = (min(S.d, COUNTEREXAMPLE_MAX_DIM), min(S.k, COUNTEREXAMPLE_MAX_DIM))
     n = COUNTEREXAMPLE_RANDOM
     seed = int(rng.integers(2**31))  # an int, so the search records it and can be rerun alone
-    out, why = _guard(
-        lambda: _as_dict(search_counterexamples(sizes=(size,), n_random=n, n_local=0, rng=seed))
-    )
-    if out is not None:
-        out = {"scope": f"short: {n} random systems of (d, k) = {size}, no local phase", **out}
-    return out, why
+    out, why = _guard(lambda: search_counterexamples(sizes=(size,), n_random=n, n_local=0, rng=seed))
+    return out, f"short: {n} random systems of (d, k) = {size}, no local phase", why
 
 
 def _at_witness(
     S: SystemSet,
     K: NDArray[np.float64],
     eta: float,
-    per_system: Sequence[dict],
+    per_system: Sequence[SystemCheck],
     clock: _Clock,
     reasons: dict[str, str],
     *,
     stationary: bool,
     stationary_budget: float | None,
     rng: np.random.Generator,
-) -> tuple[dict, Any, Any, dict]:
+) -> tuple[SetLemma1, Lemma4Check | None, StationaryPointResult | None, Recommended]:
     """Set-level Lemma 1 with the recommended steps, Lemma 4 and Assumption 1.2 at ``K``."""
     from .hessian_bounds import lemma4_check
     from .lemma1 import safe_step_sizes
 
-    lemma1 = _set_lemma1(per_system)
-    recommended: dict[str, Any] = {"r": None, "eta": None, "alpha": None, "why": None}
+    lemma1 = _set_lemma1([(e.name, e.lemma1) for e in per_system])
     # the per-system StepRadii were computed along -grad J_i(K), as safe_step_sizes needs them
-    radii = [e.get("_step_radii") for e in per_system]
-    # every entry checked to be a StepRadii (not None) in the same expression
-    pre = cast("list[StepRadii]", radii) if all(r is not None for r in radii) else None
-    rec, why = clock.run(
-        "recommended", lambda: _guard(lambda: _as_dict(safe_step_sizes(S, K, eta=eta, radii=pre)))
-    )
+    radii = [e.lemma1 for e in per_system]
+    pre = [r for r in radii if r is not None] if all(r is not None for r in radii) else None
+    rec, why = clock.run("recommended", lambda: _guard(lambda: safe_step_sizes(S, K, eta=eta, radii=pre)))
     if rec is not None:
-        lemma1["step_sizes"] = rec
-        recommended = {key: rec.get(key) for key in ("r", "eta", "alpha", "why")}
+        lemma1 = replace(lemma1, step_sizes=rec)
+        recommended = Recommended.of(rec)
     else:
-        recommended["why"] = reasons["recommended"] = str(why)
-    lemma4, why = clock.run("lemma4", lambda: _guard(lambda: _as_dict(lemma4_check(S, K, eta))))
+        recommended = Recommended(why=str(why))
+        reasons["recommended"] = str(why)
+    lemma4, why = clock.run("lemma4", lambda: _guard(lambda: lemma4_check(S, K, eta)))
     if why:
         reasons["lemma4"] = why
     stationary_point = None
@@ -441,7 +589,7 @@ def _at_witness(
 
         stationary_point, why = clock.run(
             "stationary_point", lambda: _guard(
-                lambda: _as_dict(check_stationary_point(S, K, eta, rng=rng, time_budget=stationary_budget))
+                lambda: check_stationary_point(S, K, eta, rng=rng, time_budget=stationary_budget)
             ),
         )
         if why:
@@ -531,7 +679,8 @@ def check_meta_learnability(
     K_given = None
     if gain is not None:
         K_given = as_gain(gain, S.k, S.d, system="--gain")
-        candidate = clock.run("candidate_gain", lambda: _check_candidate(S, K_given))
+        given = K_given
+        candidate = clock.run("candidate_gain", lambda: _check_candidate(S, given))
 
     kwargs: dict[str, Any] = {"rng": rng_search, "margin": margin, "search_starts": search_starts}
     if methods is not None:
@@ -550,13 +699,13 @@ def check_meta_learnability(
     K = None
     verification = None
     recheck_failed = None
-    if verdict == "certified":
+    if verdict == "certified" and cert.K is not None:
         witness = as_gain(cert.K, S.k, S.d, system="witness")
         K = witness
         verification = clock.run("verification", lambda: _verify_witness(S, witness, cert))
-        if not verification["ok"]:
+        if not verification.ok:
             # Never trust a certificate blindly: a witness failing the numpy re-check is no witness.
-            recheck_failed = "; ".join(verification["reasons"]) or "re-check failed"
+            recheck_failed = "; ".join(verification.reasons) or "re-check failed"
             verdict, K = "inconclusive", None
     no_witness = None if K is not None else _NO_WITNESS.format(verdict=verdict)
 
@@ -564,31 +713,27 @@ def check_meta_learnability(
         clock.run("per_system", partial(_system_entry, S, i, K, verification, no_witness))
         for i in range(len(S))
     )
-    max_rho = max(e["rho_at_witness"] for e in per_system) if K is not None else None
     lemma1 = lemma4 = stationary_point = None
-    recommended: dict[str, Any] = {"r": None, "eta": None, "alpha": None, "why": no_witness}
+    recommended = Recommended(why=no_witness)
     if K is None:
         for key in ("lemma1", "lemma4", "stationary_point", "recommended"):
-            reasons[key] = no_witness  # type: ignore[assignment]
+            reasons[key] = str(no_witness)
     else:
         lemma1, lemma4, stationary_point, recommended = _at_witness(
             S, K, eta, per_system, clock, reasons,
             stationary=stationary, stationary_budget=stationary_budget, rng=rng_stationary,
         )
 
-    for e in per_system:  # the JSON-able "lemma1" entry of each system carries the same values
-        e.pop("_step_radii", None)
-
-    counter = None
+    counter, scope = None, None
     if counterexamples:
-        counter, why = clock.run("counterexample_search", lambda: _short_search(S, rng_counter))
+        counter, scope, why = clock.run("counterexample_search", lambda: _short_search(S, rng_counter))
         if why:
             reasons["counterexample_search"] = why
     else:
         reasons["counterexample_search"] = "skipped (--quick)" if quick else "skipped (counterexamples=False)"
 
-    decided_by = str(getattr(cert, "method", None) or "none")
-    message = _message(verdict, cert, S, candidate, max_rho)
+    decided_by = cert.method or "none"
+    message = _message(verdict, cert, S, candidate)
     if recheck_failed is not None:
         decided_by = "numpy_recheck"
         message = (
@@ -600,7 +745,7 @@ def check_meta_learnability(
         verdict=verdict,
         decided_by=decided_by,
         message=message,
-        verification={k_: v for k_, v in verification.items() if k_ != "_P"} if verification else None,
+        verification=verification,
         systems=S,
         eta=eta,
         witness_gain=K,
@@ -611,6 +756,7 @@ def check_meta_learnability(
         lemma4=lemma4,
         stationary_point=stationary_point,
         counterexample_search=counter,
+        counterexample_scope=scope,
         recommended=recommended,
         reasons=reasons,
         timings=clock.timings,

@@ -59,10 +59,10 @@ import scipy.optimize
 from numpy.typing import ArrayLike
 
 from .. import lqr
+from .._values import to_jsonable
 from ..errors import NotStabilizingError
 from ..maml import meta_gradient
 from ..systems import LQRSystem, as_system_set
-from ._result import to_jsonable
 
 __all__ = [
     "Lemma3Check",
@@ -79,8 +79,10 @@ ROUNDING_RTOL = 1e-9
 _NAN = float("nan")
 
 
-def _safe_ratio(a: float, b: float) -> float:
-    """``a / b`` with ``0 / 0 = 0`` (a zero gradient under a zero bound does not violate it)."""
+def _bound_ratio(a: float, b: float) -> float:
+    """``exact / bound`` for a violation test: ``0 / 0 = 0`` (a zero gradient under a zero bound
+    does not violate it) and ``a / 0 = inf`` (unlike :func:`lqr_meta_analysis._values.ratio`,
+    which reports an undefined quotient as NaN)."""
     if b == 0:
         return 0.0 if a == 0 else math.inf
     return a / b
@@ -166,45 +168,29 @@ def lemma3_check(system: LQRSystem, K: ArrayLike) -> Lemma3Check:
     try:
         cl = lqr.evaluate(system, K)
     except NotStabilizingError as exc:
-        nan9 = (_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN)  # c1 .. corrected_ratio
-        return Lemma3Check(label, "not-stabilizing", *nan9, None, None, str(exc))
+        return Lemma3Check(
+            system=label, status="not-stabilizing", c1=_NAN, c2=_NAN, c3=_NAN, bound=_NAN,
+            corrected_bound=_NAN, sharp_bound=_NAN, exact=_NAN, ratio=_NAN, corrected_ratio=_NAN,
+            holds=None, corrected_holds=None, reason=str(exc),
+        )
     exact = lqr.hessian_norm(system, K, at=cl)
     sharp = _sharp_bound(system, cl)
     if system.sigma_min_Q <= 0:
         return Lemma3Check(
-            label,
-            "undefined",
-            _NAN,
-            _NAN,
-            _NAN,
-            _NAN,
-            _NAN,
-            sharp,
-            exact,
-            _NAN,
-            _NAN,
-            None,
-            bool(exact <= sharp * (1 + ROUNDING_RTOL)) if math.isfinite(sharp) else None,
-            "sigma_min(Q) = 0: c1, c2, c3 divide by it (undefined)",
+            system=label, status="undefined", c1=_NAN, c2=_NAN, c3=_NAN, bound=_NAN,
+            corrected_bound=_NAN, sharp_bound=sharp, exact=exact, ratio=_NAN, corrected_ratio=_NAN,
+            holds=None,
+            corrected_holds=bool(exact <= sharp * (1 + ROUNDING_RTOL)) if math.isfinite(sharp) else None,
+            reason="sigma_min(Q) = 0: c1, c2, c3 divide by it (undefined)",
         )
     c1, c2, c3 = _lemma3_terms(system, cl)
     bound = 2 * c1 + 4 * c2
     corrected = _corrected_bound(system, c1, c2)
     ratio, cratio = exact / bound, exact / corrected
     return Lemma3Check(
-        label,
-        "ok",
-        c1,
-        c2,
-        c3,
-        bound,
-        corrected,
-        sharp,
-        exact,
-        ratio,
-        cratio,
-        bool(ratio <= 1 + ROUNDING_RTOL),
-        bool(cratio <= 1 + ROUNDING_RTOL),
+        system=label, status="ok", c1=c1, c2=c2, c3=c3, bound=bound, corrected_bound=corrected,
+        sharp_bound=sharp, exact=exact, ratio=ratio, corrected_ratio=cratio,
+        holds=bool(ratio <= 1 + ROUNDING_RTOL), corrected_holds=bool(cratio <= 1 + ROUNDING_RTOL),
     )
 
 
@@ -262,7 +248,6 @@ def lemma4_check(systems, K: ArrayLike, eta: float) -> Lemma4Check:
     """
     S = as_system_set(systems)
     eta = float(eta)
-    nan = (_NAN,) * 6
     try:
         cls = [lqr.evaluate(s, K) for s in S]
         adapted = [
@@ -271,25 +256,20 @@ def lemma4_check(systems, K: ArrayLike, eta: float) -> Lemma4Check:
         ]
         exact = float(np.linalg.norm(meta_gradient(S, K, eta)))
     except NotStabilizingError as exc:
-        return Lemma4Check("not-stabilizing", eta, (), *nan, None, None, str(exc))
+        return Lemma4Check(
+            status="not-stabilizing", eta=eta, c4=(), bound=_NAN, intermediate_bound=_NAN,
+            corrected_bound=_NAN, exact=_NAN, ratio=_NAN, corrected_ratio=_NAN, holds=None,
+            corrected_holds=None, reason=str(exc),
+        )
     inter = sum(
         p * (1 + eta * lqr.hessian_norm(s, cl.K, at=cl)) * float(np.linalg.norm(ca.gradient))
         for s, p, cl, ca in zip(S, S.weights, cls, adapted, strict=False)
     )
     if any(s.sigma_min_Q <= 0 for s in S):
         return Lemma4Check(
-            "undefined",
-            eta,
-            (),
-            _NAN,
-            inter,
-            _NAN,
-            exact,
-            _NAN,
-            _NAN,
-            None,
-            None,
-            "sigma_min(Q) = 0 for some system: c1..c4 undefined",
+            status="undefined", eta=eta, c4=(), bound=_NAN, intermediate_bound=inter,
+            corrected_bound=_NAN, exact=exact, ratio=_NAN, corrected_ratio=_NAN, holds=None,
+            corrected_holds=None, reason="sigma_min(Q) = 0 for some system: c1..c4 undefined",
         )
     terms, corr, c4s = [], 0.0, []
     for s, p, cl, ca in zip(S, S.weights, cls, adapted, strict=False):
@@ -300,9 +280,10 @@ def lemma4_check(systems, K: ArrayLike, eta: float) -> Lemma4Check:
         hb = _corrected_bound(s, c1, c2)
         corr += p * (1 + eta * hb) * 2 * _c4_corrected(s, ca)
     bound = max(terms)
-    ratio, cratio = _safe_ratio(exact, bound), _safe_ratio(exact, corr)
+    ratio, cratio = _bound_ratio(exact, bound), _bound_ratio(exact, corr)
     return Lemma4Check(
-        "ok", eta, tuple(c4s), bound, inter, corr, exact, ratio, cratio, _holds(ratio), _holds(cratio)
+        status="ok", eta=eta, c4=tuple(c4s), bound=bound, intermediate_bound=inter, corrected_bound=corr,
+        exact=exact, ratio=ratio, corrected_ratio=cratio, holds=_holds(ratio), corrected_holds=_holds(cratio),
     )
 
 
@@ -544,13 +525,6 @@ def search_counterexamples(
     largest = dict(best)
     violations = tuple(sorted(k for k, v in best.items() if v["ratio"] > 1 + ROUNDING_RTOL))
     return CounterexampleSearch(
-        seed,
-        n_random,
-        n_local,
-        time.perf_counter() - t0,
-        largest,
-        violations,
-        tuple(sizes),
-        tuple(history),
-        by_size,
+        seed=seed, n_random=n_random, n_local=n_local, seconds=time.perf_counter() - t0,
+        largest=largest, violations=violations, sizes=tuple(sizes), history=tuple(history), by_size=by_size,
     )

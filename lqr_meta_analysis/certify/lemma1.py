@@ -35,21 +35,15 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import lqr
+from .._values import ratio, to_jsonable
 from ..errors import NotStabilizingError, ShapeError
 from ..maml import meta_gradient
 from ..systems import LQRSystem, as_system_set
 from ._radii import directional_radius, hinf_norm, real_stability_radius
-from ._result import to_jsonable
 
 __all__ = ["StepRadii", "step_radii", "StepSizeRecommendation", "safe_step_sizes", "gradient_bound_on_ball"]
 
 _NAN = float("nan")
-
-
-def _ratio(a: float, b: float) -> float:
-    if not (math.isfinite(a) and math.isfinite(b)) or b == 0:
-        return _NAN
-    return a / b
 
 
 @dataclass(frozen=True)
@@ -154,20 +148,10 @@ def step_radii(system: LQRSystem, K: ArrayLike, *, direction: ArrayLike | None =
         cl = lqr.evaluate(system, Kg)
     except NotStabilizingError as exc:
         return StepRadii(
-            label,
-            "not-stabilizing",
-            float(exc.rho),
-            _NAN,
-            _NAN,
-            0.0,
-            "n/a",
-            _NAN,
-            _NAN,
-            0.0,
-            0.0,
-            _NAN,
-            {},
-            (str(exc),),
+            system=label, status="not-stabilizing", rho=float(exc.rho), paper_radius=_NAN,
+            fazel_radius=_NAN, small_gain_radius=0.0, small_gain_certified_by="n/a", hinf_lower=_NAN,
+            hinf_upper=_NAN, real_stability_radius=0.0, directional_radius=0.0, direction_norm=_NAN,
+            conservativeness={}, notes=(str(exc),),
         )
     paper, fazel, notes = _paper_radii(system, cl)
     h = hinf_norm(cl.A_K, system.B)
@@ -185,32 +169,23 @@ def step_radii(system: LQRSystem, K: ArrayLike, *, direction: ArrayLike | None =
         vnorm = float(np.linalg.norm(V, 2))
         tstar = directional_radius(cl.A_K, system.B @ V) if vnorm > 0 else math.inf
     cons = {
-        "paper_over_real": _ratio(paper, rR),
-        "fazel_over_real": _ratio(fazel, rR),
-        "small_gain_over_real": _ratio(sg, rR),
+        "paper_over_real": ratio(paper, rR),
+        "fazel_over_real": ratio(fazel, rR),
+        "small_gain_over_real": ratio(sg, rR),
     }
     if V is not None and math.isfinite(tstar):
         step = tstar * vnorm
         cons.update(
-            paper_over_directional=_ratio(paper, step),
-            fazel_over_directional=_ratio(fazel, step),
-            small_gain_over_directional=_ratio(sg, step),
+            paper_over_directional=ratio(paper, step),
+            fazel_over_directional=ratio(fazel, step),
+            small_gain_over_directional=ratio(sg, step),
         )
     return StepRadii(
-        label,
-        "ok",
-        cl.rho,
-        paper,
-        fazel,
-        sg,
-        by,
-        h.lower,
-        h.certified_upper if h.certified_upper is not None else h.upper,
-        rR,
-        tstar,
-        vnorm,
-        cons,
-        tuple(notes),
+        system=label, status="ok", rho=cl.rho, paper_radius=paper, fazel_radius=fazel,
+        small_gain_radius=sg, small_gain_certified_by=by, hinf_lower=h.lower,
+        hinf_upper=h.certified_upper if h.certified_upper is not None else h.upper,
+        real_stability_radius=rR, directional_radius=tstar, direction_norm=vnorm,
+        conservativeness=cons, notes=tuple(notes),
     )
 
 
@@ -359,17 +334,9 @@ def safe_step_sizes(
     if len(valid) < len(S):
         bad = [p["system"] for p in per if p["status"] != "ok"]
         return StepSizeRecommendation(
-            _NAN,
-            None,
-            None,
-            _NAN,
-            _NAN,
-            _NAN,
-            _NAN,
-            _NAN,
-            None,
-            f"K is not stabilizing for {bad}: no step is feasible",
-            tuple(per),
+            r=_NAN, eta=None, alpha=None, r_max=_NAN, eta_max=_NAN, eta_max_at_K=_NAN,
+            eta_max_perturbed=_NAN, alpha_max=_NAN, eta_used_for_alpha=None,
+            why=f"K is not stabilizing for {bad}: no step is feasible", per_system=tuple(per),
         )
     r_max = min(rd.small_gain_radius for _, _, rd in valid)
     r_use = 0.5 * r_max if r is None else float(r)

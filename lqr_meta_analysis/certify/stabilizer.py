@@ -1,8 +1,8 @@
 """Assumption 1.1 of the paper (Section V): is there a common stabilizer ``K`` with
 ``max_i rho(A_i - B_i K) < 1``?
 
-:func:`certify_common_stabilizer` runs, cheapest first, and records every method
-(:class:`~._result.MethodOutcome`):
+:func:`certify_common_stabilizer` is a loop over :data:`STAGES`, one stage per method, cheapest
+first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
 
 ``pbh``
     Per-system PBH stabilizability; an uncontrollable mode with ``|lambda| >= 1`` refutes
@@ -30,30 +30,96 @@ has a solution with ``A_Ki^T P_i A_Ki = gamma^2 (P_i - I) < gamma^2 P_i``; ``gam
 towards ``max_i rho(A_Ki)`` while the Cholesky re-check of ``gamma^2 P_i - A_Ki^T P_i A_Ki``
 succeeds. (With per-system ``P_i`` and ``K`` fixed, the infimum of certifiable ``gamma`` is
 exactly ``max_i rho(A_Ki)``, so no LMI is needed for the decay margin.)
+
+Extension points
+----------------
+*A new method* is one stage function ``stage(ctx: StageContext) -> StageOutcome`` and one
+:class:`Stage` entry in :data:`STAGES` at its place in the cost order (:data:`METHODS` is derived
+from it). A stage reads the run state from ``ctx`` (systems, the given gain, ``rng``, ``margin``,
+the time left, the attempts and witnesses so far) and returns its verdict: a witness gain goes
+through :meth:`StageContext.propose` (the numpy re-check decides ``"certified"``), a refutation is
+a :class:`Refutation` with its certificate (the loop then stops and marks the rest skipped).
+``Stage(..., only_without_witness=True)`` makes the automatic strategy skip a stage once a
+witness exists (as for the LMIs).
+
+*A post-verdict step* (e.g. an exact proof of a certified verdict) takes the
+:class:`StabilizerCertificate` that :func:`_verdict` builds from the finished run and returns it
+with more evidence (``dataclasses.replace``); it belongs in :func:`certify_common_stabilizer`
+right after ``_verdict(ctx)``.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import as_gain
-from ..systems import as_system_set
-from ._lp import jury2_system, necessary_system, slab_system, solve_strict
-from ._pbh import pbh_test
-from ._result import MethodOutcome, to_jsonable
+from .._values import to_jsonable
+from ..systems import SystemSet, as_system_set
+from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_system, slab_system, solve_strict
+from ._pbh import PBHResult, pbh_test
+from ._result import STATUSES, MethodOutcome
 from ._search import search_common_stabilizer
-from .verify import lyapunov_certificates, verify_common_stabilizer
+from .verify import Verification, lyapunov_certificates, verify_common_stabilizer
 
-__all__ = ["StabilizerCertificate", "certify_common_stabilizer", "METHODS", "certified_decay_rate"]
-
-METHODS = ("pbh", "slab_lp", "jury_lp", "necessary_lp", "given_gain", "search", "cqlf_lmi", "dilated_lmi")
+__all__ = [
+    "METHODS",
+    "STAGES",
+    "Candidate",
+    "DecayCertificate",
+    "Refutation",
+    "StabilizerCertificate",
+    "Stage",
+    "StageContext",
+    "StageOutcome",
+    "certified_decay_rate",
+    "certify_common_stabilizer",
+]
 
 #: Fractions of the gap ``1 - max rho`` tried (in order) when lowering the certified decay rate.
 DECAY_STEPS = (0.5, 0.2, 0.1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6)
+
+
+# --------------------------------------------------------------------------------------------
+# result values
+
+
+@dataclass(frozen=True)
+class Refutation:
+    """A certificate that no common stabilizer exists.
+
+    Attributes
+    ----------
+    method : str
+        The method that refuted (``"pbh"`` or an LP method).
+    explanation : str
+        The certificate in words.
+    certificate : PBHResult or MotzkinCertificate
+        An uncontrollable mode with ``|lambda| >= 1`` of one system, or exact Motzkin multipliers
+        of an infeasible system of strict linear inequalities in ``vec(K)``.
+    t : float or None
+        For an LP refutation, the LP optimum ``t*`` (``<= 0``, or None if the primal LP failed).
+    """
+
+    method: str
+    explanation: str
+    certificate: PBHResult | MotzkinCertificate
+    t: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``refutation`` object of the check schema: method, explanation and the numbers."""
+        out: dict[str, Any] = {"method": self.method, "explanation": self.explanation}
+        if isinstance(self.certificate, PBHResult):
+            out.update(self.certificate.certificate())
+        else:
+            out["t"] = self.t
+            out.update(self.certificate.to_dict())
+        return to_jsonable(out)
 
 
 @dataclass(frozen=True)
@@ -67,6 +133,10 @@ class StabilizerCertificate:
     method : str or None
         Method that decided (produced the witness or the refutation).
     message : str
+    margin : float
+        Relative margin of the Cholesky re-checks.
+    attempts : tuple of MethodOutcome
+        Every method of :data:`METHODS` selected, in the order run.
     K : ndarray or None
         Certified common stabilizer (``u = -K x``).
     rho : tuple of float or None
@@ -77,27 +147,23 @@ class StabilizerCertificate:
         ``A_Ki^T P_i A_Ki <= decay_rate^2 P_i`` (re-checked in numpy with ``margin``).
     decay_rate : float or None
         Certified common contraction factor ``gamma < 1`` (so ``rho(A_Ki) <= gamma`` for all i).
-    margin : float
-        Relative margin of the Cholesky re-checks.
-    refutation : dict or None
-        ``{"method", "explanation", ...}`` with the certificate's numbers.
-    attempts : tuple of MethodOutcome
-    verification : dict or None
-        Output of :func:`verify_common_stabilizer` for ``(K, P)``.
+    refutation : Refutation or None
+    verification : Verification or None
+        :func:`verify_common_stabilizer` of ``(K, P)``.
     """
 
     status: str
     method: str | None
     message: str
-    K: NDArray[np.float64] | None
-    rho: tuple[float, ...] | None
-    max_rho: float | None
-    P: tuple[NDArray[np.float64], ...] | None
-    decay_rate: float | None
     margin: float
-    refutation: dict | None
     attempts: tuple[MethodOutcome, ...]
-    verification: dict | None = None
+    K: NDArray[np.float64] | None = None
+    rho: tuple[float, ...] | None = None
+    max_rho: float | None = None
+    P: tuple[NDArray[np.float64], ...] | None = None
+    decay_rate: float | None = None
+    refutation: Refutation | None = None
+    verification: Verification | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -110,10 +176,20 @@ class StabilizerCertificate:
         }
 
 
-def certified_decay_rate(systems, K: ArrayLike, *, margin: float = 1e-9) -> tuple[float, list, dict] | None:
+@dataclass(frozen=True)
+class DecayCertificate:
+    """A certified common contraction factor: ``gamma`` with the Lyapunov matrices ``P`` and
+    their numpy re-check (:func:`certified_decay_rate`)."""
+
+    gamma: float
+    P: tuple[NDArray[np.float64], ...]
+    verification: Verification
+
+
+def certified_decay_rate(systems, K: ArrayLike, *, margin: float = 1e-9) -> DecayCertificate | None:
     """Smallest ``gamma`` on the grid ``max rho + f (1 - max rho)``, ``f`` in ``DECAY_STEPS``,
     certified by scaled Stein solutions and the Cholesky re-check; None if ``max rho >= 1`` or
-    even ``f = 0.5`` fails. Returns ``(gamma, P, verification)``."""
+    even ``f = 0.5`` fails."""
     S = as_system_set(systems)
     K = as_gain(K, S.k, S.d)
     A_Ks = [s.A - s.B @ K for s in S]
@@ -127,25 +203,298 @@ def certified_decay_rate(systems, K: ArrayLike, *, margin: float = 1e-9) -> tupl
         if P is None:
             break
         chk = verify_common_stabilizer(S, K, P, margin=margin, gamma=gamma)
-        if not chk["ok"]:
+        if not chk.ok:
             break
-        best = (gamma, P, chk)
+        best = DecayCertificate(gamma=gamma, P=tuple(P), verification=chk)
     return best
 
 
-class _Run:
-    def __init__(self, budget: float | None) -> None:
-        self.attempts: list[MethodOutcome] = []
-        self.t0 = time.perf_counter()
-        self.budget = budget
+# --------------------------------------------------------------------------------------------
+# stages
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A witness gain that passed the numpy re-check, with the method that found it."""
+
+    method: str
+    K: NDArray[np.float64]
+    max_rho: float
+
+
+@dataclass(frozen=True)
+class StageOutcome:
+    """What one stage found: its verdict, a one-line message, JSON-able evidence, and the
+    witness (``status == "certified"``) or the refutation (``status == "refuted"``)."""
+
+    status: str
+    message: str
+    evidence: Mapping[str, Any] = field(default_factory=dict)
+    candidate: Candidate | None = None
+    refutation: Refutation | None = None
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"stage status {self.status!r} not in {STATUSES}")
+        if (self.status == "certified") != (self.candidate is not None):
+            raise ValueError("a stage is 'certified' exactly when it returns a candidate")
+        if (self.status == "refuted") != (self.refutation is not None):
+            raise ValueError("a stage is 'refuted' exactly when it returns a refutation")
+
+
+@dataclass
+class StageContext:
+    """The run state handed to every stage (read it; the loop appends attempts and witnesses).
+
+    Attributes
+    ----------
+    systems : SystemSet
+    gain : ndarray or None
+        The user's candidate gain.
+    rng : Generator
+    margin : float
+        Relative Cholesky margin of the re-checks.
+    search_starts : int
+    time_budget : float or None
+        Seconds for the whole run (see :meth:`remaining`).
+    auto : bool
+        The automatic strategy (``methods=None``).
+    attempts : list of MethodOutcome
+        The attempts so far.
+    candidates : list of Candidate
+        The re-checked witnesses so far.
+    """
+
+    systems: SystemSet
+    gain: NDArray[np.float64] | None
+    rng: np.random.Generator
+    margin: float
+    search_starts: int
+    time_budget: float | None
+    auto: bool
+    attempts: list[MethodOutcome] = field(default_factory=list)
+    candidates: list[Candidate] = field(default_factory=list)
+    t0: float = field(default_factory=time.perf_counter)
 
     def remaining(self) -> float | None:
-        return None if self.budget is None else max(self.budget - (time.perf_counter() - self.t0), 0.0)
+        """Seconds left of ``time_budget`` (None: no budget)."""
+        if self.time_budget is None:
+            return None
+        return max(self.time_budget - (time.perf_counter() - self.t0), 0.0)
 
-    def record(self, method, status, t_start, message, evidence=None) -> MethodOutcome:
-        m = MethodOutcome(method, status, time.perf_counter() - t_start, message, evidence or {})
-        self.attempts.append(m)
-        return m
+    def propose(self, method: str, K: NDArray[np.float64], what: str) -> StageOutcome:
+        """The outcome for a proposed witness ``K``: ``"certified"`` with a :class:`Candidate`
+        if :func:`verify_common_stabilizer` accepts it, else ``"inconclusive"`` with the reasons."""
+        chk = verify_common_stabilizer(self.systems, K, margin=self.margin)
+        ev = {"K": K, "max_rho": chk.max_rho, "rho": list(chk.rho)}
+        if chk.ok:
+            return StageOutcome(
+                status="certified",
+                message=f"{what}: max rho = {chk.max_rho:.6g} < 1, Lyapunov re-check passed",
+                evidence=ev,
+                candidate=Candidate(method=method, K=K, max_rho=chk.max_rho),
+            )
+        return StageOutcome(
+            status="inconclusive",
+            message=f"{what}: re-check failed ({'; '.join(chk.reasons[:2])})",
+            evidence=ev,
+        )
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One method of :func:`certify_common_stabilizer`.
+
+    Attributes
+    ----------
+    method : str
+        Its name (an entry of :data:`METHODS`, the ``method`` of its :class:`MethodOutcome`).
+    run : callable
+        ``run(ctx: StageContext) -> StageOutcome``.
+    only_without_witness : bool
+        In the automatic strategy, skipped once a witness exists.
+    """
+
+    method: str
+    run: Callable[[StageContext], StageOutcome]
+    only_without_witness: bool = False
+
+
+def _pbh(ctx: StageContext) -> StageOutcome:
+    res = [pbh_test(s) for s in ctx.systems]
+    bad = [r for r in res if not r.stabilizable]
+    if not bad:
+        return StageOutcome(status="inconclusive", evidence={"systems": res},
+                            message="every system is stabilizable (PBH); necessary only")
+    r = bad[0]
+    expl = (f"system {r.name!r} is not stabilizable: eigenvalue {r.eigenvalue:.6g} (|lambda| = "
+            f"{r.modulus:.6g} >= 1) has a left eigenvector w with "
+            f"||w^H B|| = {r.residual_B:.3g} and ||w^H (A - lambda I)|| = {r.residual_A:.3g} "
+            "(PBH), so lambda is an eigenvalue of A - B K for every K")
+    return StageOutcome(status="refuted", message=expl, evidence={"systems": res},
+                        refutation=Refutation(method="pbh", explanation=expl, certificate=r))
+
+
+def _lp_refutation(
+    method: str, t: float | None, cert: MotzkinCertificate, subject: str, verdict: str
+) -> StageOutcome:
+    """The outcome of an infeasible LP (its Motzkin certificate)."""
+    expl = f"{subject} " + "; ".join(cert.rows) + f" {verdict}: " + cert.explanation
+    refutation = Refutation(method=method, explanation=cert.explanation, certificate=cert, t=t)
+    return StageOutcome(status="refuted", message=expl, refutation=refutation,
+                        evidence={"t": t, **cert.to_dict()})
+
+
+def _exact_lp(ctx: StageContext, method: str, st: StrictSystem, *, chebyshev: bool) -> StageOutcome:
+    out = solve_strict(st)
+    if out.feasible is False and out.certificate is not None:
+        return _lp_refutation(method, out.t, out.certificate, "the strict inequalities",
+                              "have no common solution")
+    if out.feasible is None or out.x is None:
+        return StageOutcome(status="inconclusive", message=f"LP undecided (t* = {out.t}, {out.lp_status})",
+                            evidence=out.to_dict())
+    x = out.x
+    if chebyshev:
+        cheb = solve_strict(st, chebyshev_box=1e3 * (1.0 + float(np.max(np.abs(x)))))
+        if cheb.feasible and cheb.x is not None:
+            x = cheb.x
+    S = ctx.systems
+    return ctx.propose(method, x.reshape(S.k, S.d), f"exact LP feasible (t* = {out.t:.6g}); witness")
+
+
+def _slab_lp(ctx: StageContext) -> StageOutcome:
+    S = ctx.systems
+    if S.d != 1:
+        return StageOutcome(status="skipped", message=f"exact LP needs d = 1; here (d, k) = ({S.d}, {S.k})")
+    return _exact_lp(ctx, "slab_lp", slab_system(S), chebyshev=False)
+
+
+def _jury_lp(ctx: StageContext) -> StageOutcome:
+    S = ctx.systems
+    if not (S.d == 2 and S.k == 1):
+        return StageOutcome(status="skipped",
+                            message=f"exact LP needs d = 2, k = 1; here (d, k) = ({S.d}, {S.k})")
+    return _exact_lp(ctx, "jury_lp", jury2_system(S), chebyshev=True)
+
+
+def _necessary_lp(ctx: StageContext) -> StageOutcome:
+    st = necessary_system(ctx.systems)
+    out = solve_strict(st)
+    if out.feasible is False and out.certificate is not None:
+        return _lp_refutation("necessary_lp", out.t, out.certificate, "necessary conditions",
+                              "are incompatible")
+    return StageOutcome(
+        status="inconclusive",
+        message=f"necessary conditions ({len(st.c)} affine inequalities) are satisfiable "
+        f"(t* = {out.t}); they prove nothing",
+        evidence={"t": out.t, "rows": st.labels},
+    )
+
+
+def _given_gain(ctx: StageContext) -> StageOutcome:
+    if ctx.gain is None:
+        return StageOutcome(status="skipped", message="no gain given")
+    return ctx.propose("given_gain", ctx.gain, "given gain")
+
+
+def _search(ctx: StageContext) -> StageOutcome:
+    gains = ([ctx.gain] if ctx.gain is not None else []) + [c.K for c in ctx.candidates]
+    found = search_common_stabilizer(ctx.systems, gains=gains, n_starts=ctx.search_starts, rng=ctx.rng,
+                                     time_budget=ctx.remaining())
+    if found.max_rho < 1:
+        out = ctx.propose("search", found.K, f"BFGS search ({len(found.runs)} starts)")
+        return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
+                            evidence={**out.evidence, "runs": found.runs})
+    return StageOutcome(
+        status="inconclusive",
+        message=f"BFGS search from {len(found.runs)} starts: best max rho = {found.max_rho:.6g} >= 1",
+        evidence={"runs": found.runs, "best_max_rho": found.max_rho, "K": found.K},
+    )
+
+
+def _lmi_stage(method: str) -> Callable[[StageContext], StageOutcome]:
+    def run(ctx: StageContext) -> StageOutcome:
+        if ctx.remaining() == 0.0:
+            return StageOutcome(status="skipped", message=f"time budget of {ctx.time_budget:g} s used up")
+        from . import _lmi
+
+        out = (_lmi.cqlf_lmi if method == "cqlf_lmi" else _lmi.dilated_lmi)(ctx.systems, margin=ctx.margin)
+        candidate = None
+        if out.status == "certified" and out.K is not None and out.verification is not None:
+            candidate = Candidate(method=method, K=out.K, max_rho=out.verification.max_rho)
+        return StageOutcome(status="certified" if candidate is not None else "inconclusive",
+                            message=out.message, evidence=out.evidence(), candidate=candidate)
+
+    run.__name__ = run.__qualname__ = f"_{method}"
+    return run
+
+
+#: The methods in the order they run (cheapest first); see "Extension points" above.
+STAGES: tuple[Stage, ...] = (
+    Stage("pbh", _pbh),
+    Stage("slab_lp", _slab_lp),
+    Stage("jury_lp", _jury_lp),
+    Stage("necessary_lp", _necessary_lp, only_without_witness=True),
+    Stage("given_gain", _given_gain),
+    Stage("search", _search),
+    Stage("cqlf_lmi", _lmi_stage("cqlf_lmi"), only_without_witness=True),
+    Stage("dilated_lmi", _lmi_stage("dilated_lmi"), only_without_witness=True),
+)
+#: Names of the methods, in the order of :data:`STAGES`.
+METHODS = tuple(stage.method for stage in STAGES)
+
+
+# --------------------------------------------------------------------------------------------
+# the loop
+
+
+def _refuted(
+    ctx: StageContext, selected: frozenset[str], refutation: Refutation, message: str
+) -> StabilizerCertificate:
+    ran = {a.method for a in ctx.attempts}
+    for m in (stage.method for stage in STAGES):
+        if m in selected and m not in ran:
+            ctx.attempts.append(MethodOutcome(method=m, status="skipped", seconds=0.0,
+                                              message=f"not run: refuted by {refutation.method}"))
+    return StabilizerCertificate(
+        status="refuted", method=refutation.method, message=f"refuted by {refutation.method}: {message}",
+        margin=ctx.margin, attempts=tuple(ctx.attempts), refutation=refutation,
+    )
+
+
+def _verdict(ctx: StageContext) -> StabilizerCertificate:
+    """The certificate of a run that refuted nothing: the best witness with its certified decay
+    rate and Lyapunov matrices, or inconclusive."""
+    S, margin = ctx.systems, ctx.margin
+    if not ctx.candidates:
+        tried = ", ".join(f"{a.method}: {a.status}" for a in ctx.attempts)
+        best = [a.evidence.get("best_max_rho") for a in ctx.attempts if a.method == "search"]
+        msg = "no common stabilizer found and no refutation certificate; tried " + tried
+        if best and best[0] is not None:
+            msg += f"; the search's best max rho was {best[0]:.6g}"
+        return StabilizerCertificate(status="inconclusive", method=None, message=msg, margin=margin,
+                                     attempts=tuple(ctx.attempts))
+    best_candidate = min(ctx.candidates, key=lambda c: c.max_rho)
+    method, K = best_candidate.method, best_candidate.K
+    dec = certified_decay_rate(S, K, margin=margin)
+    if dec is not None:
+        gamma, P, chk = dec.gamma, dec.P, dec.verification
+    else:  # fall back on the plain Stein certificate without a decay rate
+        gamma, chk = None, verify_common_stabilizer(S, K, margin=margin)
+        P_or_none = lyapunov_certificates([s.A - s.B @ K for s in S])
+        # None only if some rho(A_i - B_i K) >= 1, but every candidate passed the same eigenvalue
+        # check in verify_common_stabilizer
+        assert P_or_none is not None, "a verified candidate gain has rho < 1 for every system"
+        P = tuple(P_or_none)
+    rho = chk.rho
+    msg = (f"certified by {method}: K with max_i rho(A_i - B_i K) = {max(rho):.6g} < 1; per-system Lyapunov "
+           f"matrices re-checked in numpy (Cholesky with relative margin {margin:g})")
+    msg += (f"; certified common contraction factor gamma = {gamma:.6g}" if gamma is not None
+            else "; no decay rate certified")
+    return StabilizerCertificate(
+        status="certified", method=method, message=msg, margin=margin, attempts=tuple(ctx.attempts),
+        K=K, rho=rho, max_rho=max(rho), P=P, decay_rate=gamma, verification=chk,
+    )
 
 
 def certify_common_stabilizer(
@@ -192,177 +541,44 @@ def certify_common_stabilizer(
 
     >>> from lqr_meta_analysis import LQRSystem
     >>> c = certify_common_stabilizer([LQRSystem([[3.0]], [[4.0]]), LQRSystem([[1.0]], [[-1.0]])])
-    >>> c.status, c.method, c.refutation["multipliers"]
-    ('refuted', 'slab_lp', ['1/4', '1/1'])
+    >>> c.status, c.method, [str(y) for y in c.refutation.certificate.multipliers]
+    ('refuted', 'slab_lp', ['1/4', '1'])
     """
     S = as_system_set(systems)
-    rng = np.random.default_rng(rng)
     margin = float(margin)
     if not (np.isfinite(margin) and 0 <= margin < 1):
         raise ValueError(f"margin must be in [0, 1), got {margin!r}")
     if int(search_starts) < 1:
         raise ValueError(f"search_starts must be >= 1, got {search_starts!r}")
-    auto = methods is None
-    if methods is None:
-        selected = set(METHODS)
-    else:
-        unknown = [m for m in methods if m not in METHODS]
+    names = [stage.method for stage in STAGES]
+    if methods is not None:
+        unknown = [m for m in methods if m not in names]
         if unknown:
-            raise ValueError(f"unknown method(s) {unknown}; valid choices are {list(METHODS)}")
-        selected = set(methods)
-    K_given = None if gain is None else as_gain(gain, S.k, S.d)
-    run = _Run(time_budget)
-    d, k = S.d, S.k
-    candidates: list[tuple[str, NDArray[np.float64], float]] = []
-
-    def refute(method, explanation, cert) -> StabilizerCertificate:
-        ran = {a.method for a in run.attempts}
-        for m in METHODS:
-            if m in selected and m not in ran:
-                run.record(m, "skipped", time.perf_counter(), f"not run: refuted by {method}")
-        ref = {"method": method, "explanation": explanation, **cert}
-        return StabilizerCertificate("refuted", method, f"refuted by {method}: {explanation}", None, None,
-                                     None, None, None, margin, ref, tuple(run.attempts))
-
-    def lp_refute(method, t_start, out, subject, verdict) -> StabilizerCertificate:
-        """Record and return the refutation by an infeasible LP (its Motzkin certificate)."""
-        cert = out["certificate"]
-        expl = f"{subject} " + "; ".join(cert["rows"]) + f" {verdict}: " + cert["explanation"]
-        run.record(method, "refuted", t_start, expl, {"t": out["t"], **cert})
-        return refute(method, expl, {"t": out["t"], **cert})
-
-    def add_candidate(method, K, t_start, what) -> bool:
-        chk = verify_common_stabilizer(S, K, margin=margin)
-        ev = {"K": K, "max_rho": chk["max_rho"], "rho": [r["rho"] for r in chk["per_system"]]}
-        if chk["ok"]:
-            candidates.append((method, K, chk["max_rho"]))
-            run.record(method, "certified", t_start, f"{what}: max rho = {chk['max_rho']:.6g} < 1, "
-                       "Lyapunov re-check passed", ev)
-            return True
-        run.record(method, "inconclusive", t_start,
-                   f"{what}: re-check failed ({'; '.join(chk['reasons'][:2])})", ev)
-        return False
-
-    # 1. PBH
-    if "pbh" in selected:
-        t = time.perf_counter()
-        res = [pbh_test(s) for s in S]
-        bad = [r for r in res if not r["stabilizable"]]
-        if bad:
-            r = bad[0]
-            lam = complex(*r["eigenvalue"])
-            expl = (f"system {r['name']!r} is not stabilizable: eigenvalue {lam:.6g} (|lambda| = "
-                    f"{r['modulus']:.6g} >= 1) has a left eigenvector w with "
-                    f"||w^H B|| = {r['residual_B']:.3g} and ||w^H (A - lambda I)|| = {r['residual_A']:.3g} "
-                    "(PBH), so lambda is an eigenvalue of A - B K for every K")
-            run.record("pbh", "refuted", t, expl, {"systems": res})
-            return refute("pbh", expl, {k_: v for k_, v in r.items() if k_ != "checked"})
-        run.record("pbh", "inconclusive", t, "every system is stabilizable (PBH); necessary only",
-                   {"systems": res})
-
-    # 2. exact LPs
-    exact_lps = (("slab_lp", d == 1, slab_system), ("jury_lp", d == 2 and k == 1, jury2_system))
-    for name, applies, build in exact_lps:
-        if name not in selected:
+            raise ValueError(f"unknown method(s) {unknown}; valid choices are {names}")
+    selected = frozenset(names if methods is None else methods)
+    ctx = StageContext(
+        systems=S,
+        gain=None if gain is None else as_gain(gain, S.k, S.d),
+        rng=np.random.default_rng(rng),
+        margin=margin,
+        search_starts=int(search_starts),
+        time_budget=time_budget,
+        auto=methods is None,
+    )
+    for stage in STAGES:
+        if stage.method not in selected:
             continue
         t = time.perf_counter()
-        if not applies:
-            need = "d = 1" if name == "slab_lp" else "d = 2, k = 1"
-            run.record(name, "skipped", t, f"exact LP needs {need}; here (d, k) = ({d}, {k})")
-            continue
-        st = build(S)
-        out = solve_strict(st)
-        if out["feasible"] is False:
-            return lp_refute(name, t, out, "the strict inequalities", "have no common solution")
-        if out["feasible"] is None:
-            run.record(name, "inconclusive", t, f"LP undecided (t* = {out['t']}, {out['lp_status']})", out)
-            continue
-        x = out["x"]
-        if name == "jury_lp":
-            cheb = solve_strict(st, chebyshev_box=1e3 * (1.0 + float(np.max(np.abs(x)))))
-            if cheb["feasible"]:
-                x = cheb["x"]
-        add_candidate(name, x.reshape(k, d), t, f"exact LP feasible (t* = {out['t']:.6g}); witness")
-
-    # 3. necessary-condition LP
-    if "necessary_lp" in selected:
-        t = time.perf_counter()
-        if auto and candidates:
-            run.record("necessary_lp", "skipped", t, f"not needed: witness found by {candidates[0][0]}")
+        if ctx.auto and stage.only_without_witness and ctx.candidates:
+            outcome = StageOutcome(status="skipped",
+                                   message=f"not needed: witness found by {ctx.candidates[0].method}")
         else:
-            st = necessary_system(S)
-            out = solve_strict(st)
-            if out["feasible"] is False:
-                return lp_refute("necessary_lp", t, out, "necessary conditions", "are incompatible")
-            run.record("necessary_lp", "inconclusive", t,
-                       f"necessary conditions ({len(st.c)} affine inequalities) are satisfiable "
-                       f"(t* = {out['t']}); they prove nothing", {"t": out["t"], "rows": st.labels})
-
-    # 4. given gain
-    if "given_gain" in selected:
-        t = time.perf_counter()
-        if K_given is None:
-            run.record("given_gain", "skipped", t, "no gain given")
-        else:
-            add_candidate("given_gain", K_given, t, "given gain")
-
-    # 5. nonsmooth local search
-    if "search" in selected:
-        t = time.perf_counter()
-        gains = ([K_given] if K_given is not None else []) + [c[1] for c in candidates]
-        found = search_common_stabilizer(S, gains=gains, n_starts=search_starts, rng=rng,
-                                         time_budget=run.remaining())
-        if found["K"] is not None and found["max_rho"] < 1:
-            add_candidate("search", found["K"], t, f"BFGS search ({len(found['runs'])} starts)")
-            run.attempts[-1].evidence["runs"] = found["runs"]
-        else:
-            run.record("search", "inconclusive", t,
-                       f"BFGS search from {len(found['runs'])} starts: best max rho = "
-                       f"{found['max_rho']:.6g} >= 1",
-                       {"runs": found["runs"], "best_max_rho": found["max_rho"], "K": found["K"]})
-
-    # 6. LMIs
-    for name in ("cqlf_lmi", "dilated_lmi"):
-        if name not in selected:
-            continue
-        t = time.perf_counter()
-        if auto and candidates:
-            run.record(name, "skipped", t, f"not needed: witness found by {candidates[0][0]}")
-            continue
-        if run.remaining() == 0.0:
-            run.record(name, "skipped", t, f"time budget of {time_budget:g} s used up")
-            continue
-        from . import _lmi
-
-        out = (_lmi.cqlf_lmi if name == "cqlf_lmi" else _lmi.dilated_lmi)(S, margin=margin)
-        ev = {k_: out[k_] for k_ in ("solver", "solver_status", "t", "K", "warnings")}
-        if out["status"] == "certified":
-            candidates.append((name, out["K"], out["verification"]["max_rho"]))
-        run.record(name, out["status"], t, out["message"], ev)
-
-    if not candidates:
-        tried = ", ".join(f"{a.method}: {a.status}" for a in run.attempts)
-        best = [a.evidence.get("best_max_rho") for a in run.attempts if a.method == "search"]
-        msg = "no common stabilizer found and no refutation certificate; tried " + tried
-        if best and best[0] is not None:
-            msg += f"; the search's best max rho was {best[0]:.6g}"
-        return StabilizerCertificate("inconclusive", None, msg, None, None, None, None, None, margin, None,
-                                     tuple(run.attempts))
-    method, K, _ = min(candidates, key=lambda c: c[2])
-    dec = certified_decay_rate(S, K, margin=margin)
-    if dec is not None:
-        gamma, P, chk = dec
-    else:  # fall back on the plain Stein certificate without a decay rate
-        gamma, chk = None, verify_common_stabilizer(S, K, margin=margin)
-        P_or_none = lyapunov_certificates([s.A - s.B @ K for s in S])
-        # None only if some rho(A_i - B_i K) >= 1, but every candidate passed the same eigenvalue
-        # check in verify_common_stabilizer
-        assert P_or_none is not None, "a verified candidate gain has rho < 1 for every system"
-        P = P_or_none
-    rho = tuple(r["rho"] for r in chk["per_system"])
-    msg = (f"certified by {method}: K with max_i rho(A_i - B_i K) = {max(rho):.6g} < 1; per-system Lyapunov "
-           f"matrices re-checked in numpy (Cholesky with relative margin {margin:g})")
-    msg += (f"; certified common contraction factor gamma = {gamma:.6g}" if gamma is not None
-            else "; no decay rate certified")
-    return StabilizerCertificate("certified", method, msg, K, rho, max(rho), tuple(P), gamma, margin, None,
-                                 tuple(run.attempts), chk)
+            outcome = stage.run(ctx)
+        ctx.attempts.append(MethodOutcome(method=stage.method, status=outcome.status,
+                                          seconds=time.perf_counter() - t, message=outcome.message,
+                                          evidence=dict(outcome.evidence)))
+        if outcome.refutation is not None:
+            return _refuted(ctx, selected, outcome.refutation, outcome.message)
+        if outcome.candidate is not None:
+            ctx.candidates.append(outcome.candidate)
+    return _verdict(ctx)

@@ -24,11 +24,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import as_gain
+from .._values import to_jsonable
 from ..errors import NotStabilizingError
 from ..lqr import evaluate
 from ..maml import meta_gradient, meta_objective
 from ..systems import as_system_set
-from ._result import to_jsonable
 from .verify import verify_common_stabilizer
 
 __all__ = ["StationaryPointResult", "check_stationary_point"]
@@ -95,8 +95,8 @@ def _adapted_rho(S, K, eta) -> tuple[list[float], list[bool]]:
     for i, s in enumerate(S):
         Kp = K - eta * evaluate(s, K).gradient
         chk = verify_common_stabilizer(S[i:i + 1], Kp)
-        rhos.append(chk["max_rho"])
-        oks.append(chk["ok"])
+        rhos.append(chk.max_rho)
+        oks.append(chk.ok)
     return rhos, oks
 
 
@@ -150,13 +150,15 @@ def check_stationary_point(
         mr = am = None
         if K is not None:
             try:
-                mr = verify_common_stabilizer(S, K)["max_rho"]
+                mr = verify_common_stabilizer(S, K).max_rho
                 am = max(_adapted_rho(S, K, eta)[0])
             except NotStabilizingError:
                 pass
         return StationaryPointResult(
-            status, message, K, gn, L, mr, None if mr is None else 1 - mr, am,
-            None if am is None else 1 - am, it, eta, tol, L0, g0, tuple(hist), time.perf_counter() - t0,
+            status=status, message=message, K=K, grad_norm=gn, objective=L, max_rho=mr,
+            stability_margin=None if mr is None else 1 - mr, adapted_max_rho=am,
+            adapted_stability_margin=None if am is None else 1 - am, iterations=it, eta=eta, tol=tol,
+            initial_objective=L0, initial_grad_norm=g0, history=tuple(hist), seconds=time.perf_counter() - t0,
         )
 
     try:
@@ -215,15 +217,15 @@ def check_stationary_point(
     gn = float(np.linalg.norm(G))
     chk = verify_common_stabilizer(S, K)
     arho, aok = _adapted_rho(S, K, eta)
-    if reason is None and chk["ok"] and all(aok):
+    if reason is None and chk.ok and all(aok):
         msg = (f"numerically stationary: ||grad L||_F = {gn:.3g} <= tol = {tol:g} after {it} iterations "
-               f"of exact meta-gradient descent (L: {L0:.6g} -> {L:.6g}); max rho = {chk['max_rho']:.6g}, "
+               f"of exact meta-gradient descent (L: {L0:.6g} -> {L:.6g}); max rho = {chk.max_rho:.6g}, "
                f"adapted gains max rho = {max(arho):.6g} (re-checked in numpy). A numerical certificate, "
                "not a proof.")
         return result("certified", msg, K, L, G, it, L0, g0, hist)
     if reason is None:
         bad = [f"adapted gain of system {s.label!r} not certified stable"
                for s, ok in zip(S, aok, strict=True) if not ok]
-        reason = "re-check failed: " + "; ".join(chk["reasons"] + bad)
+        reason = "re-check failed: " + "; ".join([*chk.reasons, *bad])
     msg = f"not certified stationary: {reason}; ||grad L||_F = {gn:.3g} (tol {tol:g}) after {it} iterations"
     return result("inconclusive", msg, K, L, G, it, L0, g0, hist)

@@ -18,16 +18,109 @@ successful factorization is not an artifact of rounding for moderately condition
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import cast
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._linalg import SteinSolver
-from .._validation import as_gain, as_matrix
+from .._validation import as_gain, as_matrix, check_symmetric
+from .._values import to_jsonable
+from ..errors import SymmetryError
 from ..systems import as_system_set
 
-__all__ = ["verify_common_stabilizer", "lyapunov_certificates", "decay_rate_of"]
+__all__ = [
+    "SystemVerification",
+    "Verification",
+    "verify_common_stabilizer",
+    "lyapunov_certificates",
+    "decay_rate_of",
+]
+
+
+@dataclass(frozen=True)
+class SystemVerification:
+    """The numpy re-check of one system at a gain ``K`` (a row of :attr:`Verification.per_system`).
+
+    Attributes
+    ----------
+    name : str
+    rho : float
+        ``rho(A - B K)``.
+    P_eig_min, P_eig_max : float or None
+        Eigenvalue range of the (symmetrized) ``P``; None when there is no ``P`` (``rho >= 1``
+        and none was given).
+    decrease_eig_min : float or None
+        Smallest eigenvalue of ``P - A_K^T P A_K`` (absolute).
+    decrease_eig_min_rel : float or None
+        The same divided by ``||P||_2``.
+    lyapunov_residual : float or None
+        Relative residual of the Stein equation when ``P`` was computed here, else None.
+    chol_P, chol_decrease : bool
+        Cholesky of ``P - m ||P|| I`` and of ``P - A_K^T P A_K - m ||P|| I`` succeeded.
+    decay_rate : float or None
+        ``||P^{1/2} A_K P^{-1/2}||_2`` (the smallest ``gamma`` with ``A_K^T P A_K <= gamma^2 P``).
+    chol_gamma : bool or None
+        Cholesky of ``gamma^2 P - A_K^T P A_K - m ||P|| I`` succeeded (None when no ``gamma``).
+    """
+
+    name: str
+    rho: float
+    P_eig_min: float | None
+    P_eig_max: float | None
+    decrease_eig_min: float | None
+    decrease_eig_min_rel: float | None
+    lyapunov_residual: float | None
+    chol_P: bool
+    chol_decrease: bool
+    decay_rate: float | None
+    chol_gamma: bool | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Result of :func:`verify_common_stabilizer`.
+
+    Attributes
+    ----------
+    ok : bool
+        Every check passed (``reasons`` is empty).
+    max_rho : float
+        ``max_i rho(A_i - B_i K)``.
+    margin : float
+        Relative Cholesky margin ``m`` used.
+    gamma : float or None
+        Decay rate checked, if any.
+    reasons : tuple of str
+        One line per failed check, naming the system.
+    per_system : tuple of SystemVerification
+    """
+
+    ok: bool
+    max_rho: float
+    margin: float
+    gamma: float | None
+    reasons: tuple[str, ...]
+    per_system: tuple[SystemVerification, ...]
+
+    @property
+    def rho(self) -> tuple[float, ...]:
+        """``rho(A_i - B_i K)`` per system."""
+        return tuple(r.rho for r in self.per_system)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "ok": self.ok,
+            "max_rho": to_jsonable(self.max_rho),
+            "margin": self.margin,
+            "gamma": to_jsonable(self.gamma),
+            "reasons": list(self.reasons),
+            "per_system": [r.to_dict() for r in self.per_system],
+        }
 
 
 def _chol_ok(M: NDArray[np.float64]) -> bool:
@@ -70,7 +163,7 @@ def verify_common_stabilizer(
     *,
     margin: float = 1e-9,
     gamma: float | None = None,
-) -> dict:
+) -> Verification:
     """Re-check that ``K`` stabilizes every system, with Lyapunov matrices, in numpy only.
 
     Parameters
@@ -90,19 +183,16 @@ def verify_common_stabilizer(
 
     Returns
     -------
-    dict
-        ``ok`` (bool), ``max_rho``, ``margin``, ``gamma``, ``reasons`` (list of failures) and
-        ``per_system``: for each system ``name``, ``rho``, ``P_eig_min``, ``P_eig_max``,
-        ``decrease_eig_min`` (smallest eigenvalue of ``P - A_K^T P A_K``, absolute),
-        ``decrease_eig_min_rel`` (divided by ``||P||``), ``lyapunov_residual`` (relative residual
-        of the Stein equation when ``P`` was computed here, else None), ``chol_P``,
-        ``chol_decrease``, ``decay_rate`` (``||P^{1/2} A_K P^{-1/2}||``) and ``chol_gamma``.
+    Verification
+        ``ok``, ``max_rho``, ``margin``, ``gamma``, ``reasons`` (failures) and one
+        :class:`SystemVerification` per system. A given ``P_i`` that is not symmetric (relative
+        test of :func:`~lqr_meta_analysis._validation.check_symmetric`) is a failure reason.
 
     Examples
     --------
     >>> from lqr_meta_analysis import LQRSystem
     >>> v = verify_common_stabilizer([LQRSystem([[0.5]], [[1.0]])], [[0.0]])
-    >>> v["ok"], v["per_system"][0]["rho"]
+    >>> v.ok, v.per_system[0].rho
     (True, 0.5)
     """
     S = as_system_set(systems)
@@ -124,12 +214,11 @@ def verify_common_stabilizer(
                 raise ValueError(f"P: {len(seq)} Lyapunov matrices for {n} systems")
             Ps = [as_matrix(M, "P_i", system=s.label, shape=(d, d)) for M, s in zip(seq, S, strict=True)]
     reasons: list[str] = []
-    per = []
+    per: list[SystemVerification] = []
     I = np.eye(d)
     for i, s in enumerate(S):
         A_K = s.A - s.B @ K
         rho = float(np.max(np.abs(np.linalg.eigvals(A_K))))
-        row: dict = {"name": s.label, "rho": rho}
         if not rho < 1.0:
             reasons.append(f"system {s.label!r}: rho(A - B K) = {rho:.6g} >= 1")
         residual = None
@@ -144,15 +233,17 @@ def verify_common_stabilizer(
                 Pi = None
         else:
             Pi = Ps[i]
-            asym = np.linalg.norm(Pi - Pi.T, 1)
-            if asym > 1e-10 * np.linalg.norm(Pi, 1):
-                reasons.append(f"system {s.label!r}: P_i is not symmetric (||P - P^T||_1 = {asym:.3g})")
+            try:
+                check_symmetric(Pi, "P_i", system=s.label)
+            except SymmetryError as exc:
+                reasons.append(f"P_i is not symmetric: {exc}")
             Pi = 0.5 * (Pi + Pi.T)
         if Pi is None:
-            row.update(P_eig_min=None, P_eig_max=None, decrease_eig_min=None, decrease_eig_min_rel=None,
-                       lyapunov_residual=None, chol_P=False, chol_decrease=False, decay_rate=None,
-                       chol_gamma=None if gamma is None else False)
-            per.append(row)
+            per.append(SystemVerification(
+                name=s.label, rho=rho, P_eig_min=None, P_eig_max=None, decrease_eig_min=None,
+                decrease_eig_min_rel=None, lyapunov_residual=None, chol_P=False, chol_decrease=False,
+                decay_rate=None, chol_gamma=None if gamma is None else False,
+            ))
             continue
         w = np.linalg.eigvalsh(Pi)
         nP = float(max(abs(w[0]), abs(w[-1])))
@@ -175,18 +266,17 @@ def verify_common_stabilizer(
         if not chol_dec:
             reasons.append(f"system {s.label!r}: P_i - A_K^T P_i A_K - margin ||P_i|| I "
                            "is not positive definite")
-        row.update(
-            P_eig_min=float(w[0]), P_eig_max=float(w[-1]), decrease_eig_min=float(wd[0]),
-            decrease_eig_min_rel=float(wd[0] / nP) if nP > 0 else None, lyapunov_residual=residual,
-            chol_P=bool(chol_P), chol_decrease=bool(chol_dec), decay_rate=rate, chol_gamma=chol_g,
-        )
-        per.append(row)
-    max_rho = max(r["rho"] for r in per)
-    return {
-        "ok": not reasons,
-        "max_rho": max_rho,
-        "margin": margin,
-        "gamma": gamma,
-        "reasons": reasons,
-        "per_system": per,
-    }
+        per.append(SystemVerification(
+            name=s.label, rho=rho, P_eig_min=float(w[0]), P_eig_max=float(w[-1]),
+            decrease_eig_min=float(wd[0]), decrease_eig_min_rel=float(wd[0] / nP) if nP > 0 else None,
+            lyapunov_residual=residual, chol_P=bool(chol_P), chol_decrease=bool(chol_dec),
+            decay_rate=rate, chol_gamma=None if chol_g is None else bool(chol_g),
+        ))
+    return Verification(
+        ok=not reasons,
+        max_rho=max(r.rho for r in per),
+        margin=margin,
+        gamma=gamma,
+        reasons=tuple(reasons),
+        per_system=tuple(per),
+    )

@@ -16,12 +16,7 @@ import argparse
 import math
 from typing import Any
 
-from ._check import emit, load_inputs, report_renderer
-from ._common import EXIT_OK, command_of, nonneg_float
-
-#: ``"format"`` / ``"version"`` of the audit JSON.
-FORMAT = "lqr-meta/audit"
-VERSION = 1
+from ._common import EXIT_OK, command_of, emit, load_inputs, nonneg_float, report_renderer
 
 
 def register(subparsers: Any) -> None:
@@ -41,25 +36,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--report", metavar="OUT", help="render a report (.html or .md) from the audit")
     p.add_argument("--eta", type=nonneg_float, default=1e-5, help="inner step eta (default 1e-5)")
     p.set_defaults(func=run)
-
-
-def audit_dict(systems: Any, K: Any, *, eta: float, inputs: dict, provenance: dict | None) -> dict[str, Any]:
-    """The ``lqr-meta/audit`` JSON: ``format``, ``version``, ``inputs``, every field of
-    ``PolicyAudit.to_dict()`` (``K``, ``eta``, ``per_system``, ``ratio_before``, ``ratio_after``,
-    ``all_stabilizing``, ``message``), then ``failing_systems`` (names of the systems that ``K``
-    does not stabilize), ``max_spectral_radius`` and ``provenance``."""
-    from ..certify._result import to_jsonable
-    from ..certify.audit import audit_policy
-
-    body = audit_policy(systems, K, eta=eta).to_dict()
-    out: dict[str, Any] = {"format": FORMAT, "version": VERSION, "inputs": {**inputs, "eta": eta}}
-    out.update(body)
-    rows = body["per_system"]
-    out["failing_systems"] = [r["name"] for r in rows if r["status"] == "not-stabilizing"]
-    rhos = [r["rho"] for r in rows if r.get("rho") is not None]
-    out["max_spectral_radius"] = max(rhos) if rhos else None
-    out["provenance"] = provenance
-    return to_jsonable(out)
 
 
 def _g(x: Any) -> str:
@@ -107,12 +83,13 @@ def format_summary(data: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..certify.audit import audit_policy
     from ..provenance import collect
 
     renderer = report_renderer("audit", args.report)
     systems, inputs, K = load_inputs(args.systems, args.gain)
     inputs.update({"n_systems": len(systems), "d": systems.d, "k": systems.k})
-    prov = collect(command=command_of(args))
-    data = audit_dict(systems, K, eta=args.eta, inputs=inputs, provenance=prov)
+    audit = audit_policy(systems, K, eta=args.eta)
+    data = audit.to_document(inputs=inputs, provenance=collect(command=command_of(args)))
     emit(data, format_summary(data), json_path=args.json, renderer=renderer, systems=systems)
     return EXIT_OK

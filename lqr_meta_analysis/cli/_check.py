@@ -10,11 +10,9 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
-from pathlib import Path
 from typing import Any
 
-from ._common import UsageError, command_of, nonneg_float, positive_int
+from ._common import UsageError, command_of, emit, load_inputs, nonneg_float, positive_int, report_renderer
 
 DESCRIPTION = """Check Assumption 1 of Pan & Zhu for a set of LQR systems (a common stabilizing gain,
 certified with Lyapunov matrices re-checked in numpy, or refuted with a certificate), then
@@ -55,80 +53,6 @@ def register(subparsers: Any) -> None:
         "--search-starts", type=positive_int, default=None, help="local search starts (default 8, quick 2)"
     )
     p.set_defaults(func=run)
-
-
-def report_renderer(kind: str, spec: str | None) -> tuple[Path, Any] | None:
-    """Validate ``--report`` before any work is done: the suffix (``.html``/``.htm``/``.md``) and
-    that ``lqr_meta_analysis.report.render_<kind>`` exists. Returns ``(path, render)`` or None."""
-    if spec is None:
-        return None
-    path = Path(spec)
-    if path.suffix.lower() not in (".html", ".htm", ".md"):
-        raise UsageError(f"--report {spec!r}: expected a file name ending in .html or .md")
-    try:
-        from .. import report
-    except ModuleNotFoundError as exc:
-        if exc.name != "lqr_meta_analysis.report":
-            raise
-        raise UsageError("--report: reports not available (no lqr_meta_analysis.report module)") from None
-    render = getattr(report, f"render_{kind}", None)
-    if render is None:
-        raise UsageError(f"--report: reports not available (no lqr_meta_analysis.report.render_{kind})")
-    return path, render
-
-
-def emit(data: dict, summary: str, *, json_path: str | None, renderer: Any, systems: Any) -> None:
-    """Print the summary, write the JSON (atomically) and render the report, in that order."""
-    from .._atomic import write_json
-
-    print(summary)
-    if json_path is not None:
-        write_json(json_path, data)
-        print(f"wrote {json_path}", file=sys.stderr)
-    if renderer is not None:
-        render_report(renderer, data, systems=systems)
-
-
-def render_report(renderer: tuple[Path, Any], result: dict, *, systems: Any = None) -> None:
-    """Call ``render_<kind>(result, path)`` (with ``systems=`` when the renderer accepts it, so
-    figures need not reload the inputs)."""
-    import inspect
-
-    path, render = renderer
-    try:
-        accepts_systems = "systems" in inspect.signature(render).parameters
-    except (TypeError, ValueError):
-        accepts_systems = False
-    if accepts_systems and systems is not None:
-        render(result, path, systems=systems)
-    else:
-        render(result, path)
-    print(f"wrote {path}", file=sys.stderr)
-
-
-def load_inputs(spec: str, gain_file: str | None) -> tuple[Any, dict[str, Any], Any]:
-    """Load SYSTEMS and the optional gain; return ``(systems, inputs, K)``."""
-    from ..provenance import sha256_file, sha256_systems
-    from ._common import load_systems_arg
-
-    systems = load_systems_arg(spec)
-    is_file = Path(spec).is_file()
-    inputs: dict[str, Any] = {
-        "systems": spec,
-        "systems_kind": "file" if is_file else "example",
-        "sha256": sha256_file(spec) if is_file else sha256_systems(systems),
-        "sha256_canonical": sha256_systems(systems),
-        "gain_file": gain_file,
-    }
-    K = None
-    if gain_file is not None:
-        from ..io import load_gain
-
-        K = load_gain(gain_file, systems.k, systems.d)
-        inputs["gain_sha256"] = sha256_file(gain_file)
-    return systems, inputs, K
-
-
 
 
 def run(args: argparse.Namespace) -> int:

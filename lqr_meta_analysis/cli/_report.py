@@ -81,14 +81,14 @@ def _run_audit(run: dict[str, Any]) -> dict[str, Any] | None:
             S = load_systems(spec)
     if S is None:
         return None
+    from ..certify.audit import audit_policy
     from ..provenance import collect
-    from ._audit import audit_dict
 
     eta = float((run.get("config") or {}).get("eta", summary.get("config", {}).get("eta", 1e-5)))
     inputs.update(
         {"n_systems": len(S), "d": S.d, "k": S.k, "gain_file": str(Path(run["run_dir"]) / "final_gain.json")}
     )
-    return audit_dict(S, K, eta=eta, inputs=inputs, provenance=collect(command=None))
+    return audit_policy(S, K, eta=eta).to_document(inputs=inputs, provenance=collect(command=None))
 
 
 def run(args: argparse.Namespace) -> int:
