@@ -134,6 +134,22 @@ def validate_check_json(d: dict) -> list[str]:
         for key in ("lemma1", "lemma4"):
             if d[key] is None:
                 err.append(f"$.{key}: must be present when certified")
+    at = d.get("at_gain")
+    cand = d.get("candidate_gain")
+    if (at is not None) != bool(cand and cand["stabilizing_all"]):
+        err.append("$.at_gain: must be present exactly when the given gain stabilizes every system")
+    if at is not None:
+        need(at, "gain", lambda v: _is_matrix(v, (kk, dd)), "$.at_gain")
+        need(at, "max_rho", lambda v: _is_num(v) and v < 1, "$.at_gain")
+        need(at, "systems", lambda v: isinstance(v, list) and len(v) == n, "$.at_gain")
+        for key in ("lemma1", "recommended"):
+            need(at, key, lambda v: isinstance(v, dict), "$.at_gain")
+        need(at, "lemma4", lambda v: v is None or isinstance(v, dict), "$.at_gain")
+        for i, e in enumerate(at.get("systems") or []):
+            for key in ("rho", "cost", "gradient_norm"):
+                need(e, key, _is_num, f"$.at_gain.systems[{i}]")
+            for key in ("lemma1", "lemma3"):
+                need(e, key, lambda v: v is None or isinstance(v, dict), f"$.at_gain.systems[{i}]")
     if d["provenance"] is not None:
         p = d["provenance"]
         for key, ok in (("package_version", lambda v: isinstance(v, str)),
@@ -322,6 +338,86 @@ def test_destabilizing_gain_is_reported_and_search_goes_on(paper2x2):
     assert d["candidate_gain"]["failing_systems"] == failing
     assert r.verdict == "certified"  # the search went on and found a stabilizer
     assert "does not stabilize" in r.message
+
+
+def _K0(S):
+    """A stabilizing start that is not the witness: a tenth of system 0's LQR gain (paper-2x2 is
+    open-loop stable, so this shrinks every spectral radius only a little)."""
+    return 0.1 * lqr.optimal_gain(S[0])[0]
+
+
+@pytest.fixture(scope="module")
+def at_user_gain(paper2x2):
+    S, _, _ = paper2x2
+    K0 = _K0(S)
+    assert max(_rho(s.A - s.B @ K0) for s in S) < 1  # the premise: K0 stabilizes every system
+    r = check_meta_learnability(S, gain=K0, eta=1e-5, quick=True, rng=0)
+    return S, K0, r, json.loads(json.dumps(r.to_dict(provenance=False), allow_nan=False))
+
+
+def test_user_gain_radii_are_step_radii_at_that_gain(at_user_gain):
+    """at_gain.systems[i].lemma1 is step_radii(S_i, K0, direction=-grad J_i(K0)) (computed here
+    directly) and differs from the witness's radii; t* is the exact directional radius at K0 (rho
+    just inside < 1 and just outside >= 1) and rho, J are recomputed in numpy / scipy."""
+    from lqr_meta_analysis.certify import step_radii
+
+    S, K0, r, d = at_user_gain
+    at = d["at_gain"]
+    assert validate_check_json(d) == []
+    np.testing.assert_array_equal(at["gain"], K0)
+    assert at["max_rho"] == pytest.approx(max(_rho(s.A - s.B @ K0) for s in S), rel=RHO_RTOL)
+    K_w = np.array(d["witness_gain"])
+    assert np.linalg.norm(K_w - K0) > 1e-3  # the premise: the witness is another gain
+    for s, e, w in zip(S, at["systems"], d["systems"], strict=True):
+        g = lqr.gradient(s, K0)
+        direct = step_radii(s, K0, direction=-g).to_dict()
+        for key in ("paper_radius", "small_gain_radius", "real_stability_radius", "directional_radius"):
+            assert e["lemma1"][key] == pytest.approx(direct[key], rel=1e-12), key
+            assert e["lemma1"][key] != pytest.approx(w["lemma1"][key], rel=1e-3), key
+        t = e["lemma1"]["directional_radius"]
+        assert _rho(s.A - s.B @ (K0 - (1 - T_STAR_REL) * t * g)) < 1
+        assert _rho(s.A - s.B @ (K0 - (1 + T_STAR_REL) * t * g)) >= 1
+        assert e["rho"] == pytest.approx(_rho(s.A - s.B @ K0), rel=RHO_RTOL)
+        X = scipy.linalg.solve_discrete_lyapunov((s.A - s.B @ K0).T, s.Q + K0.T @ s.R @ K0)
+        assert e["cost"] == pytest.approx(float(np.trace(X @ s.Psi)), rel=COST_RTOL)
+        assert e["gradient_norm"] == pytest.approx(np.linalg.norm(g), rel=1e-12)
+        assert e["lemma3"]["exact"] == pytest.approx(lqr.hessian_norm(s, K0), rel=1e-12)
+
+
+def test_user_gain_steps_and_lemma4_are_those_at_that_gain(at_user_gain):
+    """Recommended (r, eta, alpha) at K0 are safe_step_sizes(S, K0, eta) and differ from the
+    witness's; Lemma 4's exact value is ||grad L(K0)||_F from the exact meta-gradient; the set
+    radius is the smallest per-system radius."""
+    from lqr_meta_analysis.certify import safe_step_sizes
+
+    S, K0, r, d = at_user_gain
+    at = d["at_gain"]
+    rec = safe_step_sizes(S, K0, eta=1e-5)
+    for key in ("r", "eta", "alpha"):
+        assert at["recommended"][key] == pytest.approx(getattr(rec, key), rel=1e-12), key
+        assert at["recommended"][key] != pytest.approx(d["recommended"][key], rel=1e-3), key
+    assert at["lemma4"]["exact"] == pytest.approx(np.linalg.norm(maml.meta_gradient(S, K0, 1e-5)), rel=1e-10)
+    small = [e["lemma1"]["small_gain_radius"] for e in at["systems"]]
+    assert at["lemma1"]["small_gain_radius"] == min(small)
+    assert at["lemma1"]["small_gain_radius_system"] == S.names[int(np.argmin(small))]
+    # r is half the certified ball: every U with ||U||_F = r keeps K0 + U stabilizing (sampled)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        U = rng.standard_normal(K0.shape)
+        U *= at["recommended"]["r"] / np.linalg.norm(U)
+        assert max(_rho(s.A - s.B @ (K0 + U)) for s in S) < 1
+    assert r.at_gain is not None and r.at_gain.recommended.r == at["recommended"]["r"]
+
+
+def test_no_user_gain_evaluation_when_it_fails_or_is_absent(paper2x2):
+    S, _, d = paper2x2
+    assert d["at_gain"] is None and d["reasons"]["at_gain"] == "no gain given"
+    K_bad = 5.0 * np.eye(2)
+    r = check_meta_learnability(S, gain=K_bad, quick=True, rng=0, stationary=False)
+    failing = [s.label for s in S if _rho(s.A - s.B @ K_bad) >= 1]
+    assert r.at_gain is None
+    assert r.reasons["at_gain"].startswith(f"the given gain does not stabilize {', '.join(failing)}")
+    assert "witness only" in r.reasons["at_gain"]
 
 
 # --------------------------------------------------------------------------------------------

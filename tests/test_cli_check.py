@@ -354,3 +354,19 @@ def test_console_script_outside_source_tree(tmp_path):
     assert data["provenance"]["command"] == "lqr-meta check paper-2x2 --json out.json"
     assert data["counterexample_search"] is not None  # full check, not --quick
     assert wall < 30  # generous: the 3 s target is measured by experiments/bench_cli_check.py
+
+
+def test_gain_summary_warns_when_eta_exceeds_the_limit_at_the_gain(tmp_path, capsys):
+    """paper-1x1 at K0 = 0.5: the certified inner-step limit there (min over systems of the exact
+    t* along -grad J_i and of the perturbed-gain bound) is below 1e-5 but above 1e-6, so the
+    summary warns for --eta 1e-5 and not for --eta 1e-6; the limit shown is the JSON's."""
+    save_gain([[0.5]], tmp_path / "K0.json")
+    argv = ["check", "paper-1x1", "--quick", "--gain", str(tmp_path / "K0.json")]
+    js = tmp_path / "c.json"
+    assert main([*argv, "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    eta_max = json.loads(js.read_text())["at_gain"]["lemma1"]["step_sizes"]["eta_max"]
+    assert 1e-6 < eta_max < 1e-5
+    assert f"WARNING: eta = 1e-05 is not below the certified limit {eta_max:.4g} at the given gain" in out
+    assert main([*argv, "--eta", "1e-6"]) == 0
+    assert "WARNING" not in capsys.readouterr().out

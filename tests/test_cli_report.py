@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
-from _report_fixtures import column, decode_png, parse_html, png_size, same_number
+from _report_fixtures import column, decode_png, lookup, markdown_tables, parse_html, png_size, same_number
 
-from lqr_meta_analysis import examples, optimal_cost
+from lqr_meta_analysis import examples, lqr, optimal_cost
 from lqr_meta_analysis.cli import main
+from lqr_meta_analysis.io import save_gain
 
 
 @pytest.fixture(scope="module")
@@ -85,12 +87,48 @@ def test_check_and_audit_report_options(tmp_path):
     assert doc.verdict_text.startswith("CERTIFIED")
     for shown, s in zip(column(doc.tables["systems"], "rho(A_i - B_i K)"), data["systems"], strict=True):
         assert same_number(shown, s["rho_at_witness"])
-    from lqr_meta_analysis.io import save_gain
-
     save_gain(data["witness_gain"], tmp_path / "K.json")
     aout = tmp_path / "audit.md"
     assert main(["audit", "paper-1x1", "--gain", str(tmp_path / "K.json"), "--report", str(aout)]) == 0
     assert aout.read_text().startswith("**AUDIT: the gain stabilizes all 5 systems")
+
+
+def test_check_gain_is_reported_beside_the_witness_and_survives_the_json(tmp_path, capsys):
+    """``check --gain`` with a stabilizing K0: the summary, the --report HTML and the report
+    re-rendered from the JSON by ``lqr-meta report`` all show the values of ``at_gain`` (radii,
+    Lemma 4, recommended steps at K0) next to the witness's."""
+    S = examples.load("paper-2x2")
+    K0 = 0.1 * lqr.optimal_gain(S[0])[0]
+    save_gain(K0, tmp_path / "K0.json")
+    js, html, md = tmp_path / "c.json", tmp_path / "c.html", tmp_path / "again.md"
+    argv = ["check", "paper-2x2", "--quick", "--gain", str(tmp_path / "K0.json"), "--json", str(js)]
+    assert main([*argv, "--report", str(html)]) == 0
+    out = capsys.readouterr().out
+    data = json.loads(js.read_text())
+    at = data["at_gain"]
+    np.testing.assert_allclose(at["gain"], K0, rtol=1e-15)
+    assert f"recommended at the given gain: r = {at['recommended']['r']:.4g}" in out
+    assert f"recommended at the witness: r = {data['recommended']['r']:.4g}" in out
+    assert main(["report", str(js), "-o", str(md)]) == 0
+    md_tables = {t[0][1]: t for t in markdown_tables(md.read_text()) if len(t[0]) > 1}
+    for doc_table in (parse_html(html.read_text()).tables["at-gain-vs-witness"], None):
+        if doc_table is None:  # the Markdown re-rendered from the JSON
+            rows = md_tables["at your gain K_0"][1:]
+        else:
+            rows = [[c["text"] for c in row] for row in doc_table["rows"]]
+        shown = {row[0]: (row[1], row[2]) for row in rows}
+        for label, mine, theirs in (
+            ("recommended ZO radius r", "recommended.r", "recommended.r"),
+            ("recommended inner step eta", "recommended.eta", "recommended.eta"),
+            ("smallest small-gain radius", "lemma1.small_gain_radius", "lemma1.small_gain_radius"),
+            ("Lemma 4: exact ||grad L||_F", "lemma4.exact", "lemma4.exact"),
+        ):
+            assert same_number(shown[label][0], lookup(at, mine)), label
+            assert same_number(shown[label][1], lookup(data, theirs)), label
+            assert shown[label][0] != shown[label][1], label
+    per = parse_html(html.read_text()).tables["at-gain-systems"]
+    for cell, e in zip(column(per, "small-gain"), at["systems"], strict=True):
+        assert same_number(cell, e["lemma1"]["small_gain_radius"])
 
 
 def test_report_errors(tmp_path, run_dir, capsys):

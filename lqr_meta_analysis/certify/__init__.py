@@ -17,6 +17,8 @@ from .audit import (
 from .check import (
     CandidateGain as CandidateGain,
     CheckResult as CheckResult,
+    GainEvaluation as GainEvaluation,
+    GainSystemCheck as GainSystemCheck,
     Recommended as Recommended,
     SetLemma1 as SetLemma1,
     SystemCheck as SystemCheck,
@@ -68,6 +70,8 @@ __all__ = [
     "CheckResult",
     "CounterexampleSearch",
     "DecayCertificate",
+    "GainEvaluation",
+    "GainSystemCheck",
     "Lemma3Check",
     "Lemma4Check",
     "MethodOutcome",

@@ -15,7 +15,10 @@ JSON, version 1 (documented field by field in ``docs/check-schema.md``):
    **Assumption 1.2** (a stationary point of the meta-objective inside the intersection, found by
    exact meta-gradient descent from the witness), and the recommended ZO radius ``r``, inner step
    ``eta`` and meta step ``alpha`` with the reason.
-4. Unless ``quick``, a short counterexample search for the Lemma 3/4 bounds.
+4. When the given ``gain`` stabilizes every system (training would start there): the Lemma 1
+   radii, Lemma 3, Lemma 4 and the recommended steps at that gain too (:class:`GainEvaluation`,
+   the ``at_gain`` entry), beside the witness values.
+5. Unless ``quick``, a short counterexample search for the Lemma 3/4 bounds.
 
 The verdict is the status of Assumption 1.1 only, the part of Assumption 1 that can be proved
 or refuted with a certificate. Assumption 1.2 is reported (``stationary_point``) but does not
@@ -40,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._linalg import spectral_radius_of
 from .._validation import as_gain
 from .._values import ratio, to_jsonable
-from ..lqr import evaluate, optimal_gain
+from ..lqr import ClosedLoop, evaluate, optimal_gain
 from ..systems import LQRSystem, SystemSet, as_system_set
 from .hessian_bounds import CounterexampleSearch, Lemma3Check, Lemma4Check
 from .lemma1 import StepRadii, StepSizeRecommendation
@@ -51,6 +54,8 @@ from .verify import Verification
 __all__ = [
     "CandidateGain",
     "CheckResult",
+    "GainEvaluation",
+    "GainSystemCheck",
     "Recommended",
     "SetLemma1",
     "SystemCheck",
@@ -237,6 +242,63 @@ class Recommended:
         return _fields_dict(self)
 
 
+@dataclass(frozen=True)
+class GainSystemCheck:
+    """One system at the user's gain (schema ``at_gain.systems[i]``): ``rho(A_i - B_i K)``,
+    ``J_i(K)``, ``||grad J_i(K)||_F``, the Lemma 1 radii along ``-grad J_i(K)`` and Lemma 3."""
+
+    name: str
+    rho: float
+    cost: float
+    gradient_norm: float
+    lemma1: StepRadii | None
+    lemma3: Lemma3Check | None
+    reasons: Mapping[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _fields_dict(self)
+
+
+@dataclass(frozen=True)
+class GainEvaluation:
+    """Lemma 1 radii, Lemmas 3-4 and the recommended ``r``, ``eta``, ``alpha`` at the user's gain
+    (schema ``at_gain``), where training would start; computed when that gain stabilizes every
+    system.
+
+    Attributes
+    ----------
+    gain : ndarray, shape (k, d)
+    systems : tuple of GainSystemCheck
+    lemma1 : SetLemma1
+    lemma4 : Lemma4Check or None
+    recommended : Recommended
+    reasons : dict
+        Why an entry is None.
+    """
+
+    gain: NDArray[np.float64]
+    systems: tuple[GainSystemCheck, ...]
+    lemma1: SetLemma1
+    lemma4: Lemma4Check | None
+    recommended: Recommended
+    reasons: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def max_rho(self) -> float:
+        return max(e.rho for e in self.systems)
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_jsonable({
+            "gain": self.gain,
+            "max_rho": self.max_rho,
+            "systems": self.systems,
+            "lemma1": self.lemma1,
+            "lemma4": self.lemma4,
+            "recommended": self.recommended,
+            "reasons": dict(self.reasons),
+        })
+
+
 @dataclass(frozen=True, eq=False)
 class CheckResult:
     """Everything ``lqr-meta check`` reports; :meth:`to_dict` is the ``lqr-meta/check`` JSON.
@@ -260,6 +322,9 @@ class CheckResult:
     stabilizer : StabilizerCertificate
     candidate_gain : CandidateGain or None
         The numpy check of a user-given gain (``None`` when none was given).
+    at_gain : GainEvaluation or None
+        Lemmas 1, 3, 4 and the recommended steps at the user's gain when it stabilizes every
+        system (else None, ``reasons["at_gain"]`` says why).
     per_system : tuple of SystemCheck
     lemma1 : SetLemma1 or None
     lemma4 : Lemma4Check or None
@@ -292,6 +357,7 @@ class CheckResult:
     counterexample_search: CounterexampleSearch | None = None
     counterexample_scope: str | None = None
     verification: WitnessVerification | None = None
+    at_gain: GainEvaluation | None = None
     reasons: Mapping[str, str] = field(default_factory=dict)
     timings: Mapping[str, float] = field(default_factory=dict)
 
@@ -367,6 +433,7 @@ class CheckResult:
             "lemma4": self.lemma4,
             "counterexample_search": counter,
             "recommended": self.recommended,
+            "at_gain": self.at_gain,
             "reasons": dict(self.reasons),
             "timings": dict(self.timings),
             "provenance": provenance,
@@ -416,12 +483,29 @@ def _check_candidate(S: SystemSet, K: NDArray[np.float64]) -> CandidateGain:
     return CandidateGain(gain=K, verification=v, message=message)
 
 
+def _radii_and_lemma3(
+    s: LQRSystem, K: NDArray[np.float64], reasons: dict[str, str]
+) -> tuple[ClosedLoop, StepRadii | None, Lemma3Check | None]:
+    """The closed loop of a stabilizing ``K``, its Lemma 1 radii along the inner gradient step
+    ``-grad J_i(K)`` (so ``t*`` is the largest stable ``eta``) and Lemma 3; a failure of either
+    analysis becomes ``reasons["lemma1"]`` / ``reasons["lemma3"]``."""
+    from .hessian_bounds import lemma3_check
+    from .lemma1 import step_radii
+
+    cl = evaluate(s, K)
+    radii, why = _guard(lambda: step_radii(s, K, direction=-cl.gradient))
+    if why:
+        reasons["lemma1"] = why
+    lemma3, why = _guard(lambda: lemma3_check(s, K))
+    if why:
+        reasons["lemma3"] = why
+    return cl, radii, lemma3
+
+
 def _system_entry(
     S: SystemSet, i: int, K: NDArray[np.float64] | None, check: WitnessVerification | None, reason: str | None
 ) -> SystemCheck:
-    from . import lemma1 as _lemma1
     from ._pbh import pbh_test
-    from .hessian_bounds import lemma3_check
 
     s = S[i]
     reasons: dict[str, str] = {}
@@ -447,14 +531,7 @@ def _system_entry(
         return replace(base, reasons=reasons)
     A_K = s.A - s.B @ K
     row = check.verification.per_system[i]
-    cl = evaluate(s, K)
-    # directional radius along the inner gradient step -grad J_i(K): t* = largest stable eta
-    radii, why = _guard(lambda: _lemma1.step_radii(s, K, direction=-cl.gradient))
-    if why:
-        reasons["lemma1"] = why
-    lemma3, why = _guard(lambda: lemma3_check(s, K))
-    if why:
-        reasons["lemma3"] = why
+    cl, radii, lemma3 = _radii_and_lemma3(s, K, reasons)
     return replace(
         base,
         rho_at_witness=spectral_radius_of(A_K),
@@ -553,6 +630,36 @@ def _short_search(
     return out, f"short: {n} random systems of (d, k) = {size}, no local phase", why
 
 
+def _steps_and_lemma4(
+    S: SystemSet,
+    K: NDArray[np.float64],
+    eta: float,
+    per_system: Sequence[tuple[str, StepRadii | None]],
+    clock: _Clock,
+    reasons: dict[str, str],
+) -> tuple[SetLemma1, Recommended, Lemma4Check | None]:
+    """Set-level Lemma 1 with the recommended steps (timed as ``recommended``) and Lemma 4 at
+    ``eta`` (timed as ``lemma4``) at ``K``, from the per-system ``(name, StepRadii)``."""
+    from .hessian_bounds import lemma4_check
+    from .lemma1 import safe_step_sizes
+
+    lemma1 = _set_lemma1(per_system)
+    # the per-system StepRadii were computed along -grad J_i(K), as safe_step_sizes needs them
+    radii = [r for _, r in per_system]
+    pre = [r for r in radii if r is not None] if all(r is not None for r in radii) else None
+    rec, why = clock.run("recommended", lambda: _guard(lambda: safe_step_sizes(S, K, eta=eta, radii=pre)))
+    if rec is not None:
+        lemma1 = replace(lemma1, step_sizes=rec)
+        recommended = Recommended.of(rec)
+    else:
+        recommended = Recommended(why=str(why))
+        reasons["recommended"] = str(why)
+    lemma4, why = clock.run("lemma4", lambda: _guard(lambda: lemma4_check(S, K, eta)))
+    if why:
+        reasons["lemma4"] = why
+    return lemma1, recommended, lemma4
+
+
 def _at_witness(
     S: SystemSet,
     K: NDArray[np.float64],
@@ -566,23 +673,9 @@ def _at_witness(
     rng: np.random.Generator,
 ) -> tuple[SetLemma1, Lemma4Check | None, StationaryPointResult | None, Recommended]:
     """Set-level Lemma 1 with the recommended steps, Lemma 4 and Assumption 1.2 at ``K``."""
-    from .hessian_bounds import lemma4_check
-    from .lemma1 import safe_step_sizes
-
-    lemma1 = _set_lemma1([(e.name, e.lemma1) for e in per_system])
-    # the per-system StepRadii were computed along -grad J_i(K), as safe_step_sizes needs them
-    radii = [e.lemma1 for e in per_system]
-    pre = [r for r in radii if r is not None] if all(r is not None for r in radii) else None
-    rec, why = clock.run("recommended", lambda: _guard(lambda: safe_step_sizes(S, K, eta=eta, radii=pre)))
-    if rec is not None:
-        lemma1 = replace(lemma1, step_sizes=rec)
-        recommended = Recommended.of(rec)
-    else:
-        recommended = Recommended(why=str(why))
-        reasons["recommended"] = str(why)
-    lemma4, why = clock.run("lemma4", lambda: _guard(lambda: lemma4_check(S, K, eta)))
-    if why:
-        reasons["lemma4"] = why
+    lemma1, recommended, lemma4 = _steps_and_lemma4(
+        S, K, eta, [(e.name, e.lemma1) for e in per_system], clock, reasons
+    )
     stationary_point = None
     if stationary:
         from .stationary import check_stationary_point
@@ -597,6 +690,24 @@ def _at_witness(
     else:
         reasons["stationary_point"] = "skipped (stationary=False)"
     return lemma1, lemma4, stationary_point, recommended
+
+
+def _at_gain(S: SystemSet, K: NDArray[np.float64], eta: float) -> GainEvaluation:
+    """Lemmas 1, 3, 4 and the recommended steps at the user's (stabilizing) gain ``K``."""
+    reasons: dict[str, str] = {}
+    systems = []
+    for s in S:
+        sys_reasons: dict[str, str] = {}
+        cl, radii, lemma3 = _radii_and_lemma3(s, K, sys_reasons)
+        systems.append(GainSystemCheck(
+            name=s.label, rho=cl.rho, cost=cl.cost, gradient_norm=float(np.linalg.norm(cl.gradient)),
+            lemma1=radii, lemma3=lemma3, reasons=sys_reasons,
+        ))
+    lemma1, recommended, lemma4 = _steps_and_lemma4(
+        S, K, eta, [(e.name, e.lemma1) for e in systems], _Clock(), reasons
+    )
+    return GainEvaluation(gain=K, systems=tuple(systems), lemma1=lemma1, lemma4=lemma4,
+                          recommended=recommended, reasons=reasons)
 
 
 # --------------------------------------------------------------------------------------------
@@ -724,6 +835,15 @@ def check_meta_learnability(
             stationary=stationary, stationary_budget=stationary_budget, rng=rng_stationary,
         )
 
+    at_gain = None
+    if candidate is None:
+        reasons["at_gain"] = "no gain given"
+    elif not candidate.stabilizing_all:
+        reasons["at_gain"] = (f"the given gain does not stabilize {', '.join(candidate.failing_systems)} "
+                              f"(max rho = {candidate.max_rho:.6g}): evaluated at the witness only")
+    else:
+        at_gain = clock.run("at_gain", partial(_at_gain, S, candidate.gain, eta))
+
     counter, scope = None, None
     if counterexamples:
         counter, scope, why = clock.run("counterexample_search", lambda: _short_search(S, rng_counter))
@@ -758,6 +878,7 @@ def check_meta_learnability(
         counterexample_search=counter,
         counterexample_scope=scope,
         recommended=recommended,
+        at_gain=at_gain,
         reasons=reasons,
         timings=clock.timings,
     )

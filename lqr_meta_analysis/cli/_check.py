@@ -170,10 +170,10 @@ def _system_rows(data: dict[str, Any]) -> list[str]:
     return ["per system:", *_table(rows, header)]
 
 
-def _lemma_lines(data: dict[str, Any]) -> list[str]:
+def _lemma_table(entries: list[dict[str, Any]]) -> list[str]:
     header = ["system", "paper r", "small-gain", "real", "directional", "||H||", "bound", "ratio", "holds"]
     rows = []
-    for e in data["systems"]:
+    for e in entries:
         l1, l3 = e.get("lemma1") or {}, e.get("lemma3") or {}
         rows.append(
             [str(e["name"])]
@@ -181,14 +181,54 @@ def _lemma_lines(data: dict[str, Any]) -> list[str]:
             + [_g(l1.get("directional_radius"))]
             + [_g(l3.get(k)) for k in ("exact", "bound", "ratio", "holds")]
         )
-    lines = ["Lemma 1 radii and Lemma 3 (||Hessian|| exact vs bound) at the witness:", *_table(rows, header)]
+    return _table(rows, header)
+
+
+def _lemma4_line(l4: dict[str, Any]) -> str:
+    return (
+        f"Lemma 4 (||grad L||_F, eta = {_g(l4.get('eta'))}): exact {_g(l4.get('exact'))}, "
+        f"paper bound {_g(l4.get('bound'))} (ratio {_g(l4.get('ratio'))}, holds {_g(l4.get('holds'))}), "
+        f"corrected bound {_g(l4.get('corrected_bound'))}"
+    )
+
+
+def _steps(rec: dict[str, Any]) -> str:
+    return ", ".join(f"{key} = {_g(rec.get(key))}" for key in ("r", "eta", "alpha"))
+
+
+def _gain_lines(data: dict[str, Any]) -> list[str]:
+    """The user's gain, where training starts: Lemmas 1, 3, 4 and the recommended steps there."""
+    at = data.get("at_gain")
+    if at is None:
+        why = (data.get("reasons") or {}).get("at_gain")
+        return [f"at the given gain: not evaluated ({why})"]
+    lines = [
+        "Lemma 1 radii and Lemma 3 at the given gain, where training starts "
+        f"(max rho = {_g(at['max_rho'], '.6g')}):",
+        *_lemma_table(at["systems"]),
+    ]
+    if at.get("lemma4"):
+        lines.append(_lemma4_line(at["lemma4"]))
+    lines.append(f"recommended at the given gain: {_steps(at['recommended'])}")
+    eta_in = data["inputs"].get("eta")
+    eta_max = ((at.get("lemma1") or {}).get("step_sizes") or {}).get("eta_max")
+    if eta_in is not None and eta_max is not None and not eta_in < eta_max:
+        lines.append(
+            f"  WARNING: eta = {_g(eta_in)} is not below the certified limit {_g(eta_max)} at the given gain"
+        )
+    if at["recommended"].get("why"):
+        lines.append(f"  why: {at['recommended']['why']}")
+    return lines
+
+
+def _lemma_lines(data: dict[str, Any]) -> list[str]:
+    lines = [
+        "Lemma 1 radii and Lemma 3 (||Hessian|| exact vs bound) at the witness:",
+        *_lemma_table(data["systems"]),
+    ]
     l4 = data.get("lemma4") or {}
     if l4:
-        lines.append(
-            f"Lemma 4 (||grad L||_F, eta = {_g(l4.get('eta'))}): exact {_g(l4.get('exact'))}, "
-            f"paper bound {_g(l4.get('bound'))} (ratio {_g(l4.get('ratio'))}, holds {_g(l4.get('holds'))}), "
-            f"corrected bound {_g(l4.get('corrected_bound'))}"
-        )
+        lines.append(_lemma4_line(l4))
     sp = data.get("stationary_point")
     if sp:
         lines.append(
@@ -203,8 +243,8 @@ def _lemma_lines(data: dict[str, Any]) -> list[str]:
 
 def _tail_lines(data: dict[str, Any]) -> list[str]:
     rec = data["recommended"]
-    steps = ", ".join(f"{key} = {_g(rec.get(key))}" for key in ("r", "eta", "alpha"))
-    lines = [f"recommended: {steps}"]
+    where = " at the witness" if data.get("at_gain") else ""
+    lines = [f"recommended{where}: {_steps(rec)}"]
     if rec.get("why"):
         lines.append(f"  why: {rec['why']}")
     ran = [m for m in data.get("methods") or [] if m["status"] != "skipped"]
@@ -236,6 +276,7 @@ def format_summary(data: dict[str, Any]) -> str:
     ]
     if data.get("candidate_gain") is not None:
         lines.append(f"given gain: {data['candidate_gain']['message']}")
+        lines.extend(_gain_lines(data))
     if data.get("witness_gain") is not None:
         lines.extend(_witness_lines(data))
     if data.get("refutation"):

@@ -155,13 +155,19 @@ def _advice(r: Mapping[str, Any]) -> Bullets | None:
     methods = r.get("methods") or []
     tried = ", ".join(f"`{m.get('method')}` ({m.get('status')})" for m in methods) or "none recorded"
     if v == "certified":
+        start = (
+            "Your gain stabilizes every system: training can start there, with the step sizes recommended "
+            "at your gain (section 'Your gain'); or from the witness gain."
+            if r.get("at_gain")
+            else "Start training from the witness gain (it stabilizes every system): save `witness_gain` "
+            "as a gain file and pass it with `lqr-meta train SYSTEMS --gain K0.json`."
+        )
         return Bullets(
             [
-                "Start training from the witness gain (it stabilizes every system): save `witness_gain` "
-                "as a gain file and pass it with `lqr-meta train SYSTEMS --gain K0.json`.",
+                start,
                 "Keep the ZO radius r, the inner step eta and the meta step alpha at or below the "
-                "recommended values "
-                "below: larger steps can leave the common stable set.",
+                "values recommended at the gain you start from: larger steps can leave the common "
+                "stable set.",
                 f"Methods run: {tried}.",
             ]
         )
@@ -194,6 +200,88 @@ def _advice(r: Mapping[str, Any]) -> Bullets | None:
             ]
         )
     return None
+
+
+#: Rows of the side-by-side table of the user's gain and the witness: (label, JSON path below
+#: ``at_gain`` / the top level of the result).
+_SIDE_BY_SIDE = (
+    ("max_i rho(A_i - B_i K)", "max_rho", "max_spectral_radius"),
+    ("smallest paper radius (Lemma 1)", "lemma1.paper_radius", "lemma1.paper_radius"),
+    ("smallest small-gain radius", "lemma1.small_gain_radius", "lemma1.small_gain_radius"),
+    ("smallest real stability radius", "lemma1.real_stability_radius", "lemma1.real_stability_radius"),
+    ("smallest t* along -grad J_i", "lemma1.directional_radius", "lemma1.directional_radius"),
+    ("Lemma 4: exact ||grad L||_F", "lemma4.exact", "lemma4.exact"),
+    ("Lemma 4: paper bound", "lemma4.bound", "lemma4.bound"),
+    ("Lemma 4: exact / bound", "lemma4.ratio", "lemma4.ratio"),
+    ("recommended ZO radius r", "recommended.r", "recommended.r"),
+    ("recommended inner step eta", "recommended.eta", "recommended.eta"),
+    ("recommended meta step alpha", "recommended.alpha", "recommended.alpha"),
+)
+
+
+def _at(d: Any, path: str) -> Any:
+    for part in path.split("."):
+        d = d.get(part) if isinstance(d, Mapping) else None
+    return d
+
+
+def _at_gain_section(r: Mapping[str, Any]) -> Section | None:
+    """The user's ``--gain``, where training starts: Lemmas 1, 3, 4 and the recommended steps
+    there, beside the witness values (None when no gain was given)."""
+    cand = r.get("candidate_gain")
+    if not cand:
+        return None
+    sec = Section("at-gain", "Your gain (--gain): where training starts")
+    at = r.get("at_gain")
+    if not at:
+        msg = str(cand.get("message", ""))
+        sec.para(
+            f"{msg[:1].upper() + msg[1:]}. The Lemma 1 radii, the Lemma 3-4 bounds and the recommended "
+            "step sizes are certified only at a stabilizing gain, so this report evaluates them at the "
+            "witness only."
+        )
+        return sec
+    sec.para(
+        f"The given gain stabilizes all systems (max rho = {fmt_num(at.get('max_rho'))}), so training can "
+        "start there. Below: the Lemma 1 radii, Lemmas 3 and 4 and the recommended step sizes evaluated "
+        "at your gain K_0, next to the same quantities at the witness K."
+    )
+    K0 = at.get("gain") or []
+    if K0 and len(K0) * len(K0[0]) <= MAX_GAIN_ENTRIES:
+        sec.add(matrix_table("given-gain", "Your gain K_0", K0, "at_gain.gain"))
+    rows = [
+        (text(label), num(_at(at, mine), f"at_gain.{mine}"), num(_at(r, theirs), theirs))
+        for label, mine, theirs in _SIDE_BY_SIDE
+    ]
+    sec.add(Table("at-gain-vs-witness", "Your gain K_0 and the witness K, side by side",
+                  ("quantity", "at your gain K_0", "at the witness K"), rows))
+    rec = at.get("recommended") or {}
+    eta_in, eta_max = (r.get("inputs") or {}).get("eta"), _at(at, "lemma1.step_sizes.eta_max")
+    if is_number(eta_in) and is_number(eta_max) and not eta_in < eta_max:
+        sec.para(
+            f"**Warning:** the inner step eta = {fmt_num(eta_in)} of this check is not below the certified "
+            f"limit {fmt_num(eta_max)} at your gain; start there with eta <= {fmt_num(rec.get('eta'))}."
+        )
+    if rec.get("why"):
+        sec.para(f"Why these steps at your gain: {rec['why']}")
+    cols = [
+        ("rho", "rho(A_i - B_i K_0)"),
+        ("cost", "J_i(K_0)"),
+        ("gradient_norm", "||grad J_i(K_0)||_F"),
+        ("lemma1.paper_radius", "paper r"),
+        ("lemma1.small_gain_radius", "small-gain"),
+        ("lemma1.real_stability_radius", "real radius"),
+        ("lemma1.directional_radius", "t* along -grad J_i"),
+        ("lemma3.exact", "exact ||Hess J_i||"),
+        ("lemma3.bound", "Lemma 3 bound"),
+        ("lemma3.ratio", "exact / bound"),
+    ]
+    entries = at.get("systems") or []
+    sec.add(records_table("at-gain-systems", "Per system at your gain K_0", entries, "at_gain.systems", cols))
+    notes = sorted({note for e in entries for note in (e.get("lemma1") or {}).get("notes") or []})
+    if notes:
+        sec.para("Notes: " + "; ".join(notes) + ".")
+    return sec
 
 
 def _witness_section(r: Mapping[str, Any], systems: Any) -> Section:
@@ -772,6 +860,9 @@ def build_check_document(result: Mapping[str, Any], *, systems: Any = None) -> D
         )
         top.add(adv)
     doc.sections.append(top)
+    at_gain = _at_gain_section(r)
+    if at_gain is not None:
+        doc.sections.append(at_gain)
     doc.sections.append(_witness_section(r, systems))
     doc.sections.append(_evidence_section(r))
     doc.sections.append(_lemma1_section(r))
