@@ -27,6 +27,7 @@ if not __package__:  # run as a script: make the `experiments` package importabl
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from experiments import _common as C  # noqa: E402
+from lqr_meta_analysis._values import ratio  # noqa: E402
 
 NAME = "fig_bound_tightness"
 FULL = {"dims": [[1, 1], [2, 1], [2, 2], [4, 2], [6, 3]], "systems_per_dim": 25, "spread": 0.25}
@@ -64,12 +65,6 @@ def task(config: dict[str, Any], rng: Any) -> list[dict[str, Any]]:
     return rows
 
 
-def _ratio(a: Any, b: Any) -> float | None:
-    if a is None or b is None or b == 0:
-        return None
-    return a / b
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     import numpy as np
 
@@ -97,7 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ratios[key].append(l1["conservativeness"].get(key))
         lemma3["bound"].append(l3["ratio"])
         lemma3["corrected_bound"].append(l3["corrected_ratio"])
-        lemma3["sharp_bound"].append(_ratio(l3["exact"], l3["sharp_bound"]))
+        lemma3["sharp_bound"].append(ratio(l3["exact"], l3["sharp_bound"]))
     for row, *vals in zip(rows, *ratios.values(), *lemma3.values(), strict=True):
         row["ratios"] = dict(
             zip(

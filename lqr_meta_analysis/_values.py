@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ratio", "to_jsonable"]
+__all__ = ["fields_jsonable", "ratio", "to_jsonable"]
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -54,12 +54,18 @@ def to_jsonable(obj: Any) -> Any:
     if hasattr(obj, "to_dict") and not isinstance(obj, type):
         return to_jsonable(obj.to_dict())
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return fields_jsonable(obj)
     if isinstance(obj, Mapping):
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple, set, frozenset)):
         return [to_jsonable(x) for x in obj]
     raise TypeError(f"cannot convert {type(obj).__name__} to JSON")
+
+
+def fields_jsonable(obj: Any) -> dict[str, Any]:
+    """Every field of the dataclass instance ``obj`` through :func:`to_jsonable` (the default
+    ``to_dict`` of a result dataclass)."""
+    return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
 
 
 def ratio(a: float | None, b: float | None) -> float:

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .. import lqr
 from .._linalg import SteinSolver
-from .._values import to_jsonable
+from .._values import fields_jsonable, to_jsonable
 from ..errors import NotStabilizableError, NotStabilizingError
 from ..systems import LQRSystem, as_system_set
 
@@ -277,7 +277,7 @@ class PolicyAudit:
         return max(rhos) if rhos else None
 
     def to_dict(self) -> dict:
-        return {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
+        return fields_jsonable(self)
 
     def to_document(self, *, inputs: dict | None = None, provenance: dict | None | bool = True) -> dict:
         """The ``lqr-meta/audit`` JSON (version 1, docs/check-schema.md): ``format``,

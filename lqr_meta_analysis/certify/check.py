@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._linalg import spectral_radius_of
 from .._validation import as_gain
-from .._values import ratio, to_jsonable
+from .._values import fields_jsonable, ratio, to_jsonable
 from ..lqr import ClosedLoop, evaluate, optimal_gain
 from ..systems import LQRSystem, SystemSet, as_system_set
 from .hessian_bounds import CounterexampleSearch, Lemma3Check, Lemma4Check
@@ -77,10 +77,6 @@ RADIUS_KINDS = ("paper_radius", "small_gain_radius", "real_stability_radius", "d
 _NO_WITNESS = "no certified common stabilizer (verdict {verdict}), so there is no witness gain to evaluate at"
 
 _T = TypeVar("_T")
-
-
-def _fields_dict(obj: Any) -> dict[str, Any]:
-    return {k: to_jsonable(getattr(obj, k)) for k in obj.__dataclass_fields__}
 
 
 # --------------------------------------------------------------------------------------------
@@ -196,7 +192,7 @@ class SystemCheck:
     reasons: Mapping[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        return _fields_dict(self)
+        return fields_jsonable(self)
 
 
 @dataclass(frozen=True)
@@ -239,7 +235,7 @@ class Recommended:
         return cls(r=rec.r, eta=rec.eta, alpha=rec.alpha, why=rec.why)
 
     def to_dict(self) -> dict[str, Any]:
-        return _fields_dict(self)
+        return fields_jsonable(self)
 
 
 @dataclass(frozen=True)
@@ -256,7 +252,7 @@ class GainSystemCheck:
     reasons: Mapping[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        return _fields_dict(self)
+        return fields_jsonable(self)
 
 
 @dataclass(frozen=True)

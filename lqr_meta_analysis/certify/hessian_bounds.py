@@ -51,15 +51,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import Field, dataclass, field
-from typing import Any, ClassVar
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.optimize
 from numpy.typing import ArrayLike
 
 from .. import lqr
-from .._values import to_jsonable
+from .._values import fields_jsonable
 from ..errors import NotStabilizingError
 from ..maml import meta_gradient
 from ..systems import LQRSystem, as_system_set
@@ -93,12 +92,10 @@ def _holds(ratio: float) -> bool | None:
 
 
 class _AsDict:
-    """``to_dict()`` of the result dataclasses below: every field through :func:`to_jsonable`."""
-
-    __dataclass_fields__: ClassVar[dict[str, Field[Any]]]  # set by @dataclass on the subclasses
+    """``to_dict()`` of the result dataclasses below (:func:`~lqr_meta_analysis._values.fields_jsonable`)."""
 
     def to_dict(self) -> dict:
-        return {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
+        return fields_jsonable(self)
 
 
 def _n2(M) -> float:

@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import lqr
-from .._values import ratio, to_jsonable
+from .._values import fields_jsonable, ratio
 from ..errors import NotStabilizingError, ShapeError
 from ..maml import meta_gradient
 from ..systems import LQRSystem, as_system_set
@@ -95,7 +95,7 @@ class StepRadii:
     notes: tuple = ()
 
     def to_dict(self) -> dict:
-        out = {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
+        out = fields_jsonable(self)
         out["directional_radius_unbounded"] = self.directional_radius == math.inf
         return out
 
@@ -268,7 +268,7 @@ class StepSizeRecommendation:
     per_system: tuple = ()
 
     def to_dict(self) -> dict:
-        return {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
+        return fields_jsonable(self)
 
 
 def safe_step_sizes(

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import as_gain
-from .._values import to_jsonable
+from .._values import fields_jsonable
 from ..errors import NotStabilizingError
 from ..lqr import evaluate
 from ..maml import meta_gradient, meta_objective
@@ -87,7 +87,7 @@ class StationaryPointResult:
     seconds: float
 
     def to_dict(self) -> dict:
-        return {f: to_jsonable(getattr(self, f)) for f in self.__dataclass_fields__}
+        return fields_jsonable(self)
 
 
 def _adapted_rho(S, K, eta) -> tuple[list[float], list[bool]]:

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._linalg import SteinSolver
 from .._validation import as_gain, as_matrix, check_symmetric
-from .._values import to_jsonable
+from .._values import fields_jsonable, to_jsonable
 from ..errors import SymmetryError
 from ..systems import as_system_set
 
@@ -78,7 +78,7 @@ class SystemVerification:
     chol_gamma: bool | None
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
+        return fields_jsonable(self)
 
 
 @dataclass(frozen=True)
