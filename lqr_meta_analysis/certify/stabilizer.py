@@ -40,7 +40,8 @@ the time left, the attempts and witnesses so far) and returns its verdict: a wit
 through :meth:`StageContext.propose` (the numpy re-check decides ``"certified"``), a refutation is
 a :class:`Refutation` with its certificate (the loop then stops and marks the rest skipped).
 ``Stage(..., only_without_witness=True)`` makes the automatic strategy skip a stage once a
-witness exists (as for the LMIs).
+witness exists (as for the LMIs). A new kind of refutation certificate joins the union type of
+:attr:`Refutation.certificate` and the branch of :meth:`Refutation.to_dict`.
 
 *A post-verdict step* (e.g. an exact proof of a certified verdict) takes the
 :class:`StabilizerCertificate` that :func:`_verdict` builds from the finished run and returns it
@@ -412,21 +413,25 @@ def _search(ctx: StageContext) -> StageOutcome:
     )
 
 
-def _lmi_stage(method: str) -> Callable[[StageContext], StageOutcome]:
-    def run(ctx: StageContext) -> StageOutcome:
-        if ctx.remaining() == 0.0:
-            return StageOutcome(status="skipped", message=f"time budget of {ctx.time_budget:g} s used up")
-        from . import _lmi
+def _lmi(ctx: StageContext, method: str) -> StageOutcome:
+    if ctx.remaining() == 0.0:
+        return StageOutcome(status="skipped", message=f"time budget of {ctx.time_budget:g} s used up")
+    from . import _lmi
 
-        out = (_lmi.cqlf_lmi if method == "cqlf_lmi" else _lmi.dilated_lmi)(ctx.systems, margin=ctx.margin)
-        candidate = None
-        if out.status == "certified" and out.K is not None and out.verification is not None:
-            candidate = Candidate(method=method, K=out.K, max_rho=out.verification.max_rho)
-        return StageOutcome(status="certified" if candidate is not None else "inconclusive",
-                            message=out.message, evidence=out.evidence(), candidate=candidate)
+    out = (_lmi.cqlf_lmi if method == "cqlf_lmi" else _lmi.dilated_lmi)(ctx.systems, margin=ctx.margin)
+    candidate = None
+    if out.status == "certified" and out.K is not None and out.verification is not None:
+        candidate = Candidate(method=method, K=out.K, max_rho=out.verification.max_rho)
+    return StageOutcome(status="certified" if candidate is not None else "inconclusive",
+                        message=out.message, evidence=out.evidence(), candidate=candidate)
 
-    run.__name__ = run.__qualname__ = f"_{method}"
-    return run
+
+def _cqlf_lmi(ctx: StageContext) -> StageOutcome:
+    return _lmi(ctx, "cqlf_lmi")
+
+
+def _dilated_lmi(ctx: StageContext) -> StageOutcome:
+    return _lmi(ctx, "dilated_lmi")
 
 
 #: The methods in the order they run (cheapest first); see "Extension points" above.
@@ -437,8 +442,8 @@ STAGES: tuple[Stage, ...] = (
     Stage("necessary_lp", _necessary_lp, only_without_witness=True),
     Stage("given_gain", _given_gain),
     Stage("search", _search),
-    Stage("cqlf_lmi", _lmi_stage("cqlf_lmi"), only_without_witness=True),
-    Stage("dilated_lmi", _lmi_stage("dilated_lmi"), only_without_witness=True),
+    Stage("cqlf_lmi", _cqlf_lmi, only_without_witness=True),
+    Stage("dilated_lmi", _dilated_lmi, only_without_witness=True),
 )
 #: Names of the methods, in the order of :data:`STAGES`.
 METHODS = tuple(stage.method for stage in STAGES)
