@@ -9,7 +9,7 @@ Importing the package loads numpy and scipy only; certificates (cvxpy) live in
 
 from __future__ import annotations
 
-from . import errors as errors, examples as examples
+from . import errors as errors, examples as examples, tasks as tasks
 from .errors import (
     DefinitenessError as DefinitenessError,
     FileFormatError as FileFormatError,
@@ -18,6 +18,7 @@ from .errors import (
     NotStabilizingError as NotStabilizingError,
     ShapeError as ShapeError,
     SymmetryError as SymmetryError,
+    TaskError as TaskError,
     ValidationError as ValidationError,
 )
 from .estimators import (
@@ -59,6 +60,7 @@ from .maml import (
 )
 from .simulate import rollout_costs as rollout_costs
 from .systems import LQRSystem as LQRSystem, SystemSet as SystemSet
+from .tasks import Task as Task, TaskSet as TaskSet, as_task as as_task, as_task_set as as_task_set
 
 __version__ = "0.1.0"
 
@@ -70,6 +72,7 @@ __all__ = [
     "NotStabilizingError",
     "ShapeError",
     "SymmetryError",
+    "TaskError",
     "ValidationError",
     "ClosedLoop",
     "TrainConfig",
@@ -81,6 +84,11 @@ __all__ = [
     "train",
     "LQRSystem",
     "SystemSet",
+    "Task",
+    "TaskSet",
+    "as_task",
+    "as_task_set",
+    "tasks",
     "adapted_gain",
     "average_cost_ratio",
     "cost",

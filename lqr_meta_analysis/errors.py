@@ -1,6 +1,7 @@
 """Exceptions raised by :mod:`lqr_meta_analysis`.
 
-Every exception subclasses a built-in (:class:`ValueError` or :class:`OSError`), so
+Every exception subclasses a built-in (:class:`ValueError`, :class:`OSError` or, for a
+user-supplied task that fails, :class:`RuntimeError`), so
 callers can catch either the specific class or the built-in. Messages name the
 system, the matrix, its shape and what was expected.
 """
@@ -16,6 +17,7 @@ __all__ = [
     "NotStabilizingError",
     "NotStabilizableError",
     "FileFormatError",
+    "TaskError",
 ]
 
 
@@ -63,3 +65,19 @@ class NotStabilizableError(ValueError):
 
 class FileFormatError(ValueError):
     """A systems or gain file is malformed; the message names the path and field."""
+
+
+class TaskError(RuntimeError):
+    """A user-supplied task (or the entry point that builds the tasks) raised or broke its contract.
+
+    The message names the task and the original exception (chained as ``__cause__``).
+
+    Attributes
+    ----------
+    task : str or None
+        Name of the task.
+    """
+
+    def __init__(self, message: str, *, task: str | None = None):
+        super().__init__(message)
+        self.task = task

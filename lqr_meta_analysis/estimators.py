@@ -10,16 +10,22 @@ so the one-point estimator is unbiased for the gradient of the *smoothed* cost `
 The two-point (antithetic) estimator ``(dk / (2 r^2)) (J(K+U) - J(K-U)) U`` has the same mean
 (``U`` and ``-U`` are equally likely) and a far smaller variance near a smooth ``J``.
 
-Cost oracles (``oracle=``) separate the three error sources of the model-free estimate:
+Every estimator takes any task (:mod:`~lqr_meta_analysis.tasks`: an ``LQRSystem``, a
+python-control model, a Gymnasium environment, a step function); the meta-gradient takes any
+sequence of them. Cost oracles (``oracle=``) separate the three error sources of the model-free
+estimate:
 
-``"rollout"`` (default, model-free)
-    one simulated trajectory of length ``l`` per query (:func:`~.simulate.rollout_costs`);
+``"rollout"`` (default, model-free, any task)
+    one trajectory of length ``l`` per query (:func:`~.tasks.rollout_costs`; the compiled
+    kernel :func:`~.simulate.rollout_costs` for an ``LQRSystem``);
 ``"expected"``
     the exact mean of that trajectory cost (:func:`~.simulate.expected_costs`): no
     trajectory noise, still the finite-horizon bias;
 ``"ergodic"``
     the exact ergodic cost ``J`` (:func:`~.simulate.ergodic_costs`): only ZO smoothing and
     Monte Carlo error remain. Unstable queries are flagged ``diverged``.
+
+``"expected"`` and ``"ergodic"`` need a task with a model (:func:`~.tasks.task_model`).
 
 Diverged queries (a rollout whose stage cost exceeded the divergence bound, or an unstable
 gain under ``ergodic``) are *excluded* from the averages (the mean is over the surviving
@@ -30,14 +36,18 @@ in the result, so a caller (the trainer) can react; they never poison the estima
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._validation import as_gain
-from .simulate import DIVERGENCE_BOUND, RolloutCosts, ergodic_costs, expected_costs, rollout_costs
-from .systems import LQRSystem, SystemSet, as_system_set
+from .errors import ValidationError
+from .simulate import DIVERGENCE_BOUND, RolloutCosts, ergodic_costs, expected_costs
+from .systems import LQRSystem, SystemSet
+from .tasks import Task, TaskSet, as_task, as_task_set, rollout_costs, task_model
 
 __all__ = [
     "ORACLES",
@@ -67,9 +77,16 @@ def _positive_float(value: float, name: str) -> float:
     return value
 
 
-def _check_oracle(oracle: str) -> str:
+def _check_oracle(oracle: str, tasks: Sequence[Task] = ()) -> str:
     if oracle not in ORACLES:
         raise ValueError(f"oracle must be one of {', '.join(map(repr, ORACLES))}, got {oracle!r}")
+    if oracle != "rollout":
+        for t in tasks:
+            if task_model(t) is None:
+                raise ValidationError(
+                    f"task {t.name!r} has no model: the {oracle!r} oracle needs one (an LQRSystem); "
+                    "use oracle='rollout'"
+                )
     return oracle
 
 
@@ -94,7 +111,7 @@ def sample_sphere(
 
 
 def query_costs(
-    system: LQRSystem,
+    system: Task | LQRSystem,
     K: NDArray[np.float64],
     *,
     oracle: str,
@@ -102,14 +119,18 @@ def query_costs(
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
 ) -> RolloutCosts:
-    """Cost of each gain in ``K`` (shape ``(N, k, d)``) from the chosen oracle."""
+    """Cost of each gain in ``K`` (shape ``(N, k, d)``) from the chosen oracle.
+
+    ``"rollout"`` works on any task; ``"expected"`` and ``"ergodic"`` need its model and raise
+    :class:`~lqr_meta_analysis.errors.ValidationError` without one.
+    """
     if oracle == "rollout":
         return rollout_costs(system, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound)
+    _check_oracle(oracle, [as_task(system)])
+    model = cast("LQRSystem", task_model(system))
     if oracle == "expected":
-        return expected_costs(system, K, horizon=horizon, divergence_bound=divergence_bound)
-    if oracle == "ergodic":
-        return ergodic_costs(system, K)
-    raise ValueError(f"oracle must be one of {ORACLES}, got {oracle!r}")
+        return expected_costs(model, K, horizon=horizon, divergence_bound=divergence_bound)
+    return ergodic_costs(model, K)
 
 
 def _weighted_mean(
@@ -159,7 +180,7 @@ class GradientEstimate:
 
 
 def _inner_gradients(
-    system: LQRSystem,
+    system: Task,
     Kh: NDArray[np.float64],
     V: NDArray[np.float64],
     *,
@@ -192,7 +213,7 @@ def _inner_gradients(
 
 
 def estimate_gradient(
-    system: LQRSystem,
+    system: Task | LQRSystem,
     K: ArrayLike,
     *,
     num_samples: int = 100,
@@ -207,7 +228,8 @@ def estimate_gradient(
 
     Parameters
     ----------
-    system : LQRSystem
+    system : Task or LQRSystem
+        Any task (:mod:`~lqr_meta_analysis.tasks`).
     K : array_like, shape (k, d)
     num_samples : int
         ``M``, the number of perturbations (trajectories).
@@ -233,10 +255,11 @@ def estimate_gradient(
     Algorithm 1 and eq. (steinidtty) of the paper (after Fazel et al. 2018).
     """
     rng = np.random.default_rng(rng)
+    system = as_task(system)
     K = as_gain(K, system.k, system.d, system=system.name)
     M = _positive_int(num_samples, "num_samples")
     r = _positive_float(radius, "radius")
-    _check_oracle(oracle)
+    _check_oracle(oracle, [system])
     rng_u, rng_j = rng.spawn(2)
     V = sample_sphere(M, system.k, system.d, r, rng_u)[None]
     g, _, n, nd = _inner_gradients(
@@ -289,7 +312,7 @@ class MetaGradientEstimate:
 
 
 def _meta_one(
-    system: LQRSystem,
+    system: Task,
     K: NDArray[np.float64],
     *,
     eta: float,
@@ -348,7 +371,7 @@ def _meta_one(
 
 
 def estimate_meta_gradient(
-    systems: SystemSet | LQRSystem | list[LQRSystem],
+    systems: TaskSet | SystemSet | Sequence[Task | LQRSystem] | Task | LQRSystem,
     K: ArrayLike,
     *,
     eta: float,
@@ -375,8 +398,9 @@ def estimate_meta_gradient(
 
     Parameters
     ----------
-    systems : SystemSet, LQRSystem or list of them
-        The meta-environment; ``SystemSet.weights`` is the distribution ``p``.
+    systems : TaskSet, SystemSet, a task or LQRSystem, or a sequence of them
+        The meta-environment (:func:`~lqr_meta_analysis.tasks.as_task_set`); the set's
+        ``weights`` are the distribution ``p`` (equal for a plain sequence).
     K : array_like, shape (k, d)
     eta : float
         Inner step size.
@@ -416,7 +440,7 @@ def estimate_meta_gradient(
     Algorithm 2 and the smoothed meta-gradient formula above it (Section III-D).
     """
     rng = np.random.default_rng(rng)
-    S = as_system_set(systems)
+    S = as_task_set(systems)
     K = as_gain(K, S.k, S.d)
     eta = float(eta)
     if not (np.isfinite(eta) and eta >= 0):
@@ -424,7 +448,7 @@ def estimate_meta_gradient(
     D = _positive_int(num_meta_samples, "num_meta_samples")
     M = _positive_int(num_inner_samples, "num_inner_samples")
     r = _positive_float(radius, "radius")
-    _check_oracle(oracle)
+    _check_oracle(oracle, S)
     if batch_size is None:
         members = list(range(len(S)))
         weights = np.asarray(S.weights, dtype=np.float64)
@@ -458,7 +482,7 @@ def estimate_meta_gradient(
     return MetaGradientEstimate(
         gradient=grad,
         per_system=per,
-        batch=tuple(S[i].label for i in members),
+        batch=tuple(S[i].name for i in members),
         batch_weights=weights,
         rollouts=rollouts,
         diverged=inner_div + outer_div,

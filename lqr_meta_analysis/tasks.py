@@ -1,0 +1,604 @@
+"""The task protocol: anything the model-free learner can roll out.
+
+Algorithms 1-3 of the paper touch a system only through the empirical cost of a rollout of
+the linear policy ``u = -K x``. A *task* is exactly that contract:
+
+.. code-block:: python
+
+    class Task(Protocol):
+        name: str                  # used in every message about the task
+        d: int                     # state dimension
+        k: int                     # input dimension
+        def rollout_costs(self, K, *, horizon, rng, divergence_bound=DIVERGENCE_BOUND) -> RolloutCosts
+
+``K`` has shape ``(N, k, d)``, one rollout per gain; the result holds, per rollout, Algorithm
+1's average stage cost ``(1/l) sum_{t=1}^{l} g_t`` (the cost of ``x_0`` is not counted), the
+mean over the second half ``t > l // 2`` (``late_costs``, used by the trainer's model-free
+stability probe) and a ``diverged`` flag (a stage cost above ``divergence_bound``; such rollouts
+have cost ``inf`` and are excluded by the estimators). Randomness comes only from ``rng``.
+
+Optional capabilities, checked with ``isinstance``:
+
+- :class:`SupportsTrajectories`: ``rollout_trajectories(K, *, horizon, rng, input_noise=0.0)``
+  returns the states, inputs and stage costs (:class:`Trajectories`), with
+  ``u_t = -K x_t + input_noise * e_t``, ``e_t ~ N(0, I)`` (excitation for identification).
+- a *model*: :func:`task_model` returns the :class:`~lqr_meta_analysis.systems.LQRSystem` of a
+  task that has one (an ``LQRSystem`` itself, or any task with an ``LQRSystem`` attribute
+  ``model``), which the exact oracles (``expected``, ``ergodic``) and the trainer's exact
+  diagnostics need; model-free tasks get neither.
+
+An :class:`~lqr_meta_analysis.systems.LQRSystem` is a task through :func:`as_task`, which wraps
+it in :class:`LQRTask` whose ``rollout_costs`` is the compiled kernel
+(:func:`lqr_meta_analysis.simulate.rollout_costs`), bit for bit. :class:`TaskSet` is a
+sequence of tasks of one ``(d, k)`` with the sampling weights ``p`` (as
+:class:`~lqr_meta_analysis.systems.SystemSet` is for systems). Adapters for python-control,
+Gymnasium and plain step functions are in :mod:`lqr_meta_analysis.adapters`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Protocol, cast, overload, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import simulate
+from .errors import ShapeError, TaskError, ValidationError
+from .simulate import DIVERGENCE_BOUND, RolloutCosts
+from .systems import LQRSystem, SystemSet
+
+__all__ = [
+    "DIVERGENCE_BOUND",
+    "RolloutCosts",
+    "Task",
+    "SupportsTrajectories",
+    "Trajectories",
+    "LQRTask",
+    "TaskSet",
+    "as_task",
+    "as_task_set",
+    "has_model",
+    "task_model",
+    "rollout_costs",
+    "check_gains",
+    "closed_loop_costs",
+    "closed_loop_trajectories",
+    "quadratic_cost",
+]
+
+RngLike = np.random.Generator | int | None
+
+
+@runtime_checkable
+class Task(Protocol):
+    """A black-box system that runs batched rollouts of ``u = -K x`` (module docstring)."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def d(self) -> int: ...
+
+    @property
+    def k(self) -> int: ...
+
+    def rollout_costs(
+        self,
+        K: NDArray[np.float64],
+        *,
+        horizon: int,
+        rng: RngLike,
+        divergence_bound: float = DIVERGENCE_BOUND,
+    ) -> RolloutCosts:
+        """One rollout of length ``horizon`` per gain ``K[n]`` (shape ``(N, k, d)``)."""
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectories:
+    """States, inputs and stage costs of ``N`` rollouts (:class:`SupportsTrajectories`).
+
+    Attributes
+    ----------
+    x : ndarray, shape (N, horizon + 1, d)
+        ``x_0 .. x_l``.
+    u : ndarray, shape (N, horizon, k)
+        ``u_0 .. u_{l-1}``, ``u_t = -K x_t + input_noise * e_t``.
+    costs : ndarray, shape (N, horizon)
+        Stage costs ``g(x_t, u_t)``, ``t = 0 .. l-1``.
+    """
+
+    x: NDArray[np.float64]
+    u: NDArray[np.float64]
+    costs: NDArray[np.float64]
+
+    @property
+    def horizon(self) -> int:
+        return int(self.u.shape[1])
+
+
+@runtime_checkable
+class SupportsTrajectories(Task, Protocol):
+    """A task that also returns whole trajectories (used by identification from data)."""
+
+    def rollout_trajectories(
+        self,
+        K: NDArray[np.float64],
+        *,
+        horizon: int,
+        rng: RngLike,
+        input_noise: float = 0.0,
+    ) -> Trajectories:
+        """Rollouts with ``u_t = -K[n] x_t + input_noise * e_t``, ``e_t ~ N(0, I_k)``."""
+        ...
+
+
+def check_gains(K: ArrayLike, k: int, d: int, *, name: str) -> NDArray[np.float64]:
+    """``K`` as finite float64 gains of shape ``(N, k, d)`` (a single ``(k, d)`` gain gives N = 1)."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.ndim == 2:
+        K = K[None]
+    if K.ndim != 3 or K.shape[1:] != (k, d):
+        raise ShapeError(
+            f"task {name!r}: gains have shape {K.shape}, expected (k, d) or (N, k, d) "
+            f"with (k, d) = ({k}, {d})"
+        )
+    if not np.all(np.isfinite(K)):
+        raise ShapeError(f"task {name!r}: gains (shape {K.shape}) contain NaN or Inf")
+    return K
+
+
+def _horizon(horizon: int) -> int:
+    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
+        raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+    return int(horizon)
+
+
+#: ``step(x, u) -> x_next`` and ``cost(x, u) -> g`` on arrays of shape ``(N, d)``, ``(N, k)``.
+StepFunction = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
+CostFunction = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
+
+
+def _closed_loop(
+    step: StepFunction,
+    cost: CostFunction,
+    x0: NDArray[np.float64],
+    K: NDArray[np.float64],
+    *,
+    horizon: int,
+    divergence_bound: float,
+    input_noise: float,
+    rng: RngLike,
+    record: bool,
+) -> RolloutCosts | Trajectories:
+    l = _horizon(horizon)
+    N, k, d = K.shape
+    if np.shape(x0) != (N, d):
+        raise ShapeError(f"initial states have shape {np.shape(x0)}, expected (N, d) = ({N}, {d})")
+    gen = np.random.default_rng(rng) if input_noise else None
+    half = l // 2
+    total = np.zeros(N)
+    second = np.zeros(N)
+    bad = np.zeros(N, dtype=bool)
+    X = np.empty((N, l + 1, d))
+    U = np.empty((N, l, k))
+    G = np.empty((N, l))
+    x = np.array(x0, dtype=np.float64)
+    bound = float(divergence_bound)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for t in range(l + 1):
+            u = -np.matmul(K, x[:, :, None])[:, :, 0]
+            if gen is not None and t < l:
+                u = u + input_noise * gen.standard_normal((N, k))
+            if record:
+                X[:, t] = x
+                if t == l:
+                    break
+                U[:, t] = u
+                G[:, t] = np.asarray(cost(x, u), dtype=np.float64).reshape(N)
+            elif t >= 1:
+                g = np.asarray(cost(x, u), dtype=np.float64).reshape(N)
+                newly = ~(g <= bound) & ~bad
+                if newly.any():
+                    bad |= newly
+                    x = np.where(bad[:, None], 0.0, x)
+                g = np.where(bad, 0.0, g)
+                total += g
+                if t > half:
+                    second += g
+            if t < l:
+                x = np.asarray(step(x, u), dtype=np.float64)
+                if x.shape != (N, d):
+                    raise ShapeError(f"step function returned shape {x.shape}, expected (N, d) = ({N}, {d})")
+                if not record and bad.any():
+                    x = np.where(bad[:, None], 0.0, x)
+    if record:
+        return Trajectories(X, U, G)
+    return RolloutCosts(np.where(bad, np.inf, total / l), bad, np.where(bad, np.inf, second / (l - half)), l)
+
+
+def closed_loop_costs(
+    step: StepFunction,
+    cost: CostFunction,
+    x0: NDArray[np.float64],
+    K: NDArray[np.float64],
+    *,
+    horizon: int,
+    divergence_bound: float = DIVERGENCE_BOUND,
+) -> RolloutCosts:
+    """Algorithm 1's rollout costs of ``u_t = -K[n] x_t`` through a step function, vectorized over rollouts.
+
+    Parameters
+    ----------
+    step : callable
+        ``step(x, u) -> x_next`` on arrays of shape ``(N, d)``, ``(N, k)`` (process noise is
+        the step function's own: it closes over its generator).
+    cost : callable
+        ``cost(x, u) -> g``, shape ``(N,)``.
+    x0 : ndarray, shape (N, d)
+    K : ndarray, shape (N, k, d)
+    horizon : int
+        ``l``: ``costs`` averages ``g_1 .. g_l`` (``g_t = cost(x_t, u_t)``), ``late_costs``
+        ``g_t`` for ``t > l // 2``, as :func:`lqr_meta_analysis.simulate.rollout_costs`.
+    divergence_bound : float
+        A rollout whose stage cost exceeds it (or is not finite) is flagged diverged, its cost
+        is ``inf`` and its state is frozen at ``x = 0`` from then on.
+    """
+    out = _closed_loop(
+        step,
+        cost,
+        x0,
+        K,
+        horizon=horizon,
+        divergence_bound=divergence_bound,
+        input_noise=0.0,
+        rng=None,
+        record=False,
+    )
+    return cast("RolloutCosts", out)
+
+
+def closed_loop_trajectories(
+    step: StepFunction,
+    cost: CostFunction,
+    x0: NDArray[np.float64],
+    K: NDArray[np.float64],
+    *,
+    horizon: int,
+    input_noise: float = 0.0,
+    rng: RngLike = None,
+) -> Trajectories:
+    """The :class:`Trajectories` of ``u_t = -K[n] x_t + input_noise e_t`` (``e_t ~ N(0, I)`` from
+    ``rng``, drawn before the step at each ``t``) through a step function (see
+    :func:`closed_loop_costs`); no divergence stop."""
+    out = _closed_loop(
+        step,
+        cost,
+        x0,
+        K,
+        horizon=horizon,
+        divergence_bound=np.inf,
+        input_noise=float(input_noise),
+        rng=rng,
+        record=True,
+    )
+    return cast("Trajectories", out)
+
+
+def quadratic_cost(Q: ArrayLike, R: ArrayLike) -> CostFunction:
+    """The stage cost ``g(x, u) = x^T Q x + u^T R u``, row-wise on ``(N, d)``, ``(N, k)`` arrays."""
+    Qm = np.asarray(Q, dtype=np.float64)
+    Rm = np.asarray(R, dtype=np.float64)
+
+    def cost(x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.einsum("ni,ni->n", x @ Qm, x) + np.einsum("ni,ni->n", u @ Rm, u)
+
+    return cost
+
+
+@dataclass(frozen=True, eq=False)
+class LQRTask:
+    """An :class:`~lqr_meta_analysis.systems.LQRSystem` as a task (what :func:`as_task` returns for one).
+
+    ``rollout_costs`` is :func:`lqr_meta_analysis.simulate.rollout_costs` (the compiled kernel),
+    so training on ``LQRTask(s)`` and on ``s`` gives the same iterates bit for bit. ``model``
+    is the system itself, so the exact oracles and diagnostics are available.
+
+    Examples
+    --------
+    >>> from lqr_meta_analysis.lqr import expected_rollout_cost
+    >>> task = as_task(LQRSystem([[0.5]], [[1.0]], name="S"))
+    >>> out = task.rollout_costs(np.zeros((4000, 1, 1)), horizon=20, rng=0)
+    >>> bool(abs(out.costs.mean() - expected_rollout_cost(task.model, [[0.0]], 20)) < 0.1)
+    True
+    """
+
+    model: LQRSystem
+
+    @property
+    def name(self) -> str:
+        return self.model.label
+
+    @property
+    def d(self) -> int:
+        return self.model.d
+
+    @property
+    def k(self) -> int:
+        return self.model.k
+
+    def rollout_costs(
+        self,
+        K: NDArray[np.float64],
+        *,
+        horizon: int,
+        rng: RngLike = None,
+        divergence_bound: float = DIVERGENCE_BOUND,
+    ) -> RolloutCosts:
+        """Algorithm 1's rollouts on the compiled kernel (:func:`.simulate.rollout_costs`)."""
+        return simulate.rollout_costs(
+            self.model, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound
+        )
+
+    def rollout_trajectories(
+        self,
+        K: NDArray[np.float64],
+        *,
+        horizon: int,
+        rng: RngLike = None,
+        input_noise: float = 0.0,
+    ) -> Trajectories:
+        """``x_{t+1} = A x_t + B u_t + w_t``, ``w_t ~ N(0, Psi)``, ``x_0 ~ N(0, Sigma0)``, in numpy.
+
+        The stream differs from the kernel's: ``x_0`` first, then per step the excitation
+        (if ``input_noise``) and ``w_t``.
+        """
+        s = self.model
+        rng = np.random.default_rng(rng)
+        K = check_gains(K, s.k, s.d, name=self.name)
+        L = np.linalg.cholesky(s.Psi)
+        x0 = rng.standard_normal((K.shape[0], s.d)) @ np.linalg.cholesky(s.Sigma0).T
+
+        def step(x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+            return x @ s.A.T + u @ s.B.T + rng.standard_normal(x.shape) @ L.T
+
+        return closed_loop_trajectories(
+            step, quadratic_cost(s.Q, s.R), x0, K, horizon=horizon, input_noise=input_noise, rng=rng
+        )
+
+    def __repr__(self) -> str:
+        return f"LQRTask({self.model!r})"
+
+
+def task_model(task: object) -> LQRSystem | None:
+    """The :class:`~lqr_meta_analysis.systems.LQRSystem` behind ``task``, or None (model-free).
+
+    An ``LQRSystem`` is its own model; any other object has one if its attribute ``model``
+    is an ``LQRSystem`` (as :class:`LQRTask` and the python-control ``StateSpace`` adapter do).
+    """
+    if isinstance(task, LQRSystem):
+        return task
+    model = getattr(task, "model", None)
+    return model if isinstance(model, LQRSystem) else None
+
+
+def has_model(task: object) -> bool:
+    """Whether :func:`task_model` finds a model (exact oracles and diagnostics available)."""
+    return task_model(task) is not None
+
+
+def as_task(obj: object) -> Task:
+    """``obj`` as a :class:`Task`: an ``LQRSystem`` becomes an :class:`LQRTask`; a task is checked.
+
+    Raises
+    ------
+    TypeError
+        If ``obj`` is neither an ``LQRSystem`` nor has ``name``, ``d``, ``k`` and ``rollout_costs``.
+    ValidationError
+        If ``d`` or ``k`` is not a positive integer or ``name`` is not a string.
+    """
+    if isinstance(obj, LQRSystem):
+        return LQRTask(obj)
+    if not isinstance(obj, Task):
+        missing = [a for a in ("name", "d", "k", "rollout_costs") if not hasattr(obj, a)]
+        raise TypeError(
+            f"expected a task (attributes name, d, k and a method rollout_costs) or an LQRSystem, got "
+            f"{type(obj).__name__} without {', '.join(missing)}"
+        )
+    name = obj.name
+    if not isinstance(name, str):
+        raise ValidationError(f"task of type {type(obj).__name__}: name must be a string, got {name!r}")
+    for attr in ("d", "k"):
+        v = getattr(obj, attr)
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+            raise ValidationError(f"task {name!r}: {attr} must be a positive integer, got {v!r}")
+    if not callable(obj.rollout_costs):
+        raise TypeError(f"task {name!r}: rollout_costs is not callable")
+    return obj
+
+
+def rollout_costs(
+    task: Task | LQRSystem,
+    K: ArrayLike,
+    *,
+    horizon: int,
+    rng: RngLike = None,
+    divergence_bound: float = DIVERGENCE_BOUND,
+) -> RolloutCosts:
+    """``task.rollout_costs`` with the contract enforced; what the estimators call.
+
+    An ``LQRSystem`` or :class:`LQRTask` goes straight to the compiled kernel. For any other
+    task the gains are validated, the result is checked (a :class:`RolloutCosts` with arrays
+    of shape ``(N,)``; a non-finite cost not flagged diverged is flagged), and an exception
+    raised by the task becomes a :class:`~lqr_meta_analysis.errors.TaskError` naming it.
+    """
+    if isinstance(task, LQRSystem):
+        return simulate.rollout_costs(task, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound)
+    if type(task) is LQRTask:
+        return task.rollout_costs(
+            np.asarray(K, dtype=np.float64), horizon=horizon, rng=rng, divergence_bound=divergence_bound
+        )
+    Kn = check_gains(K, task.k, task.d, name=task.name)
+    l = _horizon(horizon)
+    try:
+        out = task.rollout_costs(Kn, horizon=l, rng=rng, divergence_bound=divergence_bound)
+    except Exception as exc:  # noqa: BLE001 - any failure of user code is reported as the task's
+        raise TaskError(
+            f"task {task.name!r}: rollout_costs raised {type(exc).__name__}: {exc}", task=task.name
+        ) from exc
+    N = Kn.shape[0]
+    if not isinstance(out, RolloutCosts):
+        raise TaskError(
+            f"task {task.name!r}: rollout_costs returned {type(out).__name__}, expected a RolloutCosts",
+            task=task.name,
+        )
+    arrays = {}
+    for field in ("costs", "late_costs", "diverged"):
+        a = np.asarray(getattr(out, field))
+        if a.shape != (N,):
+            raise TaskError(
+                f"task {task.name!r}: rollout_costs returned {field} of shape {a.shape}, expected ({N},)",
+                task=task.name,
+            )
+        arrays[field] = a
+    costs = arrays["costs"].astype(np.float64)
+    diverged = arrays["diverged"].astype(bool) | ~np.isfinite(costs)
+    late = np.where(diverged, np.inf, arrays["late_costs"].astype(np.float64))
+    return RolloutCosts(np.where(diverged, np.inf, costs), diverged, late, out.horizon)
+
+
+class TaskSet(Sequence[Task]):
+    """An ordered collection of tasks sharing ``(d, k)``, with sampling weights ``p``.
+
+    Parameters
+    ----------
+    tasks : iterable of Task or LQRSystem
+        At least one; an ``LQRSystem`` is wrapped by :func:`as_task` (an unnamed one is named
+        ``"S{i}"``). Names must be unique.
+    weights : array_like, optional
+        Nonnegative sampling weights, normalized to sum 1 (default: equal).
+    name : str, optional
+
+    Examples
+    --------
+    >>> T = TaskSet([LQRSystem([[0.5]], [[1.0]]), LQRSystem([[0.7]], [[1.0]])])
+    >>> len(T), T.d, T.k, T.names, T.models() is not None
+    (2, 1, 1, ['S0', 'S1'], True)
+    """
+
+    def __init__(
+        self, tasks: Iterable[Task | LQRSystem], weights: ArrayLike | None = None, *, name: str | None = None
+    ) -> None:
+        items: list[Task] = []
+        for i, t in enumerate(tasks):
+            if isinstance(t, LQRSystem) and t.name is None:
+                t = t.replace(name=f"S{i}")
+            try:
+                items.append(as_task(t))
+            except TypeError as exc:
+                raise TypeError(f"task set {name!r}: item {i}: {exc}") from None
+        if not items:
+            raise ValidationError(f"task set {name!r} is empty; expected at least one task")
+        d, k = items[0].d, items[0].k
+        for t in items[1:]:
+            if (t.d, t.k) != (d, k):
+                raise ShapeError(
+                    f"task {t.name!r} has (d, k) = ({t.d}, {t.k}) but task {items[0].name!r} has ({d}, {k}); "
+                    "a set needs one common state and input dimension"
+                )
+        names = [t.name for t in items]
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise ValidationError(f"task set {name!r}: duplicate task names {dup}")
+        if weights is None:
+            w = np.full(len(items), 1.0 / len(items))
+        else:
+            w = np.array(weights, dtype=np.float64).reshape(-1)
+            if w.shape != (len(items),):
+                raise ShapeError(f"task set {name!r}: {w.size} weights for {len(items)} tasks")
+            if not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+                raise ValidationError(
+                    f"task set {name!r}: weights must be finite, nonnegative and not all zero, "
+                    f"got {w.tolist()}"
+                )
+            w = w / w.sum()
+        w.setflags(write=False)
+        self._tasks: tuple[Task, ...] = tuple(items)
+        self.weights: NDArray[np.float64] = w
+        self.name = name
+
+    @classmethod
+    def from_systems(cls, systems: SystemSet) -> TaskSet:
+        """The tasks of a :class:`~lqr_meta_analysis.systems.SystemSet` (same names, weights, name)."""
+        return cls(list(systems), systems.weights, name=systems.name)
+
+    @property
+    def d(self) -> int:
+        """Common state dimension."""
+        return self._tasks[0].d
+
+    @property
+    def k(self) -> int:
+        """Common input dimension."""
+        return self._tasks[0].k
+
+    @property
+    def names(self) -> list[str]:
+        return [t.name for t in self._tasks]
+
+    def models(self) -> SystemSet | None:
+        """The :class:`~lqr_meta_analysis.systems.SystemSet` of every task's model (same names and
+        weights), or None if some task has no model."""
+        models = [task_model(t) for t in self._tasks]
+        if any(m is None for m in models):
+            return None
+        named = [
+            m if m.name == t.name else m.replace(name=t.name)
+            for m, t in zip(cast("list[LQRSystem]", models), self._tasks, strict=True)
+        ]
+        return SystemSet(named, self.weights, name=self.name)
+
+    @overload
+    def __getitem__(self, i: int) -> Task: ...
+    @overload
+    def __getitem__(self, i: slice) -> TaskSet: ...
+    def __getitem__(self, i: int | slice) -> Task | TaskSet:
+        if isinstance(i, slice):
+            return TaskSet(self._tasks[i], self.weights[i], name=self.name)
+        return self._tasks[i]
+
+    def __len__(self) -> int:
+        return len(self._tasks)
+
+    def __iter__(self) -> Iterator[Task]:
+        return iter(self._tasks)
+
+    def __repr__(self) -> str:
+        return f"TaskSet(name={self.name!r}, n={len(self)}, d={self.d}, k={self.k})"
+
+
+def as_task_set(tasks: object) -> TaskSet:
+    """Accept a :class:`TaskSet`, a :class:`~lqr_meta_analysis.systems.SystemSet`, one task or
+    ``LQRSystem``, or an iterable of tasks / systems.
+
+    Raises
+    ------
+    TypeError
+        If ``tasks`` is none of these (the message names what was given).
+    ShapeError, ValidationError
+        Empty, mixed ``(d, k)`` or duplicate names.
+    """
+    if isinstance(tasks, TaskSet):
+        return tasks
+    if isinstance(tasks, SystemSet):
+        return TaskSet.from_systems(tasks)
+    if isinstance(tasks, LQRSystem) or isinstance(tasks, Task):
+        return TaskSet([tasks])
+    if isinstance(tasks, str | bytes) or not isinstance(tasks, Iterable):
+        raise TypeError(
+            "expected a sequence of tasks (or LQRSystems, a SystemSet or a TaskSet), "
+            f"got {type(tasks).__name__}"
+        )
+    return TaskSet(cast("Iterable[Task | LQRSystem]", tasks))
