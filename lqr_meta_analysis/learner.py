@@ -5,6 +5,9 @@ The paper prints the loop condition as ``while ||grad_hat L(K)|| <= epsilon``, w
 at once (or never start) for any sensible ``epsilon``; we implement the evident intent,
 **``while ||grad_hat L(K_n)|| > epsilon``** (and at most ``iterations`` iterations).
 
+The tasks are any sequence of :mod:`~lqr_meta_analysis.tasks` (``LQRSystem``, a python-control
+model, a Gymnasium environment, a step function: :mod:`lqr_meta_analysis.adapters`).
+
 Methods (``TrainConfig.method``), all on one interface:
 
 ``zo``       Algorithm 2, one-point, model-free (only rollouts decide the iterates);
@@ -13,14 +16,22 @@ Methods (``TrainConfig.method``), all on one interface:
 ``fomaml``   exact first-order MAML (Hessian term dropped);
 ``baseline`` exact gradient descent on ``sum_i p_i J_i(K)`` (no adaptation).
 
+The exact methods need every task's model (:func:`~lqr_meta_analysis.tasks.task_model`).
+
+Structure: :func:`meta_step` is one iteration, a pure function of the state, the tasks and the
+iteration's generator, returning the next :class:`TrainState` and the history row;
+:func:`train` loops it and hands rows and states to a
+:class:`~lqr_meta_analysis.run_folder.RunFolder` (files, checkpoints, progress).
+
 Reliability: before accepting ``K_{n+1}`` the ZO methods run a *model-free* stability probe
-(:func:`probe_stability`: rollouts only). If it flags a system, ``on_divergence="backtrack"``
+(:func:`probe_stability`: rollouts only). If it flags a task, ``on_divergence="backtrack"``
 halves the step (up to ``max_backtracks`` times, then stops) and ``"stop"`` stops at once; the
 reason is in :attr:`TrainResult.stop_reason` / ``message``. The exact methods check
 ``rho(A_i - B_i K) < 1`` (they are model-based anyway).
 
-Every iteration records exact diagnostics (never used by the ZO iterates); see
-:data:`HISTORY_FIELDS`.
+History: see :data:`HISTORY_FIELDS`. The exact diagnostics (:data:`EXACT_FIELDS`, never used
+by the ZO iterates) are recorded when every task has a model and ``record_exact`` is on; for
+model-free tasks (or ``record_exact = false``) those keys are absent from the rows, not filled in.
 
 Reproducibility: iteration ``n`` draws from ``SeedSequence(seed, spawn_key=(n,))`` only, so a
 run resumed from a checkpoint reaches the same ``K`` bit for bit.
@@ -28,81 +39,136 @@ run resumed from a checkpoint reaches the same ``K`` bit for bit.
 
 from __future__ import annotations
 
-import json
-import math
-import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import _atomic
 from ._linalg import spectral_radius_of
 from ._validation import as_gain
 from .config import TrainConfig
 from .errors import NotStabilizingError, ValidationError
-from .estimators import estimate_meta_gradient
+from .estimators import estimate_gradient, estimate_meta_gradient
 from .lqr import _hvp, evaluate
 from .maml import optimal_costs
-from .simulate import rollout_costs
-from .systems import LQRSystem, SystemSet, as_system_set
+from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder, jsonable
+from .systems import LQRSystem, SystemSet
+from .tasks import Task, TaskSet, as_task_set, rollout_costs, task_model
 
 __all__ = [
     "HISTORY_FIELDS",
+    "EXACT_FIELDS",
+    "CHECKPOINT_FORMAT",
+    "SUMMARY_FORMAT",
     "TrainConfig",
     "TrainResult",
+    "TrainState",
+    "ExactReference",
     "StabilityProbe",
     "initial_gain",
+    "exact_reference",
     "exact_diagnostics",
     "probe_stability",
+    "meta_step",
     "train",
     "run_summary",
     "evaluate_adaptation",
 ]
 
-CHECKPOINT_FORMAT = "lqr-meta/checkpoint"
-SUMMARY_FORMAT = "lqr-meta/train-summary"
+#: The exact diagnostics of a row: present only when every task has a model (and
+#: ``record_exact``), absent otherwise.
+EXACT_FIELDS = (
+    "cost_ratio",  # sum p_i (J_i(K_n) - J_i*) / sum p_i J_i*  (paper's metric)
+    "adapted_cost_ratio",  # same at K_n - eta grad J_i(K_n) (one exact adaptation step)
+    "meta_objective",  # L(K_n) = sum p_i J_i(K_n - eta grad J_i(K_n))
+    "exact_grad_norm",  # ||grad L(K_n)|| (exact)
+    "cosine",  # cos(direction, exact grad L)
+    "max_rho",  # max_i rho(A_i - B_i K_n)
+)
 
 #: Keys of each history row (one per iteration, describing the iterate ``K_n`` and the step).
 HISTORY_FIELDS = (
     "iteration",  # n
-    "cost_ratio",  # sum p_i (J_i(K_n) - J_i*) / sum p_i J_i*  (paper's metric)
-    "adapted_cost_ratio",  # same at K_n - eta grad J_i(K_n) (one exact adaptation step)
-    "meta_objective",  # L(K_n) = sum p_i J_i(K_n - eta grad J_i(K_n))
+    *EXACT_FIELDS,
     "grad_norm",  # ||direction used|| (estimated for zo/zo2)
-    "exact_grad_norm",  # ||grad L(K_n)|| (exact)
-    "cosine",  # cos(direction, exact grad L)
-    "max_rho",  # max_i rho(A_i - B_i K_n)
     "step_size",  # alpha actually used (after backtracking), 0 if no step
     "backtracks",
     "rollouts",  # rollouts this iteration (estimator + probes)
     "diverged",  # diverged rollouts inside the estimator
     "seconds",  # wall time of the iteration (estimate + probe + step), diagnostics excluded
-    "diagnostic_seconds",  # wall time of the exact diagnostics of the row
+    "diagnostic_seconds",  # wall time of the exact diagnostics of the row (0 without them)
 )
 
-
-def _nan_to_none(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
+_ZO = ("zo", "zo2")
+#: Stream of the model-free check of the initial gain (iterations use keys (n,), n < 2**32).
+_INITIAL_PROBE_KEY = 2**32
 
 
-def initial_gain(systems: SystemSet, K0: ArrayLike | None = None) -> NDArray[np.float64]:
-    """``K0`` if given (checked to stabilize every system), else ``0`` when every system is
-    open-loop stable.
+@dataclass(frozen=True, eq=False)
+class ExactReference:
+    """The models of a task set and their optimal costs ``J_i*``: what the exact diagnostics need."""
+
+    systems: SystemSet
+    J_star: NDArray[np.float64]
+
+
+def exact_reference(tasks: TaskSet) -> ExactReference | None:
+    """The :class:`ExactReference` of ``tasks``, or None if some task has no model."""
+    models = tasks.models()
+    return None if models is None else ExactReference(models, optimal_costs(models))
+
+
+def _probe_rng(seed: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_INITIAL_PROBE_KEY,)))
+
+
+def initial_gain(
+    systems: TaskSet | SystemSet | Sequence[Task | LQRSystem],
+    K0: ArrayLike | None = None,
+    *,
+    config: TrainConfig | None = None,
+) -> NDArray[np.float64]:
+    """``K0`` if given, else ``0``, checked to stabilize every task.
+
+    With every task's model the check is exact (``rho(A_i - B_i K0) < 1``; without ``K0``
+    every ``A_i`` must be stable). For model-free tasks it is :func:`probe_stability` with the
+    probe settings of ``config`` and the stream ``SeedSequence(seed, spawn_key=(2**32,))``.
 
     Raises
     ------
     NotStabilizingError
-        If ``K0`` does not stabilize some system, or ``K0`` is None and some ``A_i`` is unstable
-        (the message says to pass a gain or run ``lqr-meta check``).
+        If the gain is not stabilizing for some task (the message says to pass a gain or run
+        ``lqr-meta check``).
     """
-    S = systems
+    T = as_task_set(systems)
+    models = T.models()
+    if models is None:
+        cfg = config if config is not None else TrainConfig()
+        K = as_gain(K0, T.k, T.d) if K0 is not None else np.zeros((T.k, T.d))
+        pr = probe_stability(
+            T,
+            K,
+            rollouts=cfg.probe_rollouts,
+            horizon=cfg.probe_horizon,
+            growth_factor=cfg.growth_factor,
+            divergence_bound=cfg.divergence_bound,
+            rng=_probe_rng(cfg.seed),
+        )
+        if not pr.stable:
+            which = "the initial gain" if K0 is not None else "K = 0"
+            raise NotStabilizingError(
+                f"task {pr.flagged[0]!r}: {which} is not stabilizing (detected from rollouts: "
+                f"growth {pr.growth[T.names.index(pr.flagged[0])]:.3g}, diverged "
+                f"{pr.diverged[T.names.index(pr.flagged[0])]} of {cfg.probe_rollouts}); pass a stabilizing "
+                "initial gain (K0 / --gain FILE)",
+                system=pr.flagged[0],
+            )
+        return K
+    S = models
     if K0 is not None:
         K = as_gain(K0, S.k, S.d)
         for s in S:
@@ -188,7 +254,7 @@ def exact_diagnostics(
 
 @dataclass(frozen=True, eq=False)
 class StabilityProbe:
-    """Result of :func:`probe_stability`: ``stable`` and, per system, the evidence."""
+    """Result of :func:`probe_stability`: ``stable`` and, per task, the evidence."""
 
     stable: bool
     flagged: tuple[str, ...]
@@ -198,7 +264,7 @@ class StabilityProbe:
 
 
 def probe_stability(
-    systems: SystemSet,
+    systems: TaskSet | SystemSet | Sequence[Task | LQRSystem],
     K: NDArray[np.float64],
     *,
     rollouts: int = 16,
@@ -207,9 +273,9 @@ def probe_stability(
     divergence_bound: float = 1e12,
     rng: np.random.Generator | int | None = None,
 ) -> StabilityProbe:
-    """Model-free stability check of ``K`` on every system from rollouts alone.
+    """Model-free stability check of ``K`` on every task from rollouts alone.
 
-    A system is flagged when a rollout diverged (stage cost above ``divergence_bound``) or the
+    A task is flagged when a rollout diverged (stage cost above ``divergence_bound``) or the
     mean stage cost over the second half of the rollouts exceeds ``growth_factor`` times the
     mean over the first half (geometric growth). For a stable closed loop the ratio tends to
     ``<= Tr(Q_K Sigma_K) / Tr(Q_K Sigma_transient)``, close to 1 once mixed; an unstable one
@@ -217,11 +283,12 @@ def probe_stability(
     (``rho^horizon < growth_factor``) is not detectable from rollouts of this length.
     """
     rng = np.random.default_rng(rng)
+    T = as_task_set(systems)
     flagged, growth, ndiv = [], [], []
     half = horizon // 2
-    for s, child in zip(systems, rng.spawn(len(systems)), strict=True):
+    for task, child in zip(T, rng.spawn(len(T)), strict=True):
         out = rollout_costs(
-            s,
+            task,
             np.broadcast_to(K, (rollouts,) + K.shape),
             horizon=horizon,
             rng=child,
@@ -237,8 +304,8 @@ def probe_stability(
         growth.append(g)
         ndiv.append(nd)
         if nd or not g <= growth_factor:
-            flagged.append(s.label)
-    return StabilityProbe(not flagged, tuple(flagged), tuple(growth), tuple(ndiv), rollouts * len(systems))
+            flagged.append(task.name)
+    return StabilityProbe(not flagged, tuple(flagged), tuple(growth), tuple(ndiv), rollouts * len(T))
 
 
 @dataclass(frozen=True, eq=False)
@@ -250,14 +317,15 @@ class TrainResult:
     K : ndarray, shape (k, d)
         The final iterate.
     history : list of dict
-        One row per iteration with the keys :data:`HISTORY_FIELDS`.
+        One row per iteration with the keys :data:`HISTORY_FIELDS` (without
+        :data:`EXACT_FIELDS` for model-free tasks).
     stop_reason : str
         ``"max_iterations"``, ``"converged"`` (gradient norm <= tolerance) or ``"diverged"``.
     message : str
     iterations : int
         Number of completed iterations (including resumed ones).
     final : dict
-        Exact diagnostics at the final ``K`` (JSON-able).
+        Exact diagnostics at the final ``K`` (JSON-able); empty for model-free tasks.
     """
 
     K: NDArray[np.float64]
@@ -268,21 +336,43 @@ class TrainResult:
     final: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True, eq=False)
+class TrainState:
+    """What one :func:`meta_step` takes and returns.
+
+    Attributes
+    ----------
+    K : ndarray, shape (k, d)
+        The iterate ``K_n``.
+    iteration : int
+        ``n``, the number of accepted steps so far.
+    stop_reason : str or None
+        None while the run goes on; ``"converged"`` or ``"diverged"`` once a step stops it
+        (``train`` adds ``"max_iterations"``).
+    message : str
+    """
+
+    K: NDArray[np.float64]
+    iteration: int = 0
+    stop_reason: str | None = None
+    message: str = ""
+
+
 def _iteration_rng(seed: int, n: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n,)))
 
 
 def _direction(
-    S: SystemSet,
+    tasks: TaskSet,
     K: NDArray[np.float64],
     cfg: TrainConfig,
     rng: np.random.Generator,
     diag: dict[str, Any] | None,
 ) -> tuple[NDArray[np.float64], int, int, bool]:
     """The update direction of ``cfg.method`` at ``K``: (direction, rollouts, diverged, usable)."""
-    if cfg.method in ("zo", "zo2"):
+    if cfg.method in _ZO:
         est = estimate_meta_gradient(
-            S,
+            tasks,
             K,
             eta=cfg.eta,
             num_meta_samples=cfg.num_meta_samples,
@@ -305,38 +395,152 @@ def _direction(
     return G, 0, 0, True
 
 
-def _check_resume(saved: dict[str, Any], cfg: TrainConfig, path: Path) -> None:
-    mine = cfg.to_dict()
-    theirs = dict(saved.get("config", {}))
-    diff = sorted(k for k in mine if k not in ("iterations", "checkpoint_every") and theirs.get(k) != mine[k])
-    if diff:
-        raise ValidationError(
-            f"{path}: cannot resume, the configuration differs from the checkpoint in {diff} "
-            "(only iterations and checkpoint_every may change)"
+def _exact_row(diag: dict[str, Any], G: NDArray[np.float64]) -> dict[str, Any]:
+    """The :data:`EXACT_FIELDS` of a row from the diagnostics and the direction used."""
+    Gx = diag["meta_gradient"]
+    gnorm = float(np.linalg.norm(G))
+    xnorm = float(np.linalg.norm(Gx)) if Gx is not None else float("nan")
+    cos = float(np.sum(G * Gx) / (gnorm * xnorm)) if Gx is not None and gnorm * xnorm > 0 else float("nan")
+    return {
+        "cost_ratio": diag["cost_ratio"],
+        "adapted_cost_ratio": diag["adapted_cost_ratio"],
+        "meta_objective": diag["meta_objective"],
+        "exact_grad_norm": xnorm,
+        "cosine": cos,
+        "max_rho": diag["max_rho"],
+    }
+
+
+def _accept_step(
+    tasks: TaskSet,
+    K: NDArray[np.float64],
+    G: NDArray[np.float64],
+    cfg: TrainConfig,
+    rng: np.random.Generator,
+    reference: ExactReference | None,
+    n: int,
+) -> tuple[NDArray[np.float64] | None, float, int, int, str]:
+    """Backtracking on ``K - a G``: (new K or None, step, backtracks, probe rollouts, failure message)."""
+    a = cfg.alpha
+    rollouts = 0
+    for attempt in range(cfg.max_backtracks + 1):
+        cand = K - a * G
+        if cfg.method in _ZO:
+            pr = probe_stability(
+                tasks,
+                cand,
+                rollouts=cfg.probe_rollouts,
+                horizon=cfg.probe_horizon,
+                growth_factor=cfg.growth_factor,
+                divergence_bound=cfg.divergence_bound,
+                rng=rng.spawn(1)[0],
+            )
+            rollouts += pr.rollouts
+            ok, who = pr.stable, ", ".join(pr.flagged)
+        else:
+            assert reference is not None, "exact methods have a reference"
+            bad = [s.label for s in reference.systems if not spectral_radius_of(s.A - s.B @ cand) < 1.0]
+            ok, who = not bad, ", ".join(bad)
+        if ok:
+            return cand, a, attempt, rollouts, ""
+        if cfg.on_divergence == "stop" or attempt == cfg.max_backtracks:
+            how = "on_divergence='stop'" if cfg.on_divergence == "stop" else f"after {attempt} step halvings"
+            message = (
+                f"iteration {n}: the step K - {a:.3g} grad destabilizes system(s) {who} "
+                f"(detected {'from rollouts' if cfg.method in _ZO else 'exactly'}); "
+                f"stopped {how}; K is the last stable iterate"
+            )
+            return None, 0.0, attempt, rollouts, message
+        a *= 0.5
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def meta_step(
+    tasks: TaskSet,
+    state: TrainState,
+    config: TrainConfig,
+    rng: np.random.Generator,
+    *,
+    reference: ExactReference | None = None,
+) -> tuple[TrainState, dict[str, Any]]:
+    """One iteration of Algorithm 3 (or of a reference method): ``(state, row) -> (next state, row)``.
+
+    Pure: the result depends only on the arguments (``rng`` is the iteration's generator,
+    ``SeedSequence(seed, spawn_key=(n,))`` in :func:`train`), apart from the wall times in the
+    row. The direction is estimated (``zo``, ``zo2``) or exact; a step is accepted after the
+    stability check and backtracking (module docstring); a gradient norm ``<= tolerance``
+    stops with ``"converged"``, a failed step or unusable direction with ``"diverged"`` (``K``
+    unchanged).
+
+    Parameters
+    ----------
+    tasks : TaskSet
+    state : TrainState
+    config : TrainConfig
+    rng : Generator
+    reference : ExactReference, optional
+        The models; required by the exact methods. With it (and ``config.record_exact``) the
+        row holds the :data:`EXACT_FIELDS` at ``state.K``.
+
+    Returns
+    -------
+    (TrainState, dict)
+        The next state and the history row (keys :data:`HISTORY_FIELDS`).
+    """
+    cfg = config
+    K, n = state.K, state.iteration
+    if cfg.method not in _ZO and reference is None:
+        raise ValidationError(f"method {cfg.method!r} needs the model of every task")
+    t_diag = time.perf_counter()
+    need_exact = reference is not None and (cfg.record_exact or cfg.method not in _ZO)
+    diag = exact_diagnostics(reference.systems, K, cfg.eta, reference.J_star) if need_exact else None  # type: ignore[union-attr]
+    t_diag = time.perf_counter() - t_diag if diag is not None else 0.0
+    t0 = time.perf_counter()
+    rng_est, rng_probe = rng.spawn(2)
+    G, rollouts, ndiv, usable = _direction(tasks, K, cfg, rng_est, diag)
+    gnorm = float(np.linalg.norm(G))
+    row: dict[str, Any] = {"iteration": n}
+    if diag is not None and cfg.record_exact:
+        row.update(_exact_row(diag, G))
+    row["grad_norm"] = gnorm
+    step, backtracks, nxt = 0.0, 0, state
+    if not usable:
+        if cfg.method in _ZO:
+            message = (
+                f"iteration {n}: every rollout of the meta-gradient estimate diverged near K_n "
+                f"({ndiv} diverged); K_n is too close to the stability boundary for radius {cfg.radius:g}"
+            )
+        else:
+            message = (
+                f"iteration {n}: an adapted gain K_n - eta grad J_i(K_n) is not stabilizing "
+                f"(eta = {cfg.eta:g}); the exact {cfg.method} direction is undefined"
+            )
+        nxt = replace(state, stop_reason="diverged", message=message)
+    elif not gnorm > cfg.tolerance:  # Algorithm 3: while ||grad|| > epsilon
+        message = f"gradient norm {gnorm:.3g} <= tolerance {cfg.tolerance:g} at iteration {n}"
+        nxt = replace(state, stop_reason="converged", message=message)
+    else:
+        K_new, step, backtracks, probe_rollouts, message = _accept_step(
+            tasks, K, G, cfg, rng_probe, reference, n
         )
-
-
-def _write_run_state(
-    out: Path, K: NDArray[np.float64], n: int, history: list[dict[str, Any]], cfg: TrainConfig
-) -> None:
-    lines = "".join(
-        json.dumps({k: _nan_to_none(v) for k, v in row.items()}, allow_nan=False) + "\n" for row in history
+        rollouts += probe_rollouts
+        if K_new is None:
+            nxt = replace(state, stop_reason="diverged", message=message)
+        else:
+            nxt = TrainState(K=K_new, iteration=n + 1)
+    row.update(
+        step_size=step,
+        backtracks=backtracks,
+        rollouts=rollouts,
+        diverged=ndiv,
+        seconds=time.perf_counter() - t0,
+        diagnostic_seconds=t_diag,
     )
-    _atomic.write_text(out / "history.jsonl", lines)
-    _atomic.write_json(
-        out / "checkpoint.json",
-        {
-            "format": CHECKPOINT_FORMAT,
-            "version": 1,
-            "iteration": n,
-            "K": K.tolist(),
-            "config": cfg.to_dict(),
-        },
-    )
+    return nxt, row
 
 
 def train(
-    systems: SystemSet | LQRSystem | list[LQRSystem],
+    systems: TaskSet | SystemSet | Sequence[Task | LQRSystem] | Task | LQRSystem,
     config: TrainConfig | None = None,
     *,
     K0: ArrayLike | None = None,
@@ -347,20 +551,21 @@ def train(
     command: str | None = None,
     inputs: dict[str, Any] | None = None,
 ) -> TrainResult:
-    """Run Algorithm 3 (or a reference method) on ``systems``.
+    """Run Algorithm 3 (or a reference method) on any sequence of tasks.
 
     Parameters
     ----------
-    systems : SystemSet, LQRSystem or list
+    systems : TaskSet, SystemSet, sequence of tasks / LQRSystems, or one of them
+        The meta-environment (:func:`~lqr_meta_analysis.tasks.as_task_set`).
     config : TrainConfig, optional
         Default: the paper's hyperparameters.
     K0 : array_like, optional
-        Initial gain; default ``0`` when every system is open-loop stable
-        (:func:`initial_gain`).
+        Initial gain; default ``0``, checked by :func:`initial_gain`.
     out_dir : path, optional
-        Run folder: ``config.toml``, ``config.json``, ``history.jsonl`` and ``checkpoint.json``
-        (every ``checkpoint_every`` iterations and at the end), ``final_gain.json`` and
-        ``summary.json`` (:data:`SUMMARY_FORMAT`). All writes are atomic.
+        Run folder (:mod:`~lqr_meta_analysis.run_folder`): ``config.toml``, ``config.json``,
+        ``history.jsonl`` and ``checkpoint.json`` (every ``checkpoint_every`` iterations and at
+        the end), ``final_gain.json`` and ``summary.json`` (:data:`SUMMARY_FORMAT`). All writes
+        are atomic.
     resume : bool
         Continue from ``out_dir/checkpoint.json`` (config must match except ``iterations`` /
         ``checkpoint_every``); the final ``K`` equals that of an uninterrupted run bit for bit.
@@ -381,184 +586,70 @@ def train(
     ------
     NotStabilizingError
         If the initial gain is not feasible (see :func:`initial_gain`).
+    ValidationError
+        An exact method or oracle on tasks without a model.
     FileNotFoundError
         If ``resume`` and there is no checkpoint.
+    TaskError
+        A task raised or broke the protocol (:func:`lqr_meta_analysis.tasks.rollout_costs`).
 
     References
     ----------
     Algorithm 3 (loop condition corrected, see the module docstring), Algorithm 2.
     """
     t_start = time.perf_counter()
-    S = as_system_set(systems)
+    T = as_task_set(systems)
     cfg = config if config is not None else TrainConfig()
-    out = Path(out_dir) if out_dir is not None else None
-    J_star = optimal_costs(S)
-    history: list[dict[str, Any]] = []
-    start = 0
-    if resume:
-        if out is None:
-            raise ValidationError("resume=True needs out_dir")
-        ck_path = out / "checkpoint.json"
-        saved = json.loads(ck_path.read_text(encoding="utf-8"))
-        if saved.get("format") != CHECKPOINT_FORMAT:
-            raise ValidationError(f"{ck_path}: not a {CHECKPOINT_FORMAT} file")
-        _check_resume(saved, cfg, ck_path)
-        start = int(saved["iteration"])
-        K = as_gain(saved["K"], S.k, S.d)
-        hist_path = out / "history.jsonl"
-        if hist_path.exists():
-            rows = [json.loads(line) for line in hist_path.read_text(encoding="utf-8").splitlines() if line]
-            history = [r for r in rows if r["iteration"] < start]
-    else:
-        K = initial_gain(S, K0)
-    if out is not None:
-        _atomic.write_text(out / "config.toml", cfg.to_toml())
-        _atomic.write_json(out / "config.json", cfg.to_dict())
-    show = sys.stderr.isatty() if progress is None else progress
-    from tqdm import tqdm
-
-    bar = tqdm(
-        total=cfg.iterations,
-        initial=min(start, cfg.iterations),
-        disable=not show,
-        desc=f"lqr-meta train ({cfg.method})",
-        unit="it",
-        dynamic_ncols=True,
-    )
-    stop_reason, message = "max_iterations", f"reached the maximum of {cfg.iterations} iterations"
-    n = start
-    try:
-        while n < cfg.iterations:
-            need_exact = cfg.record_exact or cfg.method not in ("zo", "zo2")
-            t_diag = time.perf_counter()
-            diag = exact_diagnostics(S, K, cfg.eta, J_star) if need_exact else None
-            t_diag = time.perf_counter() - t_diag
-            t0 = time.perf_counter()
-            rng = _iteration_rng(cfg.seed, n)
-            rng_est, rng_probe = rng.spawn(2)
-            G, rollouts, ndiv, usable = _direction(S, K, cfg, rng_est, diag)
-            gnorm = float(np.linalg.norm(G))
-            row: dict[str, Any] = {"iteration": n}
-            if diag is not None:
-                Gx = diag["meta_gradient"]
-                xnorm = float(np.linalg.norm(Gx)) if Gx is not None else float("nan")
-                cos = (
-                    float(np.sum(G * Gx) / (gnorm * xnorm))
-                    if Gx is not None and gnorm * xnorm > 0
-                    else float("nan")
-                )
-                row.update(
-                    cost_ratio=diag["cost_ratio"],
-                    adapted_cost_ratio=diag["adapted_cost_ratio"],
-                    meta_objective=diag["meta_objective"],
-                    exact_grad_norm=xnorm,
-                    cosine=cos,
-                    max_rho=diag["max_rho"],
-                )
-            else:
-                row.update(
-                    cost_ratio=None,
-                    adapted_cost_ratio=None,
-                    meta_objective=None,
-                    exact_grad_norm=None,
-                    cosine=None,
-                    max_rho=None,
-                )
-            row["grad_norm"] = gnorm
-            step, backtracks = 0.0, 0
-            if not usable:
-                stop_reason = "diverged"
-                if cfg.method in ("zo", "zo2"):
-                    message = (
-                        f"iteration {n}: every rollout of the meta-gradient estimate diverged near K_n "
-                        f"({ndiv} diverged); K_n is too close to the stability boundary for radius "
-                        f"{cfg.radius:g}"
-                    )
-                else:
-                    message = (
-                        f"iteration {n}: an adapted gain K_n - eta grad J_i(K_n) is not stabilizing "
-                        f"(eta = {cfg.eta:g}); the exact {cfg.method} direction is undefined"
-                    )
-            elif not gnorm > cfg.tolerance:  # Algorithm 3: while ||grad|| > epsilon
-                stop_reason = "converged"
-                message = f"gradient norm {gnorm:.3g} <= tolerance {cfg.tolerance:g} at iteration {n}"
-            else:
-                a = cfg.alpha
-                K_new = None
-                for attempt in range(cfg.max_backtracks + 1):
-                    cand = K - a * G
-                    if cfg.method in ("zo", "zo2"):
-                        pr = probe_stability(
-                            S,
-                            cand,
-                            rollouts=cfg.probe_rollouts,
-                            horizon=cfg.probe_horizon,
-                            growth_factor=cfg.growth_factor,
-                            divergence_bound=cfg.divergence_bound,
-                            rng=rng_probe.spawn(1)[0],
-                        )
-                        rollouts += pr.rollouts
-                        ok, who = pr.stable, ", ".join(pr.flagged)
-                    else:
-                        bad = [s.label for s in S if not spectral_radius_of(s.A - s.B @ cand) < 1.0]
-                        ok, who = not bad, ", ".join(bad)
-                    if ok:
-                        K_new = cand
-                        break
-                    if cfg.on_divergence == "stop" or attempt == cfg.max_backtracks:
-                        stop_reason = "diverged"
-                        how = (
-                            "on_divergence='stop'"
-                            if cfg.on_divergence == "stop"
-                            else f"after {attempt} step halvings"
-                        )
-                        message = (
-                            f"iteration {n}: the step K - {a:.3g} grad destabilizes system(s) {who} "
-                            f"(detected {'from rollouts' if cfg.method in ('zo', 'zo2') else 'exactly'}); "
-                            f"stopped {how}; K is the last stable iterate"
-                        )
-                        break
-                    a *= 0.5
-                    backtracks += 1
-                if K_new is not None:
-                    K = K_new
-                    step = a
-            row.update(
-                step_size=step,
-                backtracks=backtracks,
-                rollouts=rollouts,
-                diverged=ndiv,
-                seconds=time.perf_counter() - t0,
-                diagnostic_seconds=t_diag,
+    reference = exact_reference(T)
+    if reference is None:
+        without = next(t.name for t in T if task_model(t) is None)
+        if cfg.method not in _ZO:
+            raise ValidationError(
+                f"method {cfg.method!r} needs the model of every task, but task {without!r} has none; "
+                "use method 'zo' or 'zo2'"
             )
-            history.append(row)
+        if cfg.oracle != "rollout":
+            raise ValidationError(
+                f"oracle {cfg.oracle!r} needs the model of every task, but task {without!r} has none; "
+                "use oracle 'rollout'"
+            )
+    folder = RunFolder(out_dir, cfg, progress=progress)
+    if resume:
+        K, start = folder.read_checkpoint(T.k, T.d)
+    else:
+        K, start = initial_gain(T, K0, config=cfg), 0
+    folder.write_config()
+    state = TrainState(K=K, iteration=start)
+    with folder:
+        while state.stop_reason is None and state.iteration < cfg.iterations:
+            state, row = meta_step(
+                T, state, cfg, _iteration_rng(cfg.seed, state.iteration), reference=reference
+            )
+            folder.append(row)
             if callback is not None:
                 callback(row)
-            if step > 0:
-                n += 1
-                bar.update(1)
-                if row.get("cost_ratio") is not None and math.isfinite(row["cost_ratio"]):
-                    bar.set_postfix(ratio=f"{row['cost_ratio']:.4g}", grad=f"{gnorm:.3g}", refresh=False)
-                if out is not None and n % cfg.checkpoint_every == 0:
-                    _write_run_state(out, K, n, history, cfg)
-            else:
-                break
-    finally:
-        bar.close()
-    final = exact_diagnostics(S, K, cfg.eta, J_star)
-    final_json = {k: (v.tolist() if isinstance(v, np.ndarray) else _nan_to_none(v)) for k, v in final.items()}
-    result = TrainResult(
-        K=K, history=history, stop_reason=stop_reason, message=message, iterations=n, final=final_json
-    )
-    if out is not None:
-        _write_run_state(out, K, n, history, cfg)
-        from .io import save_gain
-
-        save_gain(K, out / "final_gain.json", name=f"{cfg.method} after {n} iterations")
-        _atomic.write_json(
-            out / "summary.json",
-            run_summary(S, cfg, result, time.perf_counter() - t_start, command=command, inputs=inputs),
+            if state.stop_reason is None:
+                folder.advance(state.K, state.iteration)
+    if state.stop_reason is None:
+        state = replace(
+            state, stop_reason="max_iterations", message=f"reached the maximum of {cfg.iterations} iterations"
         )
+    final = (
+        jsonable(exact_diagnostics(reference.systems, state.K, cfg.eta, reference.J_star))
+        if reference is not None
+        else {}
+    )
+    result = TrainResult(
+        K=state.K,
+        history=folder.history,
+        stop_reason=str(state.stop_reason),
+        message=state.message,
+        iterations=state.iteration,
+        final=final,
+    )
+    if folder.path is not None:
+        summary = run_summary(T, cfg, result, time.perf_counter() - t_start, command=command, inputs=inputs)
+        folder.write_final(state.K, state.iteration, summary)
     return result
 
 
@@ -576,7 +667,7 @@ def _simulator_info() -> dict[str, Any]:
 
 
 def run_summary(
-    systems: SystemSet,
+    systems: TaskSet | SystemSet,
     cfg: TrainConfig,
     result: TrainResult,
     seconds: float,
@@ -584,19 +675,33 @@ def run_summary(
     command: str | None = None,
     inputs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The ``summary.json`` document of a run (JSON-able; NaN written as None)."""
+    """The ``summary.json`` document of a run (JSON-able; NaN written as None).
+
+    ``initial`` and ``final`` hold the exact diagnostics at ``K_0`` and at the final ``K``;
+    both are empty (``{}``) for model-free tasks (``exact_diagnostics`` is then false). The
+    canonical hash of the systems is recorded when every task has a model.
+    """
     from .provenance import collect, sha256_systems
 
+    T = as_task_set(systems)
+    models = T.models()
     hist = result.history
     first = hist[0] if hist else {}
     keys = ("cost_ratio", "adapted_cost_ratio", "meta_objective", "exact_grad_norm", "max_rho")
     fin = result.final
-    G = fin.get("meta_gradient")
-    final = {
-        k: fin.get(k) for k in ("cost_ratio", "adapted_cost_ratio", "meta_objective", "max_rho", "stable")
-    }
-    final["exact_grad_norm"] = float(np.linalg.norm(G)) if G is not None else None
-    facts = {"sha256_canonical": sha256_systems(systems), "seed": cfg.seed} | dict(inputs or {})
+    initial: dict[str, Any] = {}
+    final: dict[str, Any] = {}
+    if models is not None:
+        G = fin.get("meta_gradient")
+        final = {
+            k: fin.get(k) for k in ("cost_ratio", "adapted_cost_ratio", "meta_objective", "max_rho", "stable")
+        }
+        final["exact_grad_norm"] = float(np.linalg.norm(G)) if G is not None else None
+        initial = {k: jsonable(first.get(k)) for k in keys if k in first}
+    facts: dict[str, Any] = {"seed": cfg.seed}
+    if models is not None:
+        facts["sha256_canonical"] = sha256_systems(models)
+    facts |= dict(inputs or {})
     return {
         "format": SUMMARY_FORMAT,
         "version": 1,
@@ -606,12 +711,14 @@ def run_summary(
         "iterations": result.iterations,
         "seconds": seconds,
         "rollouts": int(sum(r.get("rollouts", 0) for r in hist)),
-        "initial": {k: _nan_to_none(first.get(k)) for k in keys},
+        "exact_diagnostics": models is not None,
+        "initial": initial,
         "final": final,
-        "systems": systems.name,
-        "n_systems": len(systems),
-        "d": systems.d,
-        "k": systems.k,
+        "systems": T.name,
+        "tasks": T.names,
+        "n_systems": len(T),
+        "d": T.d,
+        "k": T.k,
         "final_gain": "final_gain.json",
         "config": cfg.to_dict(),
         "simulator": _simulator_info(),
@@ -620,28 +727,67 @@ def run_summary(
 
 
 def evaluate_adaptation(
-    systems: SystemSet | LQRSystem | list[LQRSystem],
+    systems: TaskSet | SystemSet | Sequence[Task | LQRSystem] | Task | LQRSystem,
     K: ArrayLike,
     *,
     eta: float,
     steps: tuple[int, ...] = (0, 1, 3),
+    mode: str | None = None,
+    num_samples: int = 100,
+    radius: float = 0.05,
+    horizon: int = 50,
+    eval_rollouts: int = 1000,
+    rng: np.random.Generator | int | None = None,
 ) -> dict[str, Any]:
-    """Cost after ``0, 1, ...`` exact adaptation steps ``K <- K - eta grad J_i(K)`` per system.
+    """Cost after ``0, 1, ...`` adaptation steps ``K <- K - eta grad J_i(K)`` per task.
 
-    For held-out systems (e.g. drawn from the same generator): how well a meta-learned ``K``
-    adapts. Returns ``{"steps": [...], "eta": eta, "J_star": [...], "per_system": {name:
-    {"cost": [...], "ratio": [...]}}, "cost_ratio": [...]}`` where ``ratio`` is
-    ``(J_i - J_i*) / J_i*`` and ``cost_ratio`` the paper's pooled ratio
+    For held-out tasks (e.g. drawn from the same generator): how well a meta-learned ``K``
+    adapts.
+
+    ``mode="exact"`` (the default when every task has a model): exact gradients and ergodic
+    costs. Returns ``{"mode": "exact", "steps": [...], "eta": eta, "J_star": [...],
+    "per_system": {name: {"cost": [...], "ratio": [...]}}, "cost_ratio": [...]}`` where ``ratio``
+    is ``(J_i - J_i*) / J_i*`` and ``cost_ratio`` the paper's pooled ratio
     ``sum_i p_i (J_i - J_i*) / sum_i p_i J_i*`` after each number of steps. An adapted gain that
     is not stabilizing gives ``inf`` for that system and later steps (convert before writing
     JSON).
+
+    ``mode="rollout"`` (the default otherwise; model-free): each step uses the Algorithm 1
+    estimate (``num_samples`` perturbations of radius ``radius``, rollouts of length
+    ``horizon``), and the cost is the mean of ``eval_rollouts`` rollouts of length ``horizon``
+    (the finite-horizon cost, not ``J``). Returns ``{"mode": "rollout", "steps", "eta",
+    "per_system": {name: {"cost": [...], "cost_se": [...], "diverged": [...]}},
+    "mean_cost": [...]}`` (``mean_cost`` weighted by ``p``; ``inf`` where a rollout diverged);
+    there is no ``J_star`` or ratio without a model.
     """
-    S = as_system_set(systems)
-    K = as_gain(K, S.k, S.d)
+    T = as_task_set(systems)
+    K = as_gain(K, T.k, T.d)
     eta = float(eta)
     steps = tuple(sorted({int(s) for s in steps}))
     if not steps or steps[0] < 0:
         raise ValueError(f"steps must be nonnegative integers, got {steps!r}")
+    S = T.models()
+    if mode is None:
+        mode = "exact" if S is not None else "rollout"
+    if mode == "rollout":
+        return _evaluate_adaptation_from_rollouts(
+            T,
+            K,
+            eta,
+            steps,
+            num_samples=num_samples,
+            radius=radius,
+            horizon=horizon,
+            eval_rollouts=eval_rollouts,
+            rng=rng,
+        )
+    if mode != "exact":
+        raise ValueError(f"mode must be 'exact' or 'rollout', got {mode!r}")
+    if S is None:
+        raise ValidationError(
+            f"mode 'exact' needs the model of every task, but task "
+            f"{next(t.name for t in T if task_model(t) is None)!r} has none; use mode 'rollout'"
+        )
     J_star = optimal_costs(S)
     table = np.full((len(S), len(steps)), np.inf)
     for i, s in enumerate(S):
@@ -659,6 +805,7 @@ def evaluate_adaptation(
     with np.errstate(invalid="ignore"):
         pooled = (w @ (table - J_star[:, None])) / (w @ J_star)
     return {
+        "mode": "exact",
         "steps": list(steps),
         "eta": eta,
         "J_star": J_star.tolist(),
@@ -667,4 +814,52 @@ def evaluate_adaptation(
             for i, s in enumerate(S)
         },
         "cost_ratio": pooled.tolist(),
+    }
+
+
+def _evaluate_adaptation_from_rollouts(
+    T: TaskSet,
+    K: NDArray[np.float64],
+    eta: float,
+    steps: tuple[int, ...],
+    *,
+    num_samples: int,
+    radius: float,
+    horizon: int,
+    eval_rollouts: int,
+    rng: np.random.Generator | int | None,
+) -> dict[str, Any]:
+    """``evaluate_adaptation(mode="rollout")``: ZO adaptation steps, costs from rollouts."""
+    rng = np.random.default_rng(rng)
+    cost = np.full((len(T), len(steps)), np.inf)
+    se = np.full((len(T), len(steps)), np.inf)
+    ndiv = np.zeros((len(T), len(steps)), dtype=int)
+    for i, (task, child) in enumerate(zip(T, rng.spawn(len(T)), strict=True)):
+        Ki = K.copy()
+        done = 0
+        for j, target in enumerate(steps):
+            while done < target:
+                est = estimate_gradient(
+                    task, Ki, num_samples=num_samples, radius=radius, horizon=horizon, rng=child.spawn(1)[0]
+                )
+                Ki = Ki - eta * est.gradient
+                done += 1
+            out = rollout_costs(
+                task, np.broadcast_to(Ki, (eval_rollouts,) + Ki.shape), horizon=horizon, rng=child.spawn(1)[0]
+            )
+            ndiv[i, j] = out.n_diverged
+            if not out.n_diverged:
+                cost[i, j] = float(out.costs.mean())
+                se[i, j] = (
+                    float(out.costs.std(ddof=1) / np.sqrt(eval_rollouts)) if eval_rollouts > 1 else np.inf
+                )
+    return {
+        "mode": "rollout",
+        "steps": list(steps),
+        "eta": eta,
+        "per_system": {
+            t.name: {"cost": cost[i].tolist(), "cost_se": se[i].tolist(), "diverged": ndiv[i].tolist()}
+            for i, t in enumerate(T)
+        },
+        "mean_cost": [float(T.weights @ c) if np.all(np.isfinite(c)) else float("inf") for c in cost.T],
     }
