@@ -142,7 +142,12 @@ class LinearEnv(gymnasium.Env):
     """x' = A x + B u + N(0, I); reward -(x'x + u'u) of the step taken at x; x_0 ~ N(0, I)."""
 
     def __init__(self, A=A, B=B, terminate_above=np.inf, time_limit=10**9):
-        self.A, self.B, self.limit, self.time_limit = np.asarray(A), np.asarray(B), terminate_above, time_limit
+        self.A, self.B, self.limit, self.time_limit = (
+            np.asarray(A),
+            np.asarray(B),
+            terminate_above,
+            time_limit,
+        )
         d, k = self.B.shape
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (d,), np.float64)
         self.action_space = gymnasium.spaces.Box(-np.inf, np.inf, (k,), np.float64)
@@ -247,7 +252,10 @@ def _trains_like_builtin(task_list, spread) -> None:
 
 
 def test_training_on_step_function_tasks_agrees_with_the_builtin_path(builtin_spread) -> None:
-    ts = [adapters.StepFunctionTask(_linear_step(s.A, s.B), d=1, k=1, Psi=np.eye(1), name=s.name) for s in SYSTEMS]
+    ts = [
+        adapters.StepFunctionTask(_linear_step(s.A, s.B), d=1, k=1, Psi=np.eye(1), name=s.name)
+        for s in SYSTEMS
+    ]
     _trains_like_builtin(ts, builtin_spread)
 
 
@@ -270,7 +278,9 @@ def test_training_on_nonlinear_io_tasks_agrees_with_the_builtin_path() -> None:
     Acs = [np.array([[-0.2]]), np.array([[-0.3]])]
     Bc = np.array([[2.0]])
     models = [LQRSystem(*_rk4_model(Ac, Bc, 0.5), name=f"N{i}") for i, Ac in enumerate(Acs)]
-    Ks = np.array([train(SystemSet(models), TRAIN.replace(seed=s), progress=False).K for s in range(1, R_SEEDS + 1)])
+    Ks = np.array(
+        [train(SystemSet(models), TRAIN.replace(seed=s), progress=False).K for s in range(1, R_SEEDS + 1)]
+    )
     spread = (Ks.mean(axis=0), Ks.std(axis=0, ddof=1) * math.sqrt(1 + 1 / R_SEEDS))
     ts = [
         adapters.nonlinear_task(

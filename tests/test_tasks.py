@@ -143,7 +143,9 @@ def test_task_set_validates_and_exposes_models() -> None:
         TaskSet([LinearTask(S[0]), examples.load("paper-2x2")[0]])
     with pytest.raises(ValidationError, match=r"duplicate task names \['lin'\]"):
         TaskSet([LinearTask(S[0]), LinearTask(S[1])])
-    with pytest.raises(TypeError, match="item 1: expected a task .* got int without name, d, k, rollout_costs"):
+    with pytest.raises(
+        TypeError, match="item 1: expected a task .* got int without name, d, k, rollout_costs"
+    ):
         TaskSet([S[0], 3])
     with pytest.raises(TypeError, match="got str"):
         as_task_set("paper-1x1")
