@@ -313,6 +313,9 @@ def test_docstring_examples_run(module) -> None:
 
 
 def test_adapters_import_neither_control_nor_gymnasium() -> None:
-    code = "import sys, lqr_meta_analysis.adapters; print(sorted(m for m in ('control', 'gymnasium') if m in sys.modules))"
+    code = (
+        "import sys, lqr_meta_analysis.adapters; "
+        "print(sorted(m for m in ('control', 'gymnasium') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
