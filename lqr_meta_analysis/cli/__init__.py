@@ -9,6 +9,7 @@ Exit status (documented in the README and in ``lqr-meta --help``):
 64    bad usage (unknown option, missing argument, invalid value)
 65    bad data (a system, gain or config that fails validation)
 66    missing or unreadable input file
+69    a user-supplied task or ``--tasks`` entry point raised (the message names it)
 70    internal error (a bug: please report it; ``--debug`` shows the traceback)
 130   interrupted (Ctrl-C); no partial output file is left behind
 ====  =====================================================================
@@ -25,7 +26,16 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from ._common import EXIT_DATA, EXIT_FILE, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_USAGE, UsageError
+from ..errors import TaskError
+from ._common import (
+    EXIT_DATA,
+    EXIT_FILE,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_TASK,
+    EXIT_USAGE,
+    UsageError,
+)
 
 __all__ = ["main"]
 
@@ -33,7 +43,8 @@ __all__ = ["main"]
 COMMANDS = ("examples", "generate", "show", "check", "audit", "train", "report")
 
 EPILOG = """exit status: 0 success / certified, 1 refuted, 2 inconclusive,
-64 bad usage, 65 bad data, 66 missing or unreadable file, 70 internal error, 130 interrupted"""
+64 bad usage, 65 bad data, 66 missing or unreadable file, 69 a user task raised,
+70 internal error, 130 interrupted"""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -112,6 +123,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(EXIT_DATA, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     except OSError as exc:
         return _fail(EXIT_FILE, str(exc))
+    except TaskError as exc:
+        return _fail(EXIT_TASK, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     except Exception as exc:  # noqa: BLE001 - the contract is one line and exit 70
         if debug:
             raise

@@ -10,6 +10,7 @@ EXIT_INCONCLUSIVE = 2
 EXIT_USAGE = 64
 EXIT_DATA = 65
 EXIT_FILE = 66
+EXIT_TASK = 69
 EXIT_INTERNAL = 70
 EXIT_INTERRUPTED = 130
 
@@ -50,8 +51,7 @@ def load_systems_arg(spec: str):  # type: ignore[no-untyped-def]
     if spec in examples.names():
         return examples.load(spec)
     raise UsageError(
-        f"{spec!r} is neither an existing file nor a bundled example; "
-        f"examples: {', '.join(examples.names())}"
+        f"{spec!r} is neither an existing file nor a bundled example; examples: {', '.join(examples.names())}"
     )
 
 
@@ -60,3 +60,66 @@ def command_of(args: argparse.Namespace) -> str:
     from ..provenance import command_line
 
     return command_line(args.argv, prog="lqr-meta")
+
+
+def load_tasks_arg(spec: str):  # type: ignore[no-untyped-def]
+    """The :class:`~lqr_meta_analysis.tasks.TaskSet` returned by the entry point ``MODULE:FUNCTION``.
+
+    As ``uvicorn module:app``: ``MODULE`` is imported (the current directory is searched
+    first), ``FUNCTION`` (a dotted attribute path) is called without arguments and must return
+    a sequence of tasks (or ``LQRSystem``s, a ``SystemSet``, a ``TaskSet``) of one ``(d, k)``.
+
+    Raises
+    ------
+    UsageError
+        Malformed spec, no such module, no such attribute, or not callable (exit 64).
+    TaskError
+        Importing the module or calling the function raised (exit 69).
+    ValidationError
+        The function returned something that is not such a sequence (exit 65).
+    """
+    import importlib
+    import os
+    import sys
+
+    from ..errors import TaskError, ValidationError
+    from ..tasks import as_task_set
+
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise UsageError(f"--tasks {spec!r}: expected MODULE:FUNCTION, for example mytasks:make_tasks")
+    cwd = os.getcwd()
+    if cwd not in sys.path:
+        sys.path.insert(0, cwd)
+    try:
+        obj = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name is not None and (module_name == exc.name or module_name.startswith(exc.name + ".")):
+            raise UsageError(
+                f"--tasks {spec!r}: no module named {module_name!r} (searched the current directory and "
+                "the Python path)"
+            ) from None
+        raise TaskError(f"--tasks {spec!r}: importing {module_name!r} failed: {exc}") from exc
+    except Exception as exc:  # noqa: BLE001 - user code: any failure is reported as the entry point's
+        raise TaskError(
+            f"--tasks {spec!r}: importing {module_name!r} raised {type(exc).__name__}: {exc}"
+        ) from exc
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise UsageError(
+                f"--tasks {spec!r}: {getattr(obj, '__name__', module_name)!r} has no attribute {part!r}"
+            )
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise UsageError(
+            f"--tasks {spec!r}: {attr!r} is not callable (it is {type(obj).__name__}); "
+            "expected a function returning the tasks"
+        )
+    try:
+        result = obj()
+    except Exception as exc:  # noqa: BLE001 - user code
+        raise TaskError(f"--tasks {spec!r}: {attr}() raised {type(exc).__name__}: {exc}") from exc
+    try:
+        return as_task_set(result)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(f"--tasks {spec!r}: {attr}() returned {type(result).__name__}: {exc}") from None

@@ -1,6 +1,11 @@
 """``lqr-meta train``: run the meta-learner (Algorithm 3) or a reference method; write a run folder.
 
-Run folder ``--out DIR``:
+The tasks are a systems file / bundled example, or ``--tasks MODULE:FUNCTION``: a Python
+callable returning the tasks (:func:`._common.load_tasks_arg`; exit 64 for a bad entry point,
+65 if it returns something else than a sequence of tasks of one ``(d, k)``, 69 if it or a
+task raises).
+
+Run folder ``--out DIR`` (:mod:`lqr_meta_analysis.run_folder`):
 
 ``config.toml`` / ``config.json``  the configuration used (after command-line overrides)
 ``history.jsonl``                  one JSON object per iteration (keys: ``learner.HISTORY_FIELDS``)
@@ -28,10 +33,17 @@ def register(sub: Any) -> None:
         help="meta-learn a shared initial gain (zeroth-order Algorithm 3, or an exact reference)",
         description="Run Algorithm 3 of the paper (zeroth-order MAML from rollouts only) or an exact "
         "reference "
-        "(maml, fomaml, baseline) on a system set, writing config, per-iteration history, checkpoints, "
-        "the final gain and a summary into --out.",
+        "(maml, fomaml, baseline) on a system set or on your own tasks (--tasks), writing config, "
+        "per-iteration history, checkpoints, the final gain and a summary into --out.",
     )
-    p.add_argument("systems", metavar="FILE|EXAMPLE", help="systems file (.json/.npz/.mat) or example name")
+    p.add_argument(
+        "systems", metavar="FILE|EXAMPLE", nargs="?", help="systems file (.json/.npz/.mat) or example name"
+    )
+    p.add_argument(
+        "--tasks",
+        metavar="MODULE:FUNCTION",
+        help="a Python function returning the tasks (searched from the current directory), instead of FILE",
+    )
     p.add_argument(
         "--config", metavar="CFG.toml", help="TOML file of TrainConfig fields (default: paper values)"
     )
@@ -70,24 +82,35 @@ def _config(args: argparse.Namespace) -> Any:
     return cfg.replace(**changes) if changes else cfg
 
 
+def _tasks(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """The tasks and the provenance facts about them."""
+    from ..provenance import sha256_file, sha256_systems
+    from ._common import load_systems_arg, load_tasks_arg
+
+    if (args.systems is None) == (args.tasks is None):
+        raise UsageError("train: give either FILE|EXAMPLE or --tasks MODULE:FUNCTION (not both)")
+    if args.tasks is not None:
+        return load_tasks_arg(args.tasks), {"tasks": args.tasks, "tasks_kind": "entry_point"}
+    S = load_systems_arg(args.systems)
+    is_file = Path(args.systems).is_file()
+    return S, {
+        "systems": args.systems,
+        "systems_kind": "file" if is_file else "example",
+        "sha256": sha256_file(args.systems) if is_file else sha256_systems(S),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     from ..learner import train
-    from ..provenance import sha256_file, sha256_systems
-    from ._common import load_systems_arg
+    from ..provenance import sha256_file
 
-    S = load_systems_arg(args.systems)
+    S, inputs = _tasks(args)
     cfg = _config(args)
     out = Path(args.out)
     if args.resume and not (out / "checkpoint.json").exists():
         raise FileNotFoundError(2, "no checkpoint to resume from", str(out / "checkpoint.json"))
     K0 = None
-    is_file = Path(args.systems).is_file()
-    inputs: dict[str, Any] = {
-        "systems": args.systems,
-        "systems_kind": "file" if is_file else "example",
-        "sha256": sha256_file(args.systems) if is_file else sha256_systems(S),
-        "gain_file": args.gain,
-    }
+    inputs["gain_file"] = args.gain
     if args.gain is not None:
         from ..io import load_gain
 
@@ -108,12 +131,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"{cfg.method}: {result.iterations} iterations, {result.stop_reason}: {result.message}")
     if ratio is not None:
         initial = first.get("cost_ratio")
-    was = f" (initial {initial:.6g})" if isinstance(initial, float) else ""
-    print(f"final average cost ratio {ratio:.6g}{was}; wrote {out}/")
+        was = f" (initial {initial:.6g})" if isinstance(initial, float) else ""
+        print(f"final average cost ratio {ratio:.6g}{was}; wrote {out}/")
+    elif result.final:
+        print(f"the final gain is not stabilizing (exact check); wrote {out}/")
+    else:
+        print(f"model-free tasks: no exact diagnostics; wrote {out}/")
     if result.stop_reason == "diverged":
-        print(
-            f"warning: {result.message}; smaller steps may help: `lqr-meta check {args.systems} --gain "
-            f"{out}/final_gain.json` certifies safe r, eta and alpha at this gain",
-            file=sys.stderr,
+        hint = (
+            f"`lqr-meta check {args.systems} --gain {out}/final_gain.json` certifies safe r, eta and alpha "
+            "at this gain"
+            if args.systems is not None
+            else "try a smaller alpha or radius"
         )
+        print(f"warning: {result.message}; smaller steps may help: {hint}", file=sys.stderr)
     return 0

@@ -115,10 +115,18 @@ def _headline(run: Mapping[str, Any]) -> str:
     method = s.get("method") or (run.get("config") or {}).get("method", "?")
     iters = s.get("iterations", len(h))
     stop = s.get("stop_reason", "n/a")
-    return (
-        f"TRAINING RUN ({method}): {iters} iterations, stopped: {stop}; average cost ratio "
-        f"{fmt_num(first)} -> {fmt_num(last)}"
-    )
+    head = f"TRAINING RUN ({method}): {iters} iterations, stopped: {stop}"
+    if not _has_exact(run):
+        return head + "; model-free tasks (no exact diagnostics)"
+    return head + f"; average cost ratio {fmt_num(first)} -> {fmt_num(last)}"
+
+
+def _has_exact(run: Mapping[str, Any]) -> bool:
+    """Whether the run recorded exact diagnostics (absent for model-free tasks)."""
+    s = run.get("summary") or {}
+    if "exact_diagnostics" in s:
+        return bool(s["exact_diagnostics"])
+    return any("cost_ratio" in row for row in run["history"])
 
 
 def build_run_document(run: Mapping[str, Any], *, audit: Mapping[str, Any] | None = None) -> Document:
@@ -189,7 +197,23 @@ def build_run_document(run: Mapping[str, Any], *, audit: Mapping[str, Any] | Non
 
     curves = Section("curves", "Learning curves")
     it = _col(h, "iteration")
-    if h:
+    if h and not _has_exact(run):
+        curves.para(
+            "The tasks have no model (model-free: a simulator, an environment or a step function), so "
+            "the exact diagnostics (cost ratio, exact meta-gradient, spectral radius) are not recorded; "
+            "only the estimated meta-gradient norm is."
+        )
+        curves.add(
+            Figure(
+                "gradients",
+                "Meta-gradient estimate",
+                "Left: norm of the zeroth-order meta-gradient estimate used at each iteration.",
+                figures.gradient_quality(
+                    it, {"estimate": _col(h, "grad_norm")}, None, title="Gradient estimate"
+                ),
+            )
+        )
+    elif h:
         curves.add(
             Figure(
                 "cost-ratio",
