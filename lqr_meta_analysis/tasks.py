@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import simulate
+from ._policy import linear_policy, quadratic_rows
 from .errors import ShapeError, TaskError, ValidationError
 from .simulate import DIVERGENCE_BOUND, RolloutCosts
 from .systems import LQRSystem, SystemSet
@@ -189,7 +190,7 @@ def _closed_loop(
     bound = float(divergence_bound)
     with np.errstate(over="ignore", invalid="ignore"):
         for t in range(l + 1):
-            u = -np.matmul(K, x[:, :, None])[:, :, 0]
+            u = linear_policy(K, x)
             if gen is not None and t < l:
                 u = u + input_noise * gen.standard_normal((N, k))
             if record:
@@ -200,11 +201,11 @@ def _closed_loop(
                 G[:, t] = np.asarray(cost(x, u), dtype=np.float64).reshape(N)
             elif t >= 1:
                 g = np.asarray(cost(x, u), dtype=np.float64).reshape(N)
-                newly = ~(g <= bound) & ~bad
-                if newly.any():
-                    bad |= newly
+                ok = g <= bound
+                if not ok.all():  # rare: newly diverged rollouts are frozen at x = 0
+                    bad |= ~ok
                     x = np.where(bad[:, None], 0.0, x)
-                g = np.where(bad, 0.0, g)
+                    g = np.where(bad, 0.0, g)
                 total += g
                 if t > half:
                     second += g
@@ -289,11 +290,11 @@ def closed_loop_trajectories(
 
 def quadratic_cost(Q: ArrayLike, R: ArrayLike) -> CostFunction:
     """The stage cost ``g(x, u) = x^T Q x + u^T R u``, row-wise on ``(N, d)``, ``(N, k)`` arrays."""
-    Qm = np.asarray(Q, dtype=np.float64)
-    Rm = np.asarray(R, dtype=np.float64)
+    Qm = np.ascontiguousarray(Q, dtype=np.float64)
+    Rm = np.ascontiguousarray(R, dtype=np.float64)
 
     def cost(x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.einsum("ni,ni->n", x @ Qm, x) + np.einsum("ni,ni->n", u @ Rm, u)
+        return quadratic_rows(x, Qm, u, Rm)
 
     return cost
 

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._policy import linear_policy
 from .._validation import as_matrix
 from ..errors import ValidationError
 from ..simulate import DIVERGENCE_BOUND, RolloutCosts
@@ -209,7 +210,7 @@ class GymTask:
         with np.errstate(over="ignore", invalid="ignore"):
             for t in range(l + 1):
                 live = ~ended
-                u = -np.matmul(K, x[:, :, None])[:, :, 0]
+                u = linear_policy(K, x)
                 if input_noise and t < l:
                     u = u + input_noise * rng.standard_normal(u.shape)
                 X[live, t] = x[live]

@@ -107,6 +107,12 @@ class StepFunctionTask:
         self.Q = _psd(np.eye(d) if Q is None else Q, "Q", d, name, strict=False)
         self.R = _psd(np.eye(k) if R is None else R, "R", k, name, strict=False)
         self._L = None if Psi is None else np.linalg.cholesky(_psd(Psi, "Psi", d, name, strict=True))
+        # a diagonal noise factor scales the normals instead of a matrix product
+        self._L_diag = (
+            None
+            if self._L is None or np.count_nonzero(self._L - np.diag(np.diag(self._L)))
+            else np.diag(self._L).copy()
+        )
         self._L0 = np.linalg.cholesky(
             _psd(np.eye(d) if Sigma0 is None else Sigma0, "Sigma0", d, name, strict=True)
         )
@@ -136,7 +142,12 @@ class StepFunctionTask:
                 nxt = np.stack(
                     [np.asarray(f(x[i], u[i], rng), dtype=np.float64).reshape(-1) for i in range(len(x))]
                 )
-            if L is not None:
+            if self._L_diag is not None:
+                w = rng.standard_normal(nxt.shape)
+                if np.any(self._L_diag != 1.0):
+                    w *= self._L_diag
+                nxt = nxt + w
+            elif L is not None:
                 nxt = nxt + rng.standard_normal(nxt.shape) @ L.T
             return nxt
 
