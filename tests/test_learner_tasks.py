@@ -1,0 +1,166 @@
+"""The trainer on any sequence of tasks: meta_step, the run folder, model-free diagnostics."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lqr_meta_analysis import examples
+from lqr_meta_analysis.adapters import StepFunctionTask
+from lqr_meta_analysis.config import TrainConfig
+from lqr_meta_analysis.errors import NotStabilizingError, ValidationError
+from lqr_meta_analysis.learner import (
+    EXACT_FIELDS,
+    HISTORY_FIELDS,
+    TrainState,
+    _iteration_rng,
+    evaluate_adaptation,
+    exact_reference,
+    meta_step,
+    train,
+)
+from lqr_meta_analysis.lqr import expected_rollout_cost
+from lqr_meta_analysis.run_folder import RunFolder
+from lqr_meta_analysis.systems import LQRSystem
+from lqr_meta_analysis.tasks import as_task_set
+
+SMALL = {"num_meta_samples": 10, "num_inner_samples": 10, "probe_rollouts": 4, "probe_horizon": 50}
+N_SE = 4.0
+
+
+def _step_task(s: LQRSystem) -> StepFunctionTask:
+    A, B = s.A, s.B
+    return StepFunctionTask(
+        lambda x, u, rng: x @ A.T + u @ B.T, d=s.d, k=s.k, Q=s.Q, R=s.R, Psi=s.Psi, name=s.label
+    )
+
+
+def _strip(row: dict) -> dict:
+    return {k: v for k, v in row.items() if "seconds" not in k}
+
+
+def test_meta_step_is_a_pure_function_of_state_and_rng() -> None:
+    """Same (tasks, state, config, rng seed) -> same next state and row (wall times aside); the
+    input state is not modified; train is exactly the loop over meta_step."""
+    T = as_task_set(examples.load("paper-2x2"))
+    ref = exact_reference(T)
+    cfg = TrainConfig(iterations=3, seed=5, **SMALL)
+    s0 = TrainState(K=np.zeros((2, 2)))
+    a, ra = meta_step(T, s0, cfg, _iteration_rng(5, 0), reference=ref)
+    b, rb = meta_step(T, s0, cfg, _iteration_rng(5, 0), reference=ref)
+    assert np.array_equal(a.K, b.K) and _strip(ra) == _strip(rb) and not s0.K.any()
+    assert a.iteration == 1 and a.stop_reason is None and set(ra) == set(HISTORY_FIELDS)
+    state, rows = s0, []
+    while state.iteration < 3:
+        state, row = meta_step(T, state, cfg, _iteration_rng(5, state.iteration), reference=ref)
+        rows.append(_strip(row))
+    res = train(T, cfg, progress=False)
+    assert np.array_equal(res.K, state.K) and [_strip(r) for r in res.history] == rows
+
+
+def test_model_free_rows_have_no_exact_fields_and_summary_says_so(tmp_path: Path) -> None:
+    S = examples.load("paper-1x1")
+    tasks = [_step_task(s) for s in S]
+    res = train(tasks, TrainConfig(iterations=2, **SMALL), out_dir=tmp_path, progress=False)
+    assert [set(r) for r in res.history] == [set(HISTORY_FIELDS) - set(EXACT_FIELDS)] * 2
+    assert res.final == {}
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["exact_diagnostics"] is False and summary["initial"] == {} == summary["final"]
+    assert "sha256_canonical" not in summary["provenance"]["inputs"]
+    # one model-free task is enough to drop them for the whole set (pooled quantities)
+    mixed = train([S[0], tasks[1]], TrainConfig(iterations=1, **SMALL), progress=False)
+    assert not set(EXACT_FIELDS) & set(mixed.history[0])
+    # with models but record_exact = false they are absent too
+    off = train(S, TrainConfig(iterations=1, record_exact=False, **SMALL), progress=False)
+    assert not set(EXACT_FIELDS) & set(off.history[0])
+
+
+def test_model_free_tasks_lower_the_exact_cost_ratio_of_their_models() -> None:
+    """Scalar step-function tasks near the stability boundary (|dJ/dK| / J ~ 10, so the one-point
+    estimate has a signal-to-noise ratio ~ 2 per sample): 3 iterations lower the exact cost ratio
+    of the final gain, computed afterwards from the models the run never saw."""
+    from lqr_meta_analysis.maml import average_cost_ratio
+    from lqr_meta_analysis.systems import SystemSet
+
+    S = SystemSet([LQRSystem([[0.9]], [[1.0]], name="P0"), LQRSystem([[0.85]], [[0.8]], name="P1")])
+    cfg = TrainConfig(
+        iterations=3,
+        alpha=0.002,
+        num_meta_samples=20,
+        num_inner_samples=5,
+        radius=0.2,
+        horizon=20,
+        probe_rollouts=4,
+        probe_horizon=40,
+    )
+    res = train([_step_task(s) for s in S], cfg, progress=False)
+    assert res.stop_reason == "max_iterations"
+    assert average_cost_ratio(S, res.K) < 0.9 * average_cost_ratio(S, np.zeros((1, 1)))
+
+
+def test_exact_methods_and_oracles_need_models() -> None:
+    tasks = [_step_task(s) for s in examples.load("paper-1x1")]
+    with pytest.raises(ValidationError, match="method 'fomaml' needs the model of every task, but task 'S0'"):
+        train(tasks, TrainConfig(method="fomaml", iterations=1), progress=False)
+    with pytest.raises(ValidationError, match="oracle 'ergodic' needs the model of every task"):
+        train(tasks, TrainConfig(oracle="ergodic", iterations=1), progress=False)
+
+
+def test_an_unstable_model_free_start_is_detected_from_rollouts() -> None:
+    task = _step_task(LQRSystem([[1.3]], [[1.0]], name="u"))
+    with pytest.raises(
+        NotStabilizingError, match="task 'u': K = 0 is not stabilizing \\(detected from rollouts"
+    ):
+        train([task], TrainConfig(iterations=1, **SMALL), progress=False)
+    res = train([task], TrainConfig(iterations=1, **SMALL), K0=[[0.8]], progress=False)
+    assert res.iterations == 1
+
+
+def test_evaluate_adaptation_from_rollouts() -> None:
+    """Step 0 is the finite-horizon rollout cost: within N_SE standard errors (4000 rollouts) of
+    lqr.expected_rollout_cost; three ZO steps (M = 200, radius 0.02 so that K + U stays stable)
+    lower it on a system with a large gradient."""
+    s = LQRSystem([[0.95]], [[1.0]], name="s")
+    out = evaluate_adaptation(
+        [_step_task(s)],
+        [[0.0]],
+        eta=5e-4,
+        steps=(0, 3),
+        num_samples=200,
+        radius=0.02,
+        eval_rollouts=4000,
+        rng=0,
+    )
+    assert out["mode"] == "rollout" and "J_star" not in out
+    per = out["per_system"]["s"]
+    assert abs(per["cost"][0] - expected_rollout_cost(s, [[0.0]], 50)) < N_SE * per["cost_se"][0]
+    assert per["cost"][1] < per["cost"][0] - N_SE * math.hypot(*per["cost_se"])
+    assert out["mean_cost"] == per["cost"]
+    exact = evaluate_adaptation([s], [[0.0]], eta=5e-4, steps=(0,))
+    assert exact["mode"] == "exact" and "J_star" in exact
+    with pytest.raises(ValidationError, match="mode 'exact' needs the model of every task"):
+        evaluate_adaptation([_step_task(s)], [[0.0]], eta=1e-3, mode="exact")
+
+
+def test_run_folder_round_trip_and_bad_checkpoint(tmp_path: Path) -> None:
+    cfg = TrainConfig(iterations=4, checkpoint_every=2)
+    folder = RunFolder(tmp_path, cfg, progress=False)
+    folder.write_config()
+    folder.append({"iteration": 0, "grad_norm": float("nan")})
+    folder.append({"iteration": 1, "grad_norm": 1.0})
+    folder.advance(np.ones((1, 2)), 1)  # not a multiple of 2: no checkpoint yet
+    assert not (tmp_path / "checkpoint.json").exists()
+    folder.advance(np.full((1, 2), 2.0), 2)
+    again = RunFolder(tmp_path, cfg.replace(iterations=9), progress=False)
+    K, start = again.read_checkpoint(1, 2)
+    assert start == 2 and np.array_equal(K, [[2.0, 2.0]])
+    assert again.history == [{"iteration": 0, "grad_norm": None}, {"iteration": 1, "grad_norm": 1.0}]
+    with pytest.raises(ValidationError, match="shape"):
+        again.read_checkpoint(2, 2)
+    (tmp_path / "checkpoint.json").write_text("{")
+    with pytest.raises(ValueError, match="checkpoint.json: not valid JSON"):
+        again.read_checkpoint(1, 2)
