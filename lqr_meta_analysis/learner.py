@@ -74,6 +74,7 @@ __all__ = [
     "exact_diagnostics",
     "probe_stability",
     "meta_step",
+    "iteration_rng",
     "train",
     "run_summary",
     "evaluate_adaptation",
@@ -358,7 +359,8 @@ class TrainState:
     message: str = ""
 
 
-def _iteration_rng(seed: int, n: int) -> np.random.Generator:
+def iteration_rng(seed: int, n: int) -> np.random.Generator:
+    """The generator of iteration ``n``: ``SeedSequence(seed, spawn_key=(n,))`` (resumable)."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n,)))
 
 
@@ -463,7 +465,7 @@ def meta_step(
     *,
     reference: ExactReference | None = None,
 ) -> tuple[TrainState, dict[str, Any]]:
-    """One iteration of Algorithm 3 (or of a reference method): ``(state, row) -> (next state, row)``.
+    """One iteration of Algorithm 3 (or of a reference method): ``state -> (next state, history row)``.
 
     Pure: the result depends only on the arguments (``rng`` is the iteration's generator,
     ``SeedSequence(seed, spawn_key=(n,))`` in :func:`train`), apart from the wall times in the
@@ -492,8 +494,9 @@ def meta_step(
     if cfg.method not in _ZO and reference is None:
         raise ValidationError(f"method {cfg.method!r} needs the model of every task")
     t_diag = time.perf_counter()
-    need_exact = reference is not None and (cfg.record_exact or cfg.method not in _ZO)
-    diag = exact_diagnostics(reference.systems, K, cfg.eta, reference.J_star) if need_exact else None  # type: ignore[union-attr]
+    diag = None
+    if reference is not None and (cfg.record_exact or cfg.method not in _ZO):
+        diag = exact_diagnostics(reference.systems, K, cfg.eta, reference.J_star)
     t_diag = time.perf_counter() - t_diag if diag is not None else 0.0
     t0 = time.perf_counter()
     rng_est, rng_probe = rng.spawn(2)
@@ -623,7 +626,7 @@ def train(
     with folder:
         while state.stop_reason is None and state.iteration < cfg.iterations:
             state, row = meta_step(
-                T, state, cfg, _iteration_rng(cfg.seed, state.iteration), reference=reference
+                T, state, cfg, iteration_rng(cfg.seed, state.iteration), reference=reference
             )
             folder.append(row)
             if callback is not None:

@@ -17,9 +17,9 @@ from lqr_meta_analysis.learner import (
     EXACT_FIELDS,
     HISTORY_FIELDS,
     TrainState,
-    _iteration_rng,
     evaluate_adaptation,
     exact_reference,
+    iteration_rng,
     meta_step,
     train,
 )
@@ -50,13 +50,13 @@ def test_meta_step_is_a_pure_function_of_state_and_rng() -> None:
     ref = exact_reference(T)
     cfg = TrainConfig(iterations=3, seed=5, **SMALL)
     s0 = TrainState(K=np.zeros((2, 2)))
-    a, ra = meta_step(T, s0, cfg, _iteration_rng(5, 0), reference=ref)
-    b, rb = meta_step(T, s0, cfg, _iteration_rng(5, 0), reference=ref)
+    a, ra = meta_step(T, s0, cfg, iteration_rng(5, 0), reference=ref)
+    b, rb = meta_step(T, s0, cfg, iteration_rng(5, 0), reference=ref)
     assert np.array_equal(a.K, b.K) and _strip(ra) == _strip(rb) and not s0.K.any()
     assert a.iteration == 1 and a.stop_reason is None and set(ra) == set(HISTORY_FIELDS)
     state, rows = s0, []
     while state.iteration < 3:
-        state, row = meta_step(T, state, cfg, _iteration_rng(5, state.iteration), reference=ref)
+        state, row = meta_step(T, state, cfg, iteration_rng(5, state.iteration), reference=ref)
         rows.append(_strip(row))
     res = train(T, cfg, progress=False)
     assert np.array_equal(res.K, state.K) and [_strip(r) for r in res.history] == rows
