@@ -94,6 +94,10 @@ def test_train_tasks_writes_the_run_folder_without_exact_fields_and_resumes_bit_
     assert main(["train", "--tasks", f"{mod}:make_tasks", "--out", "part", "--resume", *ARGS]) == 0
     K = [json.loads((tmp_path / d / "final_gain.json").read_text())["K"] for d in ("full", "part")]
     assert K[0] == K[1] and K[0] != [[0.0]]
+    # the run report says what is missing instead of plotting absent diagnostics
+    assert main(["report", "full", "-o", "full.md"]) == 0
+    md = (tmp_path / "full.md").read_text()
+    assert "model-free tasks (no exact diagnostics)" in md and "cost-ratio.png" not in md
 
 
 def test_an_entry_point_returning_systems_is_the_builtin_run(mod: str, tmp_path: Path) -> None:
