@@ -64,6 +64,7 @@ __all__ = [
     "task_model",
     "rollout_costs",
     "check_gains",
+    "check_horizon",
     "closed_loop_costs",
     "closed_loop_trajectories",
     "quadratic_cost",
@@ -151,7 +152,8 @@ def check_gains(K: ArrayLike, k: int, d: int, *, name: str) -> NDArray[np.float6
     return K
 
 
-def _horizon(horizon: int) -> int:
+def check_horizon(horizon: int) -> int:
+    """``horizon`` as a positive int (ValueError otherwise)."""
     if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
         raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
     return int(horizon)
@@ -174,7 +176,7 @@ def _closed_loop(
     rng: RngLike,
     record: bool,
 ) -> RolloutCosts | Trajectories:
-    l = _horizon(horizon)
+    l = check_horizon(horizon)
     N, k, d = K.shape
     if np.shape(x0) != (N, d):
         raise ShapeError(f"initial states have shape {np.shape(x0)}, expected (N, d) = ({N}, {d})")
@@ -442,7 +444,7 @@ def rollout_costs(
             np.asarray(K, dtype=np.float64), horizon=horizon, rng=rng, divergence_bound=divergence_bound
         )
     Kn = check_gains(K, task.k, task.d, name=task.name)
-    l = _horizon(horizon)
+    l = check_horizon(horizon)
     try:
         out = task.rollout_costs(Kn, horizon=l, rng=rng, divergence_bound=divergence_bound)
     except Exception as exc:  # noqa: BLE001 - any failure of user code is reported as the task's
@@ -499,7 +501,8 @@ class TaskSet(Sequence[Task]):
             try:
                 items.append(as_task(t))
             except TypeError as exc:
-                raise TypeError(f"task set {name!r}: item {i}: {exc}") from None
+                where = f"task set {name!r}" if name is not None else "task set"
+                raise TypeError(f"{where}: item {i}: {exc}") from None
         if not items:
             raise ValidationError(f"task set {name!r} is empty; expected at least one task")
         d, k = items[0].d, items[0].k

@@ -12,7 +12,7 @@ from .._policy import linear_policy
 from .._validation import as_matrix
 from ..errors import ValidationError
 from ..simulate import DIVERGENCE_BOUND, RolloutCosts
-from ..tasks import RngLike, Trajectories, check_gains, quadratic_cost
+from ..tasks import RngLike, Trajectories, check_gains, check_horizon, quadratic_cost
 
 __all__ = ["GymTask", "set_classic_control_state"]
 
@@ -249,7 +249,7 @@ class GymTask:
         """Algorithm 1's rollout costs, ``num_envs`` rollouts per batch (class notes)."""
         rng = np.random.default_rng(rng)
         K = check_gains(K, self.k, self.d, name=self.name)
-        l = int(horizon)
+        l = check_horizon(horizon)
         N = K.shape[0]
         half = l // 2
         costs = np.empty(N)
@@ -285,7 +285,7 @@ class GymTask:
         """
         rng = np.random.default_rng(rng)
         K = check_gains(K, self.k, self.d, name=self.name)
-        l = int(horizon)
+        l = check_horizon(horizon)
         N = K.shape[0]
         X = np.empty((N, l + 1, self.d))
         U = np.empty((N, l, self.k))
