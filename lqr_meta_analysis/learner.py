@@ -55,7 +55,8 @@ from .errors import NotStabilizingError, ValidationError
 from .estimators import estimate_gradient, estimate_meta_gradient
 from .lqr import _hvp, evaluate
 from .maml import optimal_costs
-from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder, jsonable
+from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder
+from .sweep import to_jsonable
 from .systems import LQRSystem, SystemSet
 from .tasks import Task, TaskSet, as_task_set, rollout_costs, task_model
 
@@ -638,7 +639,7 @@ def train(
             state, stop_reason="max_iterations", message=f"reached the maximum of {cfg.iterations} iterations"
         )
     final = (
-        jsonable(exact_diagnostics(reference.systems, state.K, cfg.eta, reference.J_star))
+        to_jsonable(exact_diagnostics(reference.systems, state.K, cfg.eta, reference.J_star))
         if reference is not None
         else {}
     )
@@ -700,7 +701,7 @@ def run_summary(
             k: fin.get(k) for k in ("cost_ratio", "adapted_cost_ratio", "meta_objective", "max_rho", "stable")
         }
         final["exact_grad_norm"] = float(np.linalg.norm(G)) if G is not None else None
-        initial = {k: jsonable(first.get(k)) for k in keys if k in first}
+        initial = {k: to_jsonable(first.get(k)) for k in keys if k in first}
     facts: dict[str, Any] = {"seed": cfg.seed}
     if models is not None:
         facts["sha256_canonical"] = sha256_systems(models)

@@ -28,22 +28,12 @@ from . import _atomic
 from ._validation import as_gain
 from .config import TrainConfig
 from .errors import FileFormatError, ValidationError
+from .sweep import to_jsonable
 
-__all__ = ["CHECKPOINT_FORMAT", "SUMMARY_FORMAT", "RunFolder", "jsonable"]
+__all__ = ["CHECKPOINT_FORMAT", "SUMMARY_FORMAT", "RunFolder"]
 
 CHECKPOINT_FORMAT = "lqr-meta/checkpoint"
 SUMMARY_FORMAT = "lqr-meta/train-summary"
-
-
-def jsonable(x: Any) -> Any:
-    """Arrays as lists, non-finite floats as None (JSON has no NaN), recursively in dicts."""
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, dict):
-        return {k: jsonable(v) for k, v in x.items()}
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 class RunFolder:
@@ -127,7 +117,7 @@ class RunFolder:
         """``history.jsonl`` (the rows so far) and ``checkpoint.json`` at ``iteration``."""
         if self.path is None:
             return
-        lines = "".join(json.dumps(jsonable(row), allow_nan=False) + "\n" for row in self.history)
+        lines = "".join(json.dumps(to_jsonable(row), allow_nan=False) + "\n" for row in self.history)
         _atomic.write_text(self.path / "history.jsonl", lines)
         _atomic.write_json(
             self.path / "checkpoint.json",
@@ -148,7 +138,7 @@ class RunFolder:
 
         self.write_checkpoint(K, iteration)
         save_gain(K, self.path / "final_gain.json", name=f"{self.config.method} after {iteration} iterations")
-        _atomic.write_json(self.path / "summary.json", jsonable(summary))
+        _atomic.write_json(self.path / "summary.json", to_jsonable(summary))
 
     # ------------------------------------------------------------------ progress
     def __enter__(self) -> RunFolder:
