@@ -435,7 +435,9 @@ def rollout_costs(
     An ``LQRSystem`` or :class:`LQRTask` goes straight to the compiled kernel. For any other
     task the gains are validated, the result is checked (a :class:`RolloutCosts` with arrays
     of shape ``(N,)``; a non-finite cost not flagged diverged is flagged), and an exception
-    raised by the task becomes a :class:`~lqr_meta_analysis.errors.TaskError` naming it.
+    raised by the task becomes a :class:`~lqr_meta_analysis.errors.TaskError` naming it (a
+    :class:`~lqr_meta_analysis.errors.ValidationError` of an adapter's own checks passes
+    unchanged).
     """
     if isinstance(task, LQRSystem):
         return simulate.rollout_costs(task, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound)
@@ -447,6 +449,8 @@ def rollout_costs(
     l = check_horizon(horizon)
     try:
         out = task.rollout_costs(Kn, horizon=l, rng=rng, divergence_bound=divergence_bound)
+    except ValidationError:  # the adapters' own checks (they name the task): bad data, not a crash
+        raise
     except Exception as exc:  # noqa: BLE001 - any failure of user code is reported as the task's
         raise TaskError(
             f"task {task.name!r}: rollout_costs raised {type(exc).__name__}: {exc}", task=task.name

@@ -20,7 +20,7 @@ import pytest
 
 from lqr_meta_analysis import adapters, run_folder, tasks
 from lqr_meta_analysis.config import TrainConfig
-from lqr_meta_analysis.errors import TaskError, ValidationError
+from lqr_meta_analysis.errors import ValidationError
 from lqr_meta_analysis.learner import train
 from lqr_meta_analysis.lqr import expected_rollout_cost
 from lqr_meta_analysis.systems import LQRSystem, SystemSet
@@ -211,7 +211,9 @@ def test_gym_termination_flags_divergence_and_truncation_is_an_error() -> None:
     out = rollout_costs(unstable, np.zeros((4, 1, 2)), horizon=100, rng=0)
     assert out.diverged.all()
     short = adapters.GymTask(LinearEnv(time_limit=10), d=2, k=1, name="short")
-    with pytest.raises(TaskError, match="task 'short'.*truncated an episode after 10 steps.*needs 21 steps"):
+    with pytest.raises(
+        ValidationError, match="task 'short': the environment truncated an episode after 10 steps.*needs 21"
+    ):
         rollout_costs(short, np.zeros((1, 1, 2)), horizon=20, rng=0)
 
 

@@ -111,6 +111,13 @@ def test_a_task_that_raises_becomes_a_task_error_naming_it() -> None:
     with pytest.raises(TaskError, match="task 'boom': rollout_costs raised ZeroDivisionError: simulator"):
         rollout_costs(task, np.zeros((2, 1, 1)), horizon=5, rng=0)
 
+    class Checked(LinearTask):  # an adapter's own validation error is bad data, passed unchanged
+        def rollout_costs(self, K, *, horizon, rng, divergence_bound=1e12):
+            raise ValidationError("task 'chk': time limit too short")
+
+    with pytest.raises(ValidationError, match="^task 'chk': time limit too short$"):
+        rollout_costs(Checked(LQRSystem([[0.5]], [[1.0]]), name="chk"), np.zeros((2, 1, 1)), horizon=5, rng=0)
+
 
 def test_a_task_returning_the_wrong_shape_is_a_task_error() -> None:
     class Short(LinearTask):
