@@ -1,0 +1,467 @@
+#!/usr/bin/env python3
+"""Independent checker of ``lqr-meta/certificate`` v1 files (docs/certificate-schema.md).
+
+Usage: ``python certcheck.py CERT.json`` (exit 0: the certificate proves its claim; 1: it does
+not, with one line saying why; 65: malformed file; 66: unreadable file).
+
+This file is the whole trusted base: it imports only the standard library (and python-flint,
+if installed, for faster exact integer matrix products) and nothing else of ``lqr_meta_analysis``,
+so it can be copied and run on its own. Every number is an exact rational (the systems' float64
+entries are exact dyadic rationals), so every test below is exact.
+
+Claims and what is checked, for systems ``x+ = A_i x + B_i u`` and gains ``u = -K x``:
+
+``common_stabilizer``
+    ``K`` and per-system ``P_i = P_i^T`` with ``P_i > 0`` and ``P_i - A_Ki^T P_i A_Ki > 0``
+    (``A_Ki = A_i - B_i K``), hence ``rho(A_Ki) < 1`` for every ``i`` (discrete Lyapunov
+    theorem); with ``gamma`` also ``gamma^2 P_i - A_Ki^T P_i A_Ki >= 0``, hence
+    ``rho(A_Ki) <= gamma``. Definiteness is decided by fraction-free symmetric elimination.
+``no_common_stabilizer`` by ``motzkin``
+    Strict rows ``G_j vec(K) < c_j``, each *recomputed here from the systems data* for its named
+    family, that every stabilizing ``K`` satisfies, and multipliers ``y_j >= 0``, not all 0, with
+    ``sum_j y_j G_j = 0`` and ``sum_j y_j c_j <= 0``: adding the rows gives ``0 < 0``.
+``no_common_stabilizer`` by ``uncontrollable_mode``
+    Rows ``W`` (full row rank) of system ``i`` with ``W B_i = 0`` and ``W A_i = X W``: then
+    ``W (A_i - B_i K) = X W`` for every ``K``, so every eigenvalue of ``X`` is one of
+    ``A_i - B_i K``; ``X`` is shown not Schur stable (an eigenvalue with ``|lambda| >= 1``) by the
+    exact Schur-Cohn recursion on its characteristic polynomial.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from fractions import Fraction
+from math import gcd, lcm
+
+try:  # optional: exact integer matrix products in C
+    import flint
+except ImportError:  # pragma: no cover - exercised by the pure-Python test
+    flint = None
+
+FORMAT, VERSION = "lqr-meta/certificate", 1
+EXIT_PROVED, EXIT_NOT_PROVED, EXIT_MALFORMED, EXIT_UNREADABLE = 0, 1, 65, 66
+FAMILY_ROWS = {
+    "slab": ("a-bK>-1", "a-bK<1"),
+    "trace": ("tr>-d", "tr<d"),
+    "jury2": ("det<1", "det>-1", "p(1)>0", "p(-1)>0"),
+    "jury_det": ("det<1", "det>-1", "p(1)>0", "p(-1)>0"),
+}
+
+Matrix = list[list[Fraction]]
+
+
+class Malformed(ValueError):
+    """The file is not a well-formed certificate (exit 65)."""
+
+
+class NotProved(Exception):
+    """The certificate is well formed but does not prove its claim (exit 1)."""
+
+
+# ---------------------------------------------------------------- parsing
+
+
+def number(v: object, where: str) -> Fraction:
+    """An exact number: a float hex string (``float.hex``), ``"p/q"``, ``"p"`` or a JSON integer."""
+    if isinstance(v, int) and not isinstance(v, bool):
+        return Fraction(v)
+    if isinstance(v, str):
+        try:
+            if "x" in v.lower():
+                x = float.fromhex(v)
+                if x != x or x in (float("inf"), float("-inf")):
+                    raise ValueError
+                return Fraction(x)
+            return Fraction(v)
+        except (ValueError, ZeroDivisionError):
+            pass
+    raise Malformed(f"{where}: expected an exact number (hex float or 'p/q' string), got {v!r}")
+
+
+def matrix(v: object, rows: int, cols: int, where: str) -> Matrix:
+    if not (isinstance(v, list) and len(v) == rows
+            and all(isinstance(r, list) and len(r) == cols for r in v)):
+        raise Malformed(f"{where}: expected a {rows} x {cols} matrix (list of rows)")
+    return [[number(x, f"{where}[{i}][{j}]") for j, x in enumerate(r)] for i, r in enumerate(v)]
+
+
+def field(obj: object, key: str, where: str) -> object:
+    if not isinstance(obj, dict) or key not in obj:
+        raise Malformed(f"{where}: missing key {key!r}")
+    return obj[key]
+
+
+def systems_sha256(d: int, k: int, systems: list[tuple[Matrix, Matrix]]) -> str:
+    """sha256 of the canonical serialization of the ``(A_i, B_i)`` data (docs/certificate-schema.md)."""
+
+    def hexes(M: Matrix) -> list[list[str]]:
+        return [[float(x).hex() for x in r] for r in M]
+
+    canon = {"d": d, "k": k, "systems": [{"A": hexes(A), "B": hexes(B)} for A, B in systems]}
+    text = json.dumps(canon, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def read_systems(cert: dict) -> tuple[int, int, list[str], list[tuple[Matrix, Matrix]]]:
+    block = field(cert, "systems", "certificate")
+    d, k = field(block, "d", "systems"), field(block, "k", "systems")
+    items = field(block, "items", "systems")
+    if not (isinstance(d, int) and isinstance(k, int) and d >= 1 and k >= 1
+            and isinstance(items, list) and items):
+        raise Malformed("systems: expected integers d, k >= 1 and a nonempty list 'items'")
+    names, data = [], []
+    for i, s in enumerate(items):
+        names.append(str(field(s, "name", f"systems.items[{i}]")))
+        A = matrix(field(s, "A", f"systems.items[{i}]"), d, d, f"systems.items[{i}].A")
+        B = matrix(field(s, "B", f"systems.items[{i}]"), d, k, f"systems.items[{i}].B")
+        try:
+            exact = all(Fraction(float(x)) == x for M in (A, B) for r in M for x in r)
+        except OverflowError:
+            exact = False
+        if not exact:
+            raise Malformed(f"systems.items[{i}]: entries must be float64 numbers (hex floats)")
+        data.append((A, B))
+    sha = systems_sha256(d, k, data)
+    if field(block, "sha256", "systems") != sha:
+        raise NotProved(f"the systems data do not match their sha256 (the data hash to {sha})")
+    return d, k, names, data
+
+
+# ---------------------------------------------------------------- exact linear algebra
+
+
+def integer_matrix(M: Matrix) -> tuple[list[list[int]], int]:
+    """``(N, D)`` with integers ``N`` and ``D > 0`` such that ``M = N / D``."""
+    D = lcm(1, *(x.denominator for r in M for x in r))
+    return [[x.numerator * (D // x.denominator) for x in r] for r in M], D
+
+
+def imatmul(X: list[list[int]], Y: list[list[int]]) -> list[list[int]]:
+    if flint is not None:
+        return [[int(v) for v in r] for r in (flint.fmpz_mat(X) * flint.fmpz_mat(Y)).tolist()]
+    Yt = list(zip(*Y, strict=True))
+    return [[sum(a * b for a, b in zip(r, c, strict=True)) for c in Yt] for r in X]
+
+
+def transpose(X: list[list[int]]) -> list[list[int]]:
+    return [list(c) for c in zip(*X, strict=True)]
+
+
+def lincomb(a: int, X: list[list[int]], b: int, Y: list[list[int]]) -> list[list[int]]:
+    """``a X - b Y``."""
+    return [[a * x - b * y for x, y in zip(r, s, strict=True)] for r, s in zip(X, Y, strict=True)]
+
+
+def definiteness(M: list[list[int]]) -> str:
+    """``"pd"``, ``"psd"`` (singular) or ``"no"`` for a symmetric integer matrix, exactly.
+
+    Fraction-free (Bareiss) elimination with symmetric pivoting on a positive diagonal entry.
+    After pivots on the index set ``S``, entry ``(i, j)`` equals ``det M[S+i, S+j]`` and the
+    previous pivot is ``det M[S] > 0``, so the remaining block is a positive multiple of the
+    Schur complement: ``M`` is PSD iff each step finds a positive diagonal entry, or the whole
+    remaining block is zero; PD iff every step finds one.
+    """
+    g = gcd(*(x for r in M for x in r)) or 1  # a positive scaling does not change definiteness
+    a = [[x // g for x in r] for r in M]
+    rest, prev = list(range(len(a))), 1
+    while rest:
+        p = next((i for i in rest if a[i][i] > 0), None)
+        if p is None:
+            zero = all(a[i][j] == 0 for i in rest for j in rest)
+            return "psd" if zero else "no"
+        rest.remove(p)
+        piv, ap = a[p][p], a[p]
+        for i in rest:
+            ai, api = a[i], ap[i]
+            for j in rest:
+                if j >= i:
+                    ai[j] = (piv * ai[j] - api * ap[j]) // prev
+                    a[j][i] = ai[j]
+        prev = piv
+    return "pd"
+
+
+def charpoly_affine(A: Matrix, b: list[Fraction]) -> tuple[list[Fraction], Matrix]:
+    """``(p0, P1)`` with ``det(zI - A + b K) = sum_j (p0[j] + P1[j] . K) z^(d-j)`` for 1 x d ``K``.
+
+    ``det(zI - A + bK) = det(zI - A) + K adj(zI - A) b`` (matrix determinant lemma), and by
+    Faddeev-LeVerrier ``adj(zI - A) = sum_j z^(d-1-j) N_j`` with ``N_0 = I``,
+    ``p0[j] = -tr(A N_(j-1)) / j``, ``N_j = A N_(j-1) + p0[j] I``. Computed on ``A = N_A / D``
+    in integers: ``p0[j](A) = p0[j](N_A) / D^j``.
+    """
+    d = len(A)
+    NA, D = integer_matrix(A)
+    N = [[int(i == j) for j in range(d)] for i in range(d)]
+    p0, P1 = [Fraction(1)], [[Fraction(0)] * d]
+    for j in range(1, d + 1):
+        Nb = [sum(N[r][c] * b[c] for c in range(d)) for r in range(d)]  # N_(j-1) b
+        P1.append([v / D ** (j - 1) for v in Nb])
+        AN = imatmul(NA, N)
+        tr = sum(AN[i][i] for i in range(d))
+        if tr % j:
+            raise ArithmeticError("Faddeev-LeVerrier: inexact division")  # impossible for integers
+        a_j = -tr // j
+        p0.append(Fraction(a_j, D**j))
+        N = [[AN[r][c] + (a_j if r == c else 0) for c in range(d)] for r in range(d)]
+    return p0, P1
+
+
+def solve(M: Matrix, rhs: Matrix) -> Matrix:
+    """``M^-1 rhs`` for square invertible ``M`` (Gauss-Jordan in fractions)."""
+    n = len(M)
+    a = [M[i][:] + rhs[i][:] for i in range(n)]
+    for c in range(n):
+        p = next(i for i in range(c, n) if a[i][c] != 0)
+        a[c], a[p] = a[p], a[c]
+        a[c] = [x / a[c][c] for x in a[c]]
+        for i in range(n):
+            if i != c and a[i][c] != 0:
+                f = a[i][c]
+                a[i] = [x - f * y for x, y in zip(a[i], a[c], strict=True)]
+    return [r[n:] for r in a]
+
+
+def poly_mul(p: list[int], q: list[int]) -> list[int]:
+    out = [0] * (len(p) + len(q) - 1)
+    for i, x in enumerate(p):
+        for j, y in enumerate(q):
+            out[i + j] += x * y
+    return out
+
+
+def schur_stable(p: list[Fraction]) -> bool:
+    """All roots of ``p[0] z^m + ... + p[m]`` in the open unit disk (Schur-Cohn recursion)."""
+    p = p[:]
+    while len(p) > 1:
+        lead, const = p[0], p[-1]
+        if abs(const) >= abs(lead):  # |product of roots| >= 1
+            return False
+        p = [lead * x - const * y for x, y in zip(p, reversed(p), strict=True)][:-1]  # (p_m p - p_0 p*) / z
+    return True
+
+
+# ---------------------------------------------------------------- the claims
+
+
+def lyapunov_failure(A: Matrix, B: Matrix, K: Matrix, P: Matrix, gamma: Fraction | None) -> str | None:
+    """None if ``P > 0``, ``P - A_K^T P A_K > 0`` (and ``gamma^2 P - A_K^T P A_K >= 0``) hold
+    exactly for ``A_K = A - B K``; otherwise the inequality that fails.
+
+    With ``gamma < 1`` the middle inequality follows from the other two,
+    ``P - A_K^T P A_K = (1 - gamma^2) P + (gamma^2 P - A_K^T P A_K) > 0``, and is not re-tested.
+    """
+    d = len(A)
+    if any(P[r][c] != P[c][r] for r in range(d) for c in range(r)):
+        return "P_i = P_i^T"
+    NA, DA = integer_matrix(A)
+    NB, DB = integer_matrix(B)
+    NK, DK = integer_matrix(K)
+    BK = imatmul(NB, NK)
+    N = [[NA[r][c] * DB * DK - DA * BK[r][c] for c in range(d)] for r in range(d)]  # A_K = N / D
+    D = DA * DB * DK
+    g = gcd(D, *(x for r in N for x in r))
+    N, D = [[x // g for x in r] for r in N], D // g
+    NP, _ = integer_matrix(P)  # P = NP / DP: every matrix below is scaled by DP D^2 > 0
+    if definiteness(NP) != "pd":
+        return "P_i > 0"
+    T = imatmul(transpose(N), imatmul(NP, N))
+    if gamma is not None:
+        if definiteness(lincomb(gamma.numerator**2 * D * D, NP, gamma.denominator**2, T)) == "no":
+            return "gamma^2 P_i - A_Ki^T P_i A_Ki >= 0"
+        if gamma < 1:
+            return None
+    if definiteness(lincomb(D * D, NP, 1, T)) != "pd":
+        return "P_i - A_Ki^T P_i A_Ki > 0"
+    return None
+
+
+def check_stabilizer(cert: dict, d: int, k: int, names: list[str], data: list) -> str:
+    st = field(cert, "stabilizer", "certificate")
+    K = matrix(field(st, "K", "stabilizer"), k, d, "stabilizer.K")
+    Ps = field(st, "P", "stabilizer")
+    if not isinstance(Ps, list) or len(Ps) != len(data):
+        raise Malformed(f"stabilizer.P: expected one matrix per system ({len(data)})")
+    g = None if st.get("gamma") is None else number(st["gamma"], "stabilizer.gamma")  # type: ignore[union-attr]
+    if g is not None and g <= 0:
+        raise Malformed("stabilizer.gamma must be positive")
+    for i, ((A, B), P) in enumerate(zip(data, Ps, strict=True)):
+        failed = lyapunov_failure(A, B, K, matrix(P, d, d, f"stabilizer.P[{i}]"), g)
+        if failed:
+            raise NotProved(f"system {i} ({names[i]!r}): {failed} fails")
+    bound = "" if g is None else f"; rho(A_i - B_i K) <= gamma = {g} ~ {float(g):.6g}"
+    return f"K stabilizes all {len(data)} systems (rho(A_i - B_i K) < 1 for every i){bound}"
+
+
+def rows_of(family: str, A: Matrix, B: Matrix) -> dict[str, tuple[list[Fraction], Fraction]]:
+    """The strict rows ``G . vec(K) < c`` (``vec`` row-major) of one system for a family."""
+    d, k = len(A), len(B[0])
+    if family == "slab":
+        if d != 1:
+            raise Malformed("family 'slab' needs d = 1")
+        a, b = A[0][0], B[0]
+        return {"a-bK>-1": (b[:], 1 + a), "a-bK<1": ([-v for v in b], 1 - a)}
+    if family == "trace":
+        tr = sum(A[i][i] for i in range(d))
+        g = [B[j][i] for i in range(k) for j in range(d)]  # tr(B K) = sum_ij B_ji K_ij
+        return {"tr>-d": (g, d + tr), "tr<d": ([-v for v in g], d - tr)}
+    if k != 1 or (family == "jury2" and d != 2) or family not in ("jury2", "jury_det", "coeff_hull"):
+        raise Malformed(f"family {family!r} is unknown or does not apply at (d, k) = ({d}, {k})")
+    p0, P1 = charpoly_affine(A, [r[0] for r in B])  # p(z) = det(zI - A + bK)
+
+    def at(z: int) -> tuple[list[Fraction], Fraction]:  # p(z) = f + g . K
+        f = sum((p0[j] * z ** (d - j) for j in range(d + 1)), Fraction(0))
+        return [sum((P1[j][c] * z ** (d - j) for j in range(d + 1)), Fraction(0)) for c in range(d)], f
+
+    if family in ("jury2", "jury_det"):
+        s = (-1) ** d  # det(A - bK) = s p(0), det(I - A + bK) = p(1), det(I + A - bK) = s p(-1)
+        (g0, f0), (g1, f1), (gm, fm) = at(0), at(1), at(-1)
+        return {
+            "det<1": ([s * v for v in g0], 1 - s * f0),
+            "det>-1": ([-s * v for v in g0], 1 + s * f0),
+            "p(1)>0": ([-v for v in g1], f1),
+            "p(-1)>0": ([-s * v for v in gm], s * fm),
+        }
+    # coeff_hull: barycentric coordinates lam_j of the coefficient vector in the simplex of the
+    # coefficient vectors of (z - 1)^j (z + 1)^(d - j), j = 0..d; Schur-stable => all lam_j > 0.
+    verts = []
+    for j in range(d + 1):
+        v = [1]
+        for _ in range(j):
+            v = poly_mul(v, [1, -1])
+        for _ in range(d - j):
+            v = poly_mul(v, [1, 1])
+        verts.append(v)
+    V = [[Fraction(verts[j][r]) for j in range(d + 1)] for r in range(d + 1)]  # columns = vertices
+    rhs = [[p0[r]] + P1[r][:] for r in range(d + 1)]
+    L = solve(V, rhs)  # lam_j(K) = L[j][0] + L[j][1:] . K
+    return {f"lambda_{j}": ([-v for v in L[j][1:]], L[j][0]) for j in range(d + 1)}
+
+
+def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> str:
+    rows = field(ref, "rows", "refutation")
+    if not isinstance(rows, list) or not rows:
+        raise Malformed("refutation.rows: expected a nonempty list")
+    cache: dict = {}
+    comb, rhs, positive = [Fraction(0)] * (d * k), Fraction(0), False
+    for n, r in enumerate(rows):
+        where = f"refutation.rows[{n}]"
+        fam, i, row = field(r, "family", where), field(r, "system", where), field(r, "row", where)
+        if not (isinstance(i, int) and 0 <= i < len(data)):
+            raise Malformed(f"{where}: 'system' must be an index in 0..{len(data) - 1}")
+        y = number(field(r, "multiplier", where), f"{where}.multiplier")
+        if y < 0:
+            raise NotProved(f"{where}: multiplier {y} of {fam} row {row!r} of system {i} is negative")
+        if (fam, i) not in cache:
+            cache[fam, i] = rows_of(str(fam), *data[i])
+        if row not in cache[fam, i]:
+            raise Malformed(f"{where}: family {fam!r} has no row {row!r} (rows: {sorted(cache[fam, i])})")
+        G, c = cache[fam, i][row]
+        comb = [s + y * g for s, g in zip(comb, G, strict=True)]
+        rhs += y * c
+        positive = positive or y > 0
+    if not positive:
+        raise NotProved("refutation: every multiplier is zero")
+    if any(v != 0 for v in comb):
+        j = next(j for j, v in enumerate(comb) if v != 0)
+        raise NotProved(f"refutation: sum_j y_j G_j != 0 (entry {j} of vec(K) is {comb[j]})")
+    if rhs > 0:
+        raise NotProved(f"refutation: sum_j y_j c_j = {rhs} > 0, the rows are compatible")
+    return (f"no K stabilizes all {len(data)} systems: {len(rows)} strict rows with multipliers sum to "
+            f"0 < {rhs} <= 0")
+
+
+def rank_and_pivots(W: Matrix) -> list[int]:
+    a, piv = [r[:] for r in W], []
+    for c in range(len(a[0]) if a else 0):
+        p = next((i for i in range(len(piv), len(a)) if a[i][c] != 0), None)
+        if p is None:
+            continue
+        r = len(piv)
+        a[r], a[p] = a[p], a[r]
+        for i in range(r + 1, len(a)):
+            f = a[i][c] / a[r][c]
+            a[i] = [x - f * y for x, y in zip(a[i], a[r], strict=True)]
+        piv.append(c)
+    return piv
+
+
+def check_uncontrollable(ref: dict, d: int, k: int, names: list[str], data: list) -> str:
+    i = field(ref, "system", "refutation")
+    if not (isinstance(i, int) and 0 <= i < len(data)):
+        raise Malformed(f"refutation.system: expected an index in 0..{len(data) - 1}")
+    Wraw = field(ref, "W", "refutation")
+    m = len(Wraw) if isinstance(Wraw, list) else 0
+    if not 1 <= m <= d:
+        raise Malformed(f"refutation.W: expected 1..{d} rows")
+    W = matrix(Wraw, m, d, "refutation.W")
+    A, B = data[i]
+    who = f"system {i} ({names[i]!r})"
+    piv = rank_and_pivots(W)
+    if len(piv) != m:
+        raise NotProved(f"{who}: the rows of W are linearly dependent")
+    WB = [[sum((w[r] * B[r][c] for r in range(d)), Fraction(0)) for c in range(k)] for w in W]
+    if any(v != 0 for r in WB for v in r):
+        raise NotProved(f"{who}: W B != 0")
+    WA = [[sum((w[r] * A[r][c] for r in range(d)), Fraction(0)) for c in range(d)] for w in W]
+    # X W = W A restricted to the pivot columns determines X; then check it on all columns
+    Wp = [[W[r][c] for c in piv] for r in range(m)]
+    Xt = solve([list(col) for col in zip(*Wp, strict=True)], [[WA[r][c] for r in range(m)] for c in piv])
+    X = [list(col) for col in zip(*Xt, strict=True)]
+    XW = [[sum((X[r][s] * W[s][c] for s in range(m)), Fraction(0)) for c in range(d)] for r in range(m)]
+    if XW != WA:
+        raise NotProved(f"{who}: the row space of W is not invariant under A (W A != X W)")
+    p0, _ = charpoly_affine(X, [Fraction(0)] * m)
+    if schur_stable(p0):
+        raise NotProved(f"{who}: the uncontrollable modes (eigenvalues of X) are all inside the unit disk")
+    return (f"no K stabilizes {who}: W (A - B K) = X W for every K and X (characteristic polynomial "
+            f"{[str(c) for c in p0]}) has an eigenvalue with |lambda| >= 1")
+
+
+def check_certificate(cert: object) -> str:
+    """The statement the certificate proves; raises :class:`NotProved` or :class:`Malformed`."""
+    if not isinstance(cert, dict) or cert.get("format") != FORMAT or cert.get("version") != VERSION:
+        raise Malformed(f"not a {FORMAT} v{VERSION} file")
+    d, k, names, data = read_systems(cert)
+    claim = field(cert, "claim", "certificate")
+    if claim == "common_stabilizer":
+        return check_stabilizer(cert, d, k, names, data)
+    if claim == "no_common_stabilizer":
+        ref = field(cert, "refutation", "certificate")
+        kind = field(ref, "kind", "refutation")
+        if kind == "motzkin":
+            return check_motzkin(ref, d, k, names, data)  # type: ignore[arg-type]
+        if kind == "uncontrollable_mode":
+            return check_uncontrollable(ref, d, k, names, data)  # type: ignore[arg-type]
+        raise Malformed(f"refutation.kind: expected 'motzkin' or 'uncontrollable_mode', got {kind!r}")
+    raise Malformed(f"claim: expected 'common_stabilizer' or 'no_common_stabilizer', got {claim!r}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print("usage: python certcheck.py CERT.json", file=sys.stderr)
+        return 64
+    try:
+        with open(args[0], encoding="utf-8") as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError) as exc:
+        print(f"error: {args[0]}: cannot read: {exc}", file=sys.stderr)
+        return EXIT_UNREADABLE
+    try:
+        print(f"PROVED: {check_certificate(json.loads(text))}")
+        return EXIT_PROVED
+    except json.JSONDecodeError as exc:
+        print(f"error: {args[0]}: malformed certificate: not JSON ({exc})", file=sys.stderr)
+        return EXIT_MALFORMED
+    except Malformed as exc:
+        print(f"error: {args[0]}: malformed certificate: {exc}", file=sys.stderr)
+        return EXIT_MALFORMED
+    except NotProved as exc:
+        print(f"NOT PROVED: {exc}")
+        return EXIT_NOT_PROVED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

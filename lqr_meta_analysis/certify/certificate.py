@@ -1,0 +1,130 @@
+"""The ``lqr-meta/certificate`` v1 file: a self-contained, exactly checkable verdict.
+
+:func:`prove_verdict` turns a verdict of :func:`~.stabilizer.certify_common_stabilizer` into the
+claim block of a certificate and proves it with the independent checker
+(:mod:`lqr_meta_analysis.certcheck`); :func:`certificate_document` assembles the file
+(docs/certificate-schema.md), :func:`write_certificate` writes it atomically.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from .. import certcheck
+from .._atomic import write_json
+from ..systems import as_system_set
+from .exact import (
+    PROOF_BUDGET,
+    ExactProof,
+    exact_systems,
+    lp_row_ids,
+    motzkin_rows,
+    prove_common_stabilizer,
+    prove_uncontrollable_mode,
+)
+
+__all__ = ["Proof", "prove_verdict", "systems_block", "certificate_document", "write_certificate"]
+
+#: Methods whose refutation is a Motzkin certificate of an LP in exact rationals.
+MOTZKIN_METHODS = ("slab_lp", "jury_lp", "necessary_lp")
+
+
+@dataclass(frozen=True)
+class Proof:
+    """Outcome of the exact step for one verdict.
+
+    Attributes
+    ----------
+    verdict : str
+        ``"proved"`` (the independent checker accepts the claim block) or ``"certified"``
+        (floating-point evidence only; ``reason`` says why the exact step did not prove it).
+    reason : str
+    claim : str
+        ``"common_stabilizer"`` or ``"no_common_stabilizer"``.
+    block : dict or None
+        The certificate's ``stabilizer`` or ``refutation`` object (exact numbers as strings).
+    seconds : float
+    exact : ExactProof or None
+        Details of a stabilizer proof (rounded K, P_i, gamma, attempts).
+    """
+
+    verdict: str
+    reason: str
+    claim: str
+    block: dict | None
+    seconds: float
+    exact: ExactProof | None = None
+
+    @property
+    def proved(self) -> bool:
+        return self.verdict == "proved"
+
+    def to_dict(self) -> dict:
+        return {"verdict": self.verdict, "reason": self.reason, "claim": self.claim, "seconds": self.seconds}
+
+
+def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proof | None:
+    """Exact proof of a certified or refuted :class:`~.stabilizer.StabilizerCertificate`.
+
+    Returns None for an inconclusive result (there is no claim to prove).
+    """
+    S = as_system_set(systems)
+    t0 = time.perf_counter()
+    if result.status == "certified":
+        ex = prove_common_stabilizer(S, result.K, result.P, result.decay_rate, time_budget=time_budget)
+        return Proof("proved" if ex.proved else "certified", ex.reason, "common_stabilizer",
+                     ex.stabilizer_block() if ex.K is not None else None, time.perf_counter() - t0, ex)
+    if result.status != "refuted":
+        return None
+    ref = result.refutation
+    method = ref["method"]
+    if method in MOTZKIN_METHODS:
+        ids = lp_row_ids(method, S.d, S.k, len(S))
+        rows = motzkin_rows(S, [ids[j] for j in ref["row_index"]], ref["multipliers"])
+        block: dict | None = {"kind": "motzkin", "method": method, "rows": rows}
+        try:
+            reason = certcheck.check_motzkin(block, S.d, S.k, [s.label for s in S], exact_systems(S))
+            verdict = "proved"
+        except certcheck.NotProved as exc:
+            reason, verdict = f"the exact re-check of the LP multipliers failed: {exc}", "certified"
+    elif method == "pbh":
+        index = [s.label for s in S].index(ref["name"])
+        block, reason = prove_uncontrollable_mode(S[index], index)
+        verdict = "proved" if block is not None else "certified"
+    else:
+        raise ValueError(f"no exact proof for a refutation by {method!r}")
+    return Proof(verdict, reason, "no_common_stabilizer", block, time.perf_counter() - t0)
+
+
+def systems_block(systems) -> dict:
+    """The certificate's ``systems`` object: the ``(A_i, B_i)`` data as float hex strings."""
+    S = as_system_set(systems)
+    items = [{"name": s.label, "A": [[float(x).hex() for x in r] for r in s.A],
+              "B": [[float(x).hex() for x in r] for r in s.B]} for s in S]
+    sha = certcheck.systems_sha256(S.d, S.k, [(A, B) for A, B in exact_systems(S)])
+    return {"name": S.name, "d": S.d, "k": S.k, "n": len(S), "items": items, "sha256": sha}
+
+
+def certificate_document(systems, proof: Proof, *, provenance: dict | None = None) -> dict:
+    """The ``lqr-meta/certificate`` v1 document for a proof (proved or not)."""
+    if proof.block is None:
+        raise ValueError(f"nothing to write: {proof.reason}")
+    key = "stabilizer" if proof.claim == "common_stabilizer" else "refutation"
+    doc = {
+        "format": certcheck.FORMAT,
+        "version": certcheck.VERSION,
+        "claim": proof.claim,
+        "verdict": proof.verdict,
+        "reason": proof.reason,
+        "systems": systems_block(systems),
+        key: proof.block,
+    }
+    if provenance is not None:
+        doc["provenance"] = provenance
+    return doc
+
+
+def write_certificate(path, doc: dict) -> None:
+    """Write a certificate document atomically."""
+    write_json(path, doc)
