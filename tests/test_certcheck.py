@@ -69,7 +69,7 @@ def test_schur_cohn_matches_numpy_roots():
         p = [Fraction(float(c)).limit_denominator(10**6) for c in np.poly(roots)]
         stable = bool(np.max(np.abs(np.roots([float(c) for c in p]))) < 1)
         assert certcheck.schur_stable(p) == stable
-    assert not certcheck.schur_stable([Fraction(1), Fraction(0), Fraction(-1)])  # z^2 - 1: roots on the circle
+    assert not certcheck.schur_stable([Fraction(1), Fraction(0), Fraction(-1)])  # z^2 - 1: roots on |z| = 1
 
 
 def test_charpoly_affine_is_det_of_the_closed_loop():
@@ -214,8 +214,9 @@ def test_malformed_files_are_named():
     with pytest.raises(certcheck.Malformed, match="not a lqr-meta/certificate v1"):
         certcheck.check_certificate({"format": "lqr-meta/check"})
     doc = {"format": "lqr-meta/certificate", "version": 1, "claim": "common_stabilizer",
-           "systems": {"d": 1, "k": 1, "items": [{"name": "a", "A": [[0.5]], "B": [["0x1p0"]]}], "sha256": ""}}
-    with pytest.raises(certcheck.Malformed, match=r"systems.items\[0\].A\[0\]\[0\]: expected an exact number"):
+           "systems": {"d": 1, "k": 1, "sha256": "",
+                       "items": [{"name": "a", "A": [[0.5]], "B": [["0x1p0"]]}]}}
+    with pytest.raises(certcheck.Malformed, match=r"items\[0\].A\[0\]\[0\]: expected an exact number"):
         certcheck.check_certificate(doc)
 
 
@@ -290,7 +291,7 @@ def test_standalone_script_in_a_clean_interpreter(tmp_path, stab_doc, slab_doc):
     probe.write_text(
         "import runpy, sys\n"
         "sys.argv = ['certcheck.py', sys.argv[1]]\n"
-        "try:\n    runpy.run_path(sys.argv[0].replace('certcheck.py', '') + 'certcheck.py', run_name='__main__')\n"
+        "try:\n    runpy.run_path('certcheck.py', run_name='__main__')\n"
         "except SystemExit as e:\n"
         "    bad = sorted(m for m in ('numpy', 'scipy', 'cvxpy', 'lqr_meta_analysis') if m in sys.modules)\n"
         "    print('IMPORTED', bad)\n    raise\n")

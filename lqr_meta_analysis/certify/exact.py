@@ -224,7 +224,8 @@ def prove_common_stabilizer(
             if gq is not None:
                 what += f", and gamma^2 P_i - A_Ki^T P_i A_Ki >= 0 with gamma = {gq} ~ {float(gq):.6g}"
             reason = f"proved in exact rational arithmetic ({b or 53}-bit K and P_i): {what}"
-            return ExactProof(True, reason, seconds=time.perf_counter() - t0, attempts=tuple(attempts), **last)
+            return ExactProof(True, reason, seconds=time.perf_counter() - t0, attempts=tuple(attempts),
+                              **last)
     tried = ", ".join(f"{a[0] or 53} bits: {a[1]}" for a in attempts)
     return ExactProof(False, f"not proved at any precision ({tried})", seconds=time.perf_counter() - t0,
                       attempts=tuple(attempts), **last)

@@ -1,0 +1,146 @@
+"""Exact proofs of certified and refuted verdicts (certify/exact.py, certify/certificate.py)."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+import lqr_meta_analysis as lm
+from lqr_meta_analysis import LQRSystem, SystemSet, certcheck
+from lqr_meta_analysis.certify import certify_common_stabilizer
+from lqr_meta_analysis.certify.certificate import certificate_document, prove_verdict
+from lqr_meta_analysis.certify.exact import prove_common_stabilizer, prove_uncontrollable_mode
+
+
+def _accepts(S, proof) -> bool:
+    try:
+        certcheck.check_certificate(certificate_document(S, proof))
+    except certcheck.NotProved:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("name", ["paper-1x1", "paper-2x2", "boeing747", "boeing747-family"])
+def test_bundled_certified_examples_are_proved_with_short_dyadics(name):
+    S = lm.examples.load(name)
+    c = certify_common_stabilizer(S, rng=0)
+    p = prove_verdict(S, c)
+    assert c.status == "certified" and p is not None and p.proved, p
+    ex = p.exact
+    assert ex is not None and ex.bits is not None and ex.bits < 53
+    Kq = np.array([[float(x) for x in r] for r in ex.K])
+    for x in (x for M in (ex.K, *ex.P) for r in M for x in r):
+        assert x.denominator & (x.denominator - 1) == 0  # dyadic
+    for P in ex.P:
+        assert all(P[i][j] == P[j][i] for i in range(S.d) for j in range(S.d))
+    assert ex.gamma >= Fraction(c.decay_rate) and ex.gamma < 1
+    # independent numpy check of what was proved: rho(A_i - B_i K_q) <= gamma_q
+    assert max(np.max(np.abs(np.linalg.eigvals(s.A - s.B @ Kq))) for s in S) <= float(ex.gamma)
+    np.testing.assert_allclose(Kq, c.K, rtol=0, atol=2.0 ** (1 - ex.bits) * np.abs(c.K).max())
+    assert _accepts(S, p)
+
+
+def test_failure_names_the_system_and_the_inequality():
+    S = SystemSet([LQRSystem([[0.5, 0.1], [0.0, 0.4]], [[1.0], [0.0]], name="a"),
+                   LQRSystem([[0.3, 0.0], [0.2, 0.6]], [[0.0], [1.0]], name="b")])
+    K = np.zeros((1, 2))
+    good = np.eye(2) * 10
+    p = prove_common_stabilizer(S, K, [good, -good], None, bits=(8, None))
+    assert not p.proved and p.reason.startswith("not proved at any precision")
+    assert "system 'b': P_i > 0 fails" in p.reason and len(p.attempts) == 2
+    p = prove_common_stabilizer(S, K, [good, good], 0.58)  # ||A_a|| = 0.52 < gamma < ||A_b|| = 0.64
+    assert not p.proved and "system 'b': gamma^2 P_i - A_Ki^T P_i A_Ki >= 0 fails" in p.reason
+    p = prove_common_stabilizer(S, K, [good, good], 0.9)
+    assert p.proved
+    p = prove_common_stabilizer(S, K, [good, good], None, time_budget=0.0)
+    assert not p.proved and "time budget of 0 s used up" in p.reason
+
+
+def test_decrease_inequality_is_strict():
+    """A_K = I/2 with P = I: P - A^T P A = 3/4 I > 0 is proved; A_K = I (rho = 1) with P = I has
+    P - A^T P A = 0, which is PSD but not PD: never a proof of rho < 1."""
+    S = SystemSet([LQRSystem(np.eye(2), np.eye(2))])
+    assert prove_common_stabilizer(S, 0.5 * np.eye(2), [np.eye(2)], None).proved
+    p = prove_common_stabilizer(S, np.zeros((2, 2)), [np.eye(2)], None)
+    assert not p.proved and "P_i - A_Ki^T P_i A_Ki > 0 fails" in p.reason
+    # the decay inequality is non-strict: gamma = 1 with A_K = I holds (rho = 1 <= 1), but without
+    # strict decrease nothing is proved
+    assert not prove_common_stabilizer(S, np.zeros((2, 2)), [np.eye(2)], 1.0).proved
+
+
+def test_refutations_of_every_lp_family_are_proved():
+    rng = np.random.default_rng(11)
+    sets = {
+        "slab_lp": lm.examples.load("paper-scalar-empty"),
+        "necessary_lp": SystemSet([LQRSystem(3 * np.eye(2), np.eye(2)), LQRSystem(np.eye(2), np.eye(2))]),
+        "necessary_lp/det": SystemSet([LQRSystem(1.2 * rng.standard_normal((3, 3)),
+                                                 rng.standard_normal((3, 1))) for _ in range(2)]),
+    }
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        S = SystemSet([LQRSystem(0.9 * rng.standard_normal((2, 2)), rng.standard_normal((2, 1)))
+                       for _ in range(2)])
+        if certify_common_stabilizer(S, methods=("jury_lp",)).status == "refuted":
+            sets["jury_lp"] = S
+            break
+    families = set()
+    for key, S in sets.items():
+        methods = ("jury_lp",) if key == "jury_lp" else None
+        c = certify_common_stabilizer(S, rng=0, methods=methods)
+        assert c.status == "refuted" and c.method == key.split("/")[0], (key, c.message)
+        p = prove_verdict(S, c)
+        assert p is not None and p.proved, p.reason
+        families |= {r["family"] for r in p.block["rows"]}
+        assert _accepts(S, p)
+    assert families >= {"slab", "trace", "jury2", "jury_det"}
+
+
+def test_exact_pbh_refutation():
+    bad = LQRSystem([[1.5, 0.0], [0.3, 0.5]], [[0.0], [1.0]], name="bad")
+    good = LQRSystem([[0.5, 0.0], [0.0, 0.5]], [[1.0], [1.0]], name="good")
+    S = SystemSet([good, bad])
+    c = certify_common_stabilizer(S, rng=0)
+    p = prove_verdict(S, c)
+    assert c.method == "pbh" and p.proved and p.block["system"] == 1, p
+    assert p.block["W"] == [["1", "0"]]  # e1^T B = 0, e1^T A = 1.5 e1^T
+    assert _accepts(S, p)
+
+
+def test_nearly_uncontrollable_mode_is_only_numerical():
+    weak = LQRSystem([[1.5, 0.0], [0.3, 0.5]], [[1e-11], [1.0]], name="weak")
+    block, reason = prove_uncontrollable_mode(weak, 0)
+    assert block is None and "exactly controllable" in reason
+
+
+@pytest.mark.parametrize("sign", [-1, 1])
+def test_near_boundary_uncontrollable_mode(sign):
+    """B = 0, A = r R(theta) with r = 1 -+ 1e-12: the best max rho is r. r < 1 must never be
+    refuted exactly (the float PBH test, with its tolerance, calls the mode unstable); r > 1 is."""
+    t = 0.7
+    A = (1 + sign * 1e-12) * np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    S = SystemSet([LQRSystem(A, np.zeros((2, 1)), name="rot")])
+    F = [[Fraction(float(x)) for x in r] for r in A]
+    det = F[0][0] * F[1][1] - F[0][1] * F[1][0]
+    assert (det > 1) == (sign > 0)  # |lambda|^2 = det A exactly for this rotation-scaling
+    block, reason = prove_uncontrollable_mode(S[0], 0)
+    assert (block is not None) == (sign > 0), reason
+    c = certify_common_stabilizer(S, rng=0)
+    p = prove_verdict(S, c)
+    if p is not None and p.proved:
+        assert p.claim == ("no_common_stabilizer" if sign > 0 else "common_stabilizer")
+
+
+@pytest.mark.parametrize("x", [-2e-12, 2e-12])
+def test_near_boundary_slabs(x):
+    """|K| < 1 and |2 + x - K| < 1: the best max rho is 1 + x/2 = 1 -+ 1e-12. The answer must be
+    right or inconclusive, and a proof is only ever of the true statement."""
+    S = SystemSet([LQRSystem([[0.0]], [[1.0]]), LQRSystem([[2.0 + x]], [[1.0]])])
+    truly_empty = Fraction(2.0 + x) - 2 >= 0
+    c = certify_common_stabilizer(S, rng=0)
+    p = prove_verdict(S, c)
+    assert c.status in ("refuted" if truly_empty else "certified", "inconclusive"), c.message
+    if p is not None and p.proved:
+        assert p.claim == ("no_common_stabilizer" if truly_empty else "common_stabilizer")
+        assert _accepts(S, p)
