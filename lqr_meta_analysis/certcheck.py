@@ -368,8 +368,8 @@ def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> st
         raise NotProved(f"refutation: sum_j y_j G_j != 0 (entry {j} of vec(K) is {comb[j]})")
     if rhs > 0:
         raise NotProved(f"refutation: sum_j y_j c_j = {rhs} > 0, the rows are compatible")
-    return (f"no K stabilizes all {len(data)} systems: {len(rows)} strict rows with multipliers sum to "
-            f"0 < {rhs} <= 0")
+    return (f"no K stabilizes all {len(data)} systems: the {len(rows)} strict rows weighted by their "
+            f"multipliers add up to 0 < {rhs}, which is false")
 
 
 def rank_and_pivots(W: Matrix) -> list[int]:

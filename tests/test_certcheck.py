@@ -298,7 +298,7 @@ def test_standalone_script_in_a_clean_interpreter(tmp_path, stab_doc, slab_doc):
     tampered = copy.deepcopy(stab_doc)
     tampered["stabilizer"]["P"][0][1][1] = "-1"
     files = {"stab.json": (stab_doc, 0, "PROVED: K stabilizes all 5 systems"),
-             "slab.json": (slab_doc, 0, "PROVED: no K stabilizes all 2 systems"),
+             "slab.json": (slab_doc, 0, "PROVED: no K stabilizes all 2 systems: the 2 strict rows"),
              "bad.json": (tampered, 1, "NOT PROVED: system 0 ('S0')")}
     for name, (doc, code, out) in files.items():
         (tmp_path / name).write_text(json.dumps(doc))

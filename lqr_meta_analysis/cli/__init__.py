@@ -3,8 +3,8 @@
 Exit status (documented in the README and in ``lqr-meta --help``):
 
 ====  =====================================================================
-0     success (``check``: certified)
-1     ``check``: refuted (with a certificate)
+0     success (``check``: certified; ``verify``: proved)
+1     ``check``: refuted (with a certificate); ``verify``: the certificate does not prove its claim
 2     ``check``: inconclusive
 64    bad usage (unknown option, missing argument, invalid value)
 65    bad data (a system, gain or config that fails validation)
@@ -30,9 +30,9 @@ from ._common import EXIT_DATA, EXIT_FILE, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT
 __all__ = ["main"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = ("examples", "generate", "show", "check", "audit", "train", "report")
+COMMANDS = ("examples", "generate", "show", "check", "verify", "audit", "train", "report")
 
-EPILOG = """exit status: 0 success / certified, 1 refuted, 2 inconclusive,
+EPILOG = """exit status: 0 success / certified / proved, 1 refuted / not proved, 2 inconclusive,
 64 bad usage, 65 bad data, 66 missing or unreadable file, 70 internal error, 130 interrupted"""
 
 
