@@ -6,6 +6,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 import lqr_meta_analysis as lm
 from lqr_meta_analysis import LQRSystem, SystemSet, certcheck
@@ -144,3 +145,35 @@ def test_near_boundary_slabs(x):
     if p is not None and p.proved:
         assert p.claim == ("no_common_stabilizer" if truly_empty else "common_stabilizer")
         assert _accepts(S, p)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), dk=st.sampled_from([(2, 1), (3, 2), (4, 1)]),
+       scale=st.floats(0.3, 1.6))
+def test_random_certified_sets_are_proved_and_accepted(seed, dk, scale):
+    """Random pairs of systems: every certified verdict is proved, the checker accepts it, and the
+    proved statement is true (numpy: rho(A_i - B_i K_q) <= gamma_q); a refuted one is proved too
+    or labelled certified; tampering with gamma below the true max rho is rejected."""
+    rng = np.random.default_rng(seed)
+    d, k = dk
+    S = SystemSet([LQRSystem(scale * rng.standard_normal((d, d)) / np.sqrt(d), rng.standard_normal((d, k)))
+                   for _ in range(2)])
+    c = certify_common_stabilizer(S, rng=0, search_starts=2, methods=("pbh", "necessary_lp", "search"))
+    p = prove_verdict(S, c)
+    if c.status == "inconclusive":
+        assert p is None
+        return
+    assert p is not None
+    if c.status == "refuted":
+        assert not p.proved or _accepts(S, p)
+        return
+    assert p.proved, p.reason
+    assert _accepts(S, p)
+    ex = p.exact
+    Kq = np.array([[float(x) for x in r] for r in ex.K])
+    rho = max(np.max(np.abs(np.linalg.eigvals(s.A - s.B @ Kq))) for s in S)
+    assert rho <= float(ex.gamma) * (1 + 1e-12) and ex.gamma < 1
+    doc = certificate_document(S, p)
+    doc["stabilizer"]["gamma"] = str(Fraction(0.99 * rho))
+    with pytest.raises(certcheck.NotProved, match="gamma"):
+        certcheck.check_certificate(doc)
