@@ -38,7 +38,7 @@ from math import gcd, lcm
 try:  # optional: exact integer matrix products in C
     import flint
 except ImportError:  # pragma: no cover - exercised by the pure-Python test
-    flint = None
+    flint = None  # type: ignore[assignment]
 
 FORMAT, VERSION = "lqr-meta/certificate", 1
 EXIT_PROVED, EXIT_NOT_PROVED, EXIT_MALFORMED, EXIT_UNREADABLE = 0, 1, 65, 66
@@ -279,11 +279,13 @@ def lyapunov_failure(A: Matrix, B: Matrix, K: Matrix, P: Matrix, gamma: Fraction
 
 def check_stabilizer(cert: dict, d: int, k: int, names: list[str], data: list) -> str:
     st = field(cert, "stabilizer", "certificate")
+    if not isinstance(st, dict):
+        raise Malformed("stabilizer: expected an object")
     K = matrix(field(st, "K", "stabilizer"), k, d, "stabilizer.K")
     Ps = field(st, "P", "stabilizer")
     if not isinstance(Ps, list) or len(Ps) != len(data):
         raise Malformed(f"stabilizer.P: expected one matrix per system ({len(data)})")
-    g = None if st.get("gamma") is None else number(st["gamma"], "stabilizer.gamma")  # type: ignore[union-attr]
+    g = None if st.get("gamma") is None else number(st["gamma"], "stabilizer.gamma")
     if g is not None and g <= 0:
         raise Malformed("stabilizer.gamma must be positive")
     for i, ((A, B), P) in enumerate(zip(data, Ps, strict=True)):
@@ -301,9 +303,9 @@ def rows_of(family: str, A: Matrix, B: Matrix) -> dict[str, tuple[list[Fraction]
         if d != 1:
             raise Malformed("family 'slab' needs d = 1")
         a, b = A[0][0], B[0]
-        return {"a-bK>-1": (b[:], 1 + a), "a-bK<1": ([-v for v in b], 1 - a)}
+        return {"a-bK>-1": (b[:], Fraction(1) + a), "a-bK<1": ([-v for v in b], Fraction(1) - a)}
     if family == "trace":
-        tr = sum(A[i][i] for i in range(d))
+        tr = sum((A[i][i] for i in range(d)), Fraction(0))
         g = [B[j][i] for i in range(k) for j in range(d)]  # tr(B K) = sum_ij B_ji K_ij
         return {"tr>-d": (g, d + tr), "tr<d": ([-v for v in g], d - tr)}
     if k != 1 or (family == "jury2" and d != 2) or family not in ("jury2", "jury_det", "coeff_hull"):
@@ -373,7 +375,9 @@ def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> st
 
 
 def rank_and_pivots(W: Matrix) -> list[int]:
-    a, piv = [r[:] for r in W], []
+    """Pivot columns of a row echelon form of ``W`` (as many as its rank)."""
+    a = [r[:] for r in W]
+    piv: list[int] = []
     for c in range(len(a[0]) if a else 0):
         p = next((i for i in range(len(piv), len(a)) if a[i][c] != 0), None)
         if p is None:

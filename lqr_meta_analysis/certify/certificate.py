@@ -82,9 +82,10 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
     if method in MOTZKIN_METHODS:
         ids = lp_row_ids(method, S.d, S.k, len(S))
         rows = motzkin_rows(S, [ids[j] for j in ref["row_index"]], ref["multipliers"])
-        block: dict | None = {"kind": "motzkin", "method": method, "rows": rows}
+        motzkin = {"kind": "motzkin", "method": method, "rows": rows}
+        block: dict | None = motzkin
         try:
-            reason = certcheck.check_motzkin(block, S.d, S.k, [s.label for s in S], exact_systems(S))
+            reason = certcheck.check_motzkin(motzkin, S.d, S.k, [s.label for s in S], exact_systems(S))
             verdict = "proved"
         except certcheck.NotProved as exc:
             reason, verdict = f"the exact re-check of the LP multipliers failed: {exc}", "certified"
