@@ -37,8 +37,10 @@ class Proof:
     Attributes
     ----------
     verdict : str
-        ``"proved"`` (the independent checker accepts the claim block) or ``"certified"``
-        (floating-point evidence only; ``reason`` says why the exact step did not prove it).
+        ``"proved"``: the independent checker accepts the claim block. Otherwise the evidence is
+        floating-point only and ``reason`` says why the exact step did not prove it:
+        ``"certified"`` for a stabilizer (numpy re-check with margin), ``"numerical"`` for a
+        refutation (e.g. a PBH test on a nearly, not exactly, uncontrollable mode).
     reason : str
     claim : str
         ``"common_stabilizer"`` or ``"no_common_stabilizer"``.
@@ -88,11 +90,11 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
             reason = certcheck.check_motzkin(motzkin, S.d, S.k, [s.label for s in S], exact_systems(S))
             verdict = "proved"
         except certcheck.NotProved as exc:
-            reason, verdict = f"the exact re-check of the LP multipliers failed: {exc}", "certified"
+            reason, verdict = f"the exact re-check of the LP multipliers failed: {exc}", "numerical"
     elif method == "pbh":
         index = [s.label for s in S].index(ref["name"])
         block, reason = prove_uncontrollable_mode(S[index], index)
-        verdict = "proved" if block is not None else "certified"
+        verdict = "proved" if block is not None else "numerical"
     else:
         raise ValueError(f"no exact proof for a refutation by {method!r}")
     return Proof(verdict, reason, "no_common_stabilizer", block, time.perf_counter() - t0)
