@@ -111,8 +111,8 @@ def test_exact_pbh_refutation():
 
 def test_nearly_uncontrollable_mode_is_only_numerical():
     weak = LQRSystem([[1.5, 0.0], [0.3, 0.5]], [[1e-11], [1.0]], name="weak")
-    block, reason = prove_uncontrollable_mode(weak, 0)
-    assert block is None and "exactly controllable" in reason
+    pbh = prove_uncontrollable_mode(weak, 0)
+    assert pbh.status == "controllable" and pbh.block is None and "controllable in exact" in pbh.reason
 
 
 @pytest.mark.parametrize("sign", [-1, 1])
@@ -125,8 +125,8 @@ def test_near_boundary_uncontrollable_mode(sign):
     F = [[Fraction(float(x)) for x in r] for r in A]
     det = F[0][0] * F[1][1] - F[0][1] * F[1][0]
     assert (det > 1) == (sign > 0)  # |lambda|^2 = det A exactly for this rotation-scaling
-    block, reason = prove_uncontrollable_mode(S[0], 0)
-    assert (block is not None) == (sign > 0), reason
+    pbh = prove_uncontrollable_mode(S[0], 0)
+    assert pbh.status == ("proved" if sign > 0 else "stable"), pbh.reason
     c = certify_common_stabilizer(S, rng=0)
     p = prove_verdict(S, c)
     if p is not None and p.proved:

@@ -24,7 +24,7 @@ from .exact import (
     prove_uncontrollable_mode,
 )
 
-__all__ = ["Proof", "prove_verdict", "systems_block", "certificate_document", "write_certificate"]
+__all__ = ["Proof", "prove_verdict", "unproved", "systems_block", "certificate_document", "write_certificate"]
 
 #: Methods whose refutation is a Motzkin certificate of an LP in exact rationals.
 MOTZKIN_METHODS = ("slab_lp", "jury_lp", "necessary_lp")
@@ -63,7 +63,13 @@ class Proof:
         return self.verdict == "proved"
 
     def to_dict(self) -> dict:
-        return {"verdict": self.verdict, "reason": self.reason, "claim": self.claim, "seconds": self.seconds}
+        """The ``proof`` object of the check schema."""
+        ex = self.exact
+        return {
+            "verdict": self.verdict, "reason": self.reason, "claim": self.claim, "seconds": self.seconds,
+            "bits": None if ex is None else (ex.bits or 53),
+            "gamma": None if ex is None or ex.gamma is None else str(ex.gamma),
+        }
 
 
 def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proof | None:
@@ -77,13 +83,12 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         ex = prove_common_stabilizer(S, result.K, result.P, result.decay_rate, time_budget=time_budget)
         return Proof("proved" if ex.proved else "certified", ex.reason, "common_stabilizer",
                      ex.stabilizer_block() if ex.K is not None else None, time.perf_counter() - t0, ex)
-    if result.status != "refuted":
+    if result.status != "refuted" or result.refutation is None:
         return None
-    ref = result.refutation
-    method = ref["method"]
+    method, cert = result.refutation.method, result.refutation.certificate
     if method in MOTZKIN_METHODS:
         ids = lp_row_ids(method, S.d, S.k, len(S))
-        rows = motzkin_rows(S, [ids[j] for j in ref["row_index"]], ref["multipliers"])
+        rows = motzkin_rows(S, [ids[j] for j in cert.row_index], [str(y) for y in cert.multipliers])
         motzkin = {"kind": "motzkin", "method": method, "rows": rows}
         block: dict | None = motzkin
         try:
@@ -92,12 +97,22 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         except certcheck.NotProved as exc:
             reason, verdict = f"the exact re-check of the LP multipliers failed: {exc}", "numerical"
     elif method == "pbh":
-        index = [s.label for s in S].index(ref["name"])
-        block, reason = prove_uncontrollable_mode(S[index], index)
-        verdict = "proved" if block is not None else "numerical"
+        index = [s.label for s in S].index(cert.name)
+        pbh = prove_uncontrollable_mode(S[index], index)
+        block, reason = pbh.block, pbh.reason
+        verdict = "proved" if pbh.status == "proved" else "numerical"
     else:
         raise ValueError(f"no exact proof for a refutation by {method!r}")
     return Proof(verdict, reason, "no_common_stabilizer", block, time.perf_counter() - t0)
+
+
+def unproved(result, reason: str) -> Proof | None:
+    """The :class:`Proof` of a verdict whose exact step was not run (None if inconclusive)."""
+    if result.status == "certified":
+        return Proof("certified", reason, "common_stabilizer", None, 0.0)
+    if result.status == "refuted":
+        return Proof("numerical", reason, "no_common_stabilizer", None, 0.0)
+    return None
 
 
 def systems_block(systems) -> dict:

@@ -42,6 +42,7 @@ from .._validation import as_gain
 from .._values import ratio, to_jsonable
 from ..lqr import evaluate, optimal_gain
 from ..systems import LQRSystem, SystemSet, as_system_set
+from .certificate import Proof
 from .hessian_bounds import CounterexampleSearch, Lemma3Check, Lemma4Check
 from .lemma1 import StepRadii, StepSizeRecommendation
 from .stabilizer import StabilizerCertificate
@@ -301,6 +302,12 @@ class CheckResult:
         return VERDICTS.index(self.verdict)
 
     @property
+    def proof(self) -> Proof | None:
+        """The exact step of the verdict (``proof.verdict``: ``"proved"``, ``"certified"`` or
+        ``"numerical"``, with ``proof.reason``); None when inconclusive."""
+        return self.stabilizer.proof if self.verdict != "inconclusive" else None
+
+    @property
     def max_rho(self) -> float | None:
         """``max_i rho(A_i - B_i K)`` at the witness (None without one)."""
         rhos = [e.rho_at_witness for e in self.per_system if e.rho_at_witness is not None]
@@ -349,6 +356,7 @@ class CheckResult:
             "format": FORMAT,
             "version": VERSION,
             "verdict": self.verdict,
+            "proof": self.proof,
             "decided_by": self.decided_by,
             "message": self.message,
             "inputs": base_inputs,
@@ -616,6 +624,7 @@ def check_meta_learnability(
     stationary: bool = True,
     stationary_budget: float | None = None,
     counterexamples: bool | None = None,
+    prove: bool = True,
 ) -> CheckResult:
     """Check whether ``systems`` is meta-learnable by MAML (Assumption 1) and with which steps.
 
@@ -644,6 +653,8 @@ def check_meta_learnability(
         inconclusive unless already stationary.
     counterexamples : bool, optional
         Run the Lemma 3/4 counterexample search; default ``not quick``.
+    prove : bool, optional
+        Prove the verdict in exact rational arithmetic (default True; ``result.proof``).
 
     Returns
     -------
@@ -682,7 +693,8 @@ def check_meta_learnability(
         given = K_given
         candidate = clock.run("candidate_gain", lambda: _check_candidate(S, given))
 
-    kwargs: dict[str, Any] = {"rng": rng_search, "margin": margin, "search_starts": search_starts}
+    kwargs: dict[str, Any] = {"rng": rng_search, "margin": margin, "search_starts": search_starts,
+                              "prove": prove}
     if methods is not None:
         kwargs["methods"] = tuple(methods)
     if time_budget is not None:
@@ -733,6 +745,8 @@ def check_meta_learnability(
         reasons["counterexample_search"] = "skipped (--quick)" if quick else "skipped (counterexamples=False)"
 
     decided_by = cert.method or "none"
+    if verdict == "inconclusive":
+        reasons["proof"] = "the verdict is inconclusive: there is no claim to prove"
     message = _message(verdict, cert, S, candidate)
     if recheck_failed is not None:
         decided_by = "numpy_recheck"

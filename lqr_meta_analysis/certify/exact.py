@@ -44,6 +44,7 @@ __all__ = [
     "starting_bits",
     "PROOF_BUDGET",
     "prove_common_stabilizer",
+    "ExactPBH",
     "prove_uncontrollable_mode",
     "motzkin_rows",
     "dyadic",
@@ -275,12 +276,33 @@ def _independent(basis: list[list[Fraction]], v: list[Fraction]) -> list[Fractio
     return v if any(x != 0 for x in v) else None
 
 
-def prove_uncontrollable_mode(system, index: int) -> tuple[dict | None, str]:
-    """Exact PBH refutation of one system: ``(refutation block or None, reason)``.
+@dataclass(frozen=True)
+class ExactPBH:
+    """Exact PBH test of one system (:func:`prove_uncontrollable_mode`).
+
+    Attributes
+    ----------
+    status : str
+        ``"proved"``: an uncontrollable mode with ``|lambda| >= 1`` exists exactly (``block`` is
+        the certificate's ``refutation`` object); ``"controllable"``: ``(A, B)`` is controllable in
+        exact arithmetic (a numerically uncontrollable mode is an artifact of rounding or of a
+        tiny ``B``; no exact refutation); ``"stable"``: the exactly uncontrollable modes all have
+        ``|lambda| < 1``, so PBH does not refute.
+    reason : str
+    block : dict or None
+    """
+
+    status: str
+    reason: str
+    block: dict | None = None
+
+
+def prove_uncontrollable_mode(system, index: int) -> ExactPBH:
+    """Exact PBH refutation of one system (the ``index``-th of its set).
 
     The controllable subspace is grown exactly from the columns of ``B`` by multiplying with
-    ``A`` (Krylov); ``W`` spans its left annihilator. The block is returned only if the
-    checker accepts it (``X`` with ``W A = X W`` is not Schur stable).
+    ``A`` (Krylov); ``W`` spans its left annihilator. The refutation block is returned only if
+    the checker accepts it (``X`` with ``W A = X W`` is not Schur stable).
     """
     A, B = frac_matrix(system.A), frac_matrix(system.B)
     d, k = len(A), len(B[0])
@@ -295,17 +317,17 @@ def prove_uncontrollable_mode(system, index: int) -> tuple[dict | None, str]:
                 basis.append(w)
                 new.append(v)
         frontier = [[sum((A[r][c] * v[c] for c in range(d)), Fraction(0)) for r in range(d)] for v in new]
+    who = f"system {index} ({system.label!r})"
     if len(basis) == d:
-        return None, (f"system {system.label!r}: (A, B) is exactly controllable in rational arithmetic "
-                      "(the uncontrollable mode is numerical only)")
-    W = nullspace(basis, d)  # rows w with w . c = 0 for every controllable direction c
-    W = [_integer_row(w) for w in W]
+        return ExactPBH("controllable", f"{who}: (A, B) is controllable in exact rational arithmetic, "
+                        "so the uncontrollable mode found in floating point is numerical only")
+    W = [_integer_row(w) for w in nullspace(basis, d)]  # rows w with w . c = 0 for every controllable c
     block = {"kind": "uncontrollable_mode", "system": 0, "W": _strs(W)}
     try:
         msg = certcheck.check_uncontrollable(block, d, k, [system.label], [(A, B)])
     except certcheck.NotProved as exc:
-        return None, str(exc).replace("system 0 ", f"system {index} ")
-    return {**block, "system": index}, msg.replace("system 0 ", f"system {index} ")
+        return ExactPBH("stable", str(exc).replace("system 0 ", f"system {index} "))
+    return ExactPBH("proved", msg.replace("system 0 ", f"system {index} "), {**block, "system": index})
 
 
 def _integer_row(w: list[Fraction]) -> list[Fraction]:

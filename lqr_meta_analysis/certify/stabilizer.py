@@ -42,17 +42,26 @@ a :class:`Refutation` with its certificate (the loop then stops and marks the re
 ``Stage(..., only_without_witness=True)`` makes the automatic strategy skip a stage once a
 witness exists (as for the LMIs).
 
-*A post-verdict step* (e.g. an exact proof of a certified verdict) takes the
-:class:`StabilizerCertificate` that :func:`_verdict` builds from the finished run and returns it
-with more evidence (``dataclasses.replace``); it belongs in :func:`certify_common_stabilizer`
-right after ``_verdict(ctx)``.
+*A post-verdict step* takes the :class:`StabilizerCertificate` that :func:`_verdict` (or
+:func:`_refuted`) builds from the finished run and returns it with more evidence
+(``dataclasses.replace``), as :func:`_with_proof` does.
+
+The exact step
+--------------
+A certified or refuted verdict is then proved in exact rational arithmetic (:mod:`.exact`,
+:mod:`.certificate`): the claim becomes the evidence block of an ``lqr-meta/certificate`` and is
+accepted by the independent checker :mod:`lqr_meta_analysis.certcheck` (``proof.verdict ==
+"proved"``), or the verdict stays floating-point with the reason (``"certified"`` /
+``"numerical"``). The ``pbh`` stage settles every flagged mode exactly before it refutes: a mode
+that is uncontrollable in exact arithmetic but inside the unit disk (a float PBH test with its
+tolerance calls ``|lambda| = 1 - 1e-12`` unstable) does not refute.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -65,6 +74,8 @@ from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_syste
 from ._pbh import PBHResult, pbh_test
 from ._result import STATUSES, MethodOutcome
 from ._search import search_common_stabilizer
+from .certificate import Proof, prove_verdict, unproved
+from .exact import PROOF_BUDGET, prove_uncontrollable_mode
 from .verify import Verification, lyapunov_certificates, verify_common_stabilizer
 
 __all__ = [
@@ -150,6 +161,12 @@ class StabilizerCertificate:
     refutation : Refutation or None
     verification : Verification or None
         :func:`verify_common_stabilizer` of ``(K, P)``.
+    proof : Proof or None
+        The exact step (:mod:`.certificate`): ``proof.verdict`` is ``"proved"`` when the
+        independent checker :mod:`lqr_meta_analysis.certcheck` accepts the claim in exact
+        rational arithmetic, else ``"certified"`` (a stabilizer) or ``"numerical"`` (a
+        refutation) with ``proof.reason`` (skipped, time budget used up, an inequality that
+        failed). None when inconclusive.
     """
 
     status: str
@@ -164,6 +181,12 @@ class StabilizerCertificate:
     decay_rate: float | None = None
     refutation: Refutation | None = None
     verification: Verification | None = None
+    proof: Proof | None = None
+
+    @property
+    def proved(self) -> bool:
+        """The verdict is proved in exact arithmetic (see ``proof``)."""
+        return self.proof is not None and self.proof.proved
 
     def to_dict(self) -> dict:
         return {
@@ -173,6 +196,7 @@ class StabilizerCertificate:
             "margin": self.margin, "refutation": to_jsonable(self.refutation),
             "attempts": [a.to_dict() for a in self.attempts],
             "verification": to_jsonable(self.verification),
+            "proof": to_jsonable(self.proof),
         }
 
 
@@ -321,18 +345,28 @@ class Stage:
 
 
 def _pbh(ctx: StageContext) -> StageOutcome:
+    """Float PBH on every system; a flagged mode is then settled exactly
+    (:func:`~.exact.prove_uncontrollable_mode`): exactly stable uncontrollable modes do not refute."""
     res = [pbh_test(s) for s in ctx.systems]
-    bad = [r for r in res if not r.stabilizable]
-    if not bad:
-        return StageOutcome(status="inconclusive", evidence={"systems": res},
-                            message="every system is stabilizable (PBH); necessary only")
-    r = bad[0]
-    expl = (f"system {r.name!r} is not stabilizable: eigenvalue {r.eigenvalue:.6g} (|lambda| = "
-            f"{r.modulus:.6g} >= 1) has a left eigenvector w with "
-            f"||w^H B|| = {r.residual_B:.3g} and ||w^H (A - lambda I)|| = {r.residual_A:.3g} "
-            "(PBH), so lambda is an eigenvalue of A - B K for every K")
-    return StageOutcome(status="refuted", message=expl, evidence={"systems": res},
-                        refutation=Refutation(method="pbh", explanation=expl, certificate=r))
+    names = [s.label for s in ctx.systems]
+    cleared = []
+    for r in (r for r in res if not r.stabilizable):
+        i = names.index(r.name)
+        exact = prove_uncontrollable_mode(ctx.systems[i], i)
+        if exact.status == "stable":
+            cleared.append(exact.reason)
+            continue
+        expl = (f"system {r.name!r} is not stabilizable: eigenvalue {r.eigenvalue:.6g} (|lambda| = "
+                f"{r.modulus:.6g} >= 1) has a left eigenvector w with "
+                f"||w^H B|| = {r.residual_B:.3g} and ||w^H (A - lambda I)|| = {r.residual_A:.3g} "
+                "(PBH), so lambda is an eigenvalue of A - B K for every K")
+        return StageOutcome(status="refuted", message=expl, evidence={"systems": res},
+                            refutation=Refutation(method="pbh", explanation=expl, certificate=r))
+    message = "every system is stabilizable (PBH); necessary only"
+    if cleared:
+        message = ("PBH in floating point flagged a mode, but exactly: " + "; ".join(cleared)
+                   + "; so PBH does not refute")
+    return StageOutcome(status="inconclusive", evidence={"systems": res}, message=message)
 
 
 def _lp_refutation(
@@ -506,6 +540,8 @@ def certify_common_stabilizer(
     margin: float = 1e-9,
     search_starts: int = 8,
     time_budget: float | None = None,
+    prove: bool = True,
+    proof_budget: float = PROOF_BUDGET,
 ) -> StabilizerCertificate:
     """Certify or refute Assumption 1.1 (a common stabilizer of all systems), Section V.
 
@@ -527,6 +563,12 @@ def certify_common_stabilizer(
         Seconds; the search stops when it is used up and the LMIs are then skipped (an LP or
         LMI solve already started is not interrupted; at (d, k) = (20, 10) one LMI solve takes
         10-30 s on 2 cores).
+    prove : bool, optional
+        Prove the verdict in exact rational arithmetic (``proof``; default True). Otherwise
+        ``proof.verdict`` is ``"certified"`` / ``"numerical"`` with the reason "skipped".
+    proof_budget : float, optional
+        Seconds for the exact step; when used up the verdict stays ``"certified"`` (the
+        floating-point evidence) and ``proof.reason`` says so.
 
     Returns
     -------
@@ -578,7 +620,22 @@ def certify_common_stabilizer(
                                           seconds=time.perf_counter() - t, message=outcome.message,
                                           evidence=dict(outcome.evidence)))
         if outcome.refutation is not None:
-            return _refuted(ctx, selected, outcome.refutation, outcome.message)
+            return _with_proof(S, _refuted(ctx, selected, outcome.refutation, outcome.message),
+                               prove=prove, budget=proof_budget)
         if outcome.candidate is not None:
             ctx.candidates.append(outcome.candidate)
-    return _verdict(ctx)
+    return _with_proof(S, _verdict(ctx), prove=prove, budget=proof_budget)
+
+
+def _with_proof(
+    S: SystemSet, cert: StabilizerCertificate, *, prove: bool, budget: float
+) -> StabilizerCertificate:
+    """The post-verdict exact step: ``cert`` with its :class:`Proof` (unchanged if inconclusive)."""
+    proof = prove_verdict(S, cert, time_budget=budget) if prove else unproved(cert, "exact step skipped")
+    if proof is None:
+        return cert
+    if proof.proved:
+        note = "; proved in exact rational arithmetic (independent checker certcheck.py)"
+    else:
+        note = f"; not proved exactly ({proof.reason}), so the verdict rests on floating point"
+    return replace(cert, proof=proof, message=cert.message + note)

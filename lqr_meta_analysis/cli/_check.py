@@ -20,7 +20,8 @@ evaluate Lemma 1 (safe step sizes), Lemmas 3-4 (Hessian / gradient bounds) and A
 (a stationary point of the meta-objective) at the witness gain."""
 
 EPILOG = """exit status: 0 certified, 1 refuted, 2 inconclusive, 64 bad usage, 65 bad data,
-66 missing or unreadable file.  JSON schema: docs/check-schema.md"""
+66 missing or unreadable file.  JSON schema: docs/check-schema.md; certificate schema:
+docs/certificate-schema.md (re-check with `lqr-meta verify CERT.json SYSTEMS`)"""
 
 
 def register(subparsers: Any) -> None:
@@ -52,6 +53,14 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--search-starts", type=positive_int, default=None, help="local search starts (default 8, quick 2)"
     )
+    p.add_argument(
+        "--certificate",
+        metavar="CERT.json",
+        help="write an exactly checkable certificate of the verdict (lqr-meta/certificate v1; "
+        "re-check it with `lqr-meta verify CERT.json`)",
+    )
+    p.add_argument("--no-proof", action="store_true",
+                   help="skip the exact proof of the verdict (floating-point evidence only)")
     p.set_defaults(func=run)
 
 
@@ -79,11 +88,29 @@ def run(args: argparse.Namespace) -> int:
         quick=args.quick,
         methods=methods,
         search_starts=args.search_starts,
+        prove=not args.no_proof,
     )
     inputs.update({"eta": args.eta, "seed": args.seed, "quick": bool(args.quick), "methods": methods})
-    data = result.to_dict(inputs=inputs, provenance=collect(command=command_of(args)))
+    prov = collect(command=command_of(args))
+    data = result.to_dict(inputs=inputs, provenance=prov)
     emit(data, format_summary(data), json_path=args.json, renderer=renderer, systems=systems)
+    if args.certificate:
+        _write_certificate(args.certificate, result, prov)
     return result.exit_status
+
+
+def _write_certificate(path: str, result: Any, provenance: dict[str, Any]) -> None:
+    """Write the certificate of a certified or refuted verdict (a note on stderr otherwise)."""
+    import sys
+
+    from ..certify.certificate import certificate_document, write_certificate
+
+    proof = result.proof
+    if proof is None or proof.block is None:
+        why = "the verdict is inconclusive" if proof is None else proof.reason
+        print(f"note: no certificate written to {path}: {why}", file=sys.stderr)
+        return
+    write_certificate(path, certificate_document(result.systems, proof, provenance=provenance))
 
 
 # --------------------------------------------------------------------------------------------
@@ -119,6 +146,11 @@ def _range(lo: Any, hi: Any) -> str:
 
 def _first_line(data: dict[str, Any]) -> str:
     verdict = data["verdict"].upper()
+    proof = data.get("proof") or {}
+    if proof.get("verdict") == "proved":
+        verdict += ", PROVED exactly"
+    elif proof:
+        verdict += f" ({proof.get('verdict')}: floating point only)"
     if data["decided_by"] == "none":
         tried = [m["method"] for m in data.get("methods") or [] if m["status"] != "skipped"]
         return f"{verdict} (no method decided; tried {', '.join(tried) or 'none'}): common stabilizer"
@@ -234,6 +266,9 @@ def format_summary(data: dict[str, Any]) -> str:
         f"eta = {_g(inp['eta'])}, sha256 {str(inp['sha256'])[:12]}",
         data["message"],
     ]
+    if data.get("proof"):
+        proof = data["proof"]
+        lines.append(f"proof ({proof['verdict']}, {_g(proof.get('seconds'), '.2g')} s): {proof['reason']}")
     if data.get("candidate_gain") is not None:
         lines.append(f"given gain: {data['candidate_gain']['message']}")
     if data.get("witness_gain") is not None:

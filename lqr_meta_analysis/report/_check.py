@@ -39,7 +39,23 @@ def _headline(r: Mapping[str, Any]) -> str:
         "refuted": f"no single gain stabilizes all {n} systems (Assumption 1 fails)",
         "inconclusive": f"could not decide whether one gain stabilizes all {n} systems",
     }.get(v, f"unknown verdict {v!r}")
-    return f"{VERDICT_WORDS.get(v, str(v).upper())}: {phrase}; decided by `{r.get('decided_by') or 'n/a'}`"
+    proof = r.get("proof") or {}
+    exact = ""
+    if proof.get("verdict") == "proved":
+        exact = ", proved in exact arithmetic"
+    elif proof:
+        exact = f" ({proof.get('verdict')}: floating point only, not proved exactly)"
+    word = VERDICT_WORDS.get(v, str(v).upper())
+    return f"{word}: {phrase}; decided by `{r.get('decided_by') or 'n/a'}`{exact}"
+
+
+def _proof_rows(r: Mapping[str, Any]) -> list[tuple[str, Any, str | None]]:
+    """The exact step of the verdict (nothing to show when it is inconclusive)."""
+    proof = r.get("proof")
+    if not proof:
+        return []
+    return [("exact proof", proof.get("verdict"), "proof.verdict"),
+            ("exact proof: why", proof.get("reason"), "proof.reason")]
 
 
 def _names(r: Mapping[str, Any]) -> list[str]:
@@ -753,6 +769,7 @@ def build_check_document(result: Mapping[str, Any], *, systems: Any = None) -> D
             [
                 ("verdict", r.get("verdict"), "verdict"),
                 ("decided by", r.get("decided_by"), "decided_by"),
+                *_proof_rows(r),
                 ("systems", inputs.get("systems"), "inputs.systems"),
                 ("number of systems", inputs.get("n_systems"), "inputs.n_systems"),
                 ("state dimension d", inputs.get("d"), "inputs.d"),
