@@ -68,6 +68,8 @@ def validate_check_json(d: dict) -> list[str]:
         ("systems", lambda v: isinstance(v, list) and v),
         ("methods", lambda v: isinstance(v, list)),
         ("refutation", lambda v: v is None or isinstance(v, dict)),
+        ("proof", lambda v: v is None or (isinstance(v, dict) and isinstance(v.get("reason"), str)
+                                          and v.get("verdict") in ("proved", "certified", "numerical"))),
         ("stationary_point", lambda v: v is None or isinstance(v, dict)),
         ("lemma1", lambda v: v is None or isinstance(v, dict)),
         ("lemma4", lambda v: v is None or isinstance(v, dict)),

@@ -132,7 +132,7 @@ def test_refuted_exit_1(tmp_path, capsys):
     out = tmp_path / "r.json"
     code, stdout, _ = _run(["check", "paper-scalar-empty", "--json", str(out)], capsys)
     assert code == 1
-    assert stdout.splitlines()[0].startswith("REFUTED (decided by slab_lp)")
+    assert stdout.splitlines()[0].startswith("REFUTED (decided by slab_lp; proved exactly)")
     data = json.loads(out.read_text())
     assert validate_check_json(data) == []
     assert data["refutation"]["method"] == "slab_lp"

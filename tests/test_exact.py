@@ -128,9 +128,11 @@ def test_near_boundary_uncontrollable_mode(sign):
     pbh = prove_uncontrollable_mode(S[0], 0)
     assert pbh.status == ("proved" if sign > 0 else "stable"), pbh.reason
     c = certify_common_stabilizer(S, rng=0)
-    p = prove_verdict(S, c)
-    if p is not None and p.proved:
-        assert p.claim == ("no_common_stabilizer" if sign > 0 else "common_stabilizer")
+    if sign > 0:
+        assert c.status == "refuted" and c.proved
+    else:  # the float PBH flags the mode; the exact test clears it, and nothing is proved
+        assert c.status == "inconclusive" and c.proof is None, c.message
+        assert "exactly" in c.attempts[0].message and c.attempts[0].status == "inconclusive"
 
 
 @pytest.mark.parametrize("x", [-2e-12, 2e-12])

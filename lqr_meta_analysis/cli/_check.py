@@ -147,14 +147,15 @@ def _range(lo: Any, hi: Any) -> str:
 def _first_line(data: dict[str, Any]) -> str:
     verdict = data["verdict"].upper()
     proof = data.get("proof") or {}
+    exact = ""
     if proof.get("verdict") == "proved":
-        verdict += ", PROVED exactly"
+        exact = "; proved exactly"
     elif proof:
-        verdict += f" ({proof.get('verdict')}: floating point only)"
+        exact = f"; {proof.get('verdict')} in floating point only, not proved exactly"
     if data["decided_by"] == "none":
         tried = [m["method"] for m in data.get("methods") or [] if m["status"] != "skipped"]
         return f"{verdict} (no method decided; tried {', '.join(tried) or 'none'}): common stabilizer"
-    return f"{verdict} (decided by {data['decided_by']}): common stabilizer (Assumption 1.1)"
+    return f"{verdict} (decided by {data['decided_by']}{exact}): common stabilizer (Assumption 1.1)"
 
 
 def _witness_lines(data: dict[str, Any]) -> list[str]:
