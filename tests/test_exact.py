@@ -179,3 +179,33 @@ def test_random_certified_sets_are_proved_and_accepted(seed, dk, scale):
     doc["stabilizer"]["gamma"] = str(Fraction(0.99 * rho))
     with pytest.raises(certcheck.NotProved, match="gamma"):
         certcheck.check_certificate(doc)
+
+
+def test_coeff_hull_refutation_is_named_and_proved():
+    """A strict LP of the Fam-Meditch rows (built here from certcheck.rows_of, as issue 10's
+    coefficient-hull LP does) that is infeasible: its rows are identified by value as
+    ``coeff_hull`` rows and the refutation is proved."""
+    from lqr_meta_analysis.certify._lp import StrictSystem, solve_strict
+    from lqr_meta_analysis.certify.exact import exact_systems
+    from lqr_meta_analysis.certify.stabilizer import Refutation, StabilizerCertificate
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        S = SystemSet([LQRSystem(1.3 * rng.standard_normal((3, 3)), rng.standard_normal((3, 1)))
+                       for _ in range(2)])
+        st = StrictSystem([], [], [], 3)
+        for i, (A, B) in enumerate(exact_systems(S)):
+            for name, (G, c) in certcheck.rows_of("coeff_hull", A, B).items():
+                st.add(G, c, f"S{i}: {name}")
+        out = solve_strict(st)
+        if out.feasible is False and out.certificate is not None:
+            break
+    else:  # pragma: no cover
+        pytest.fail("no infeasible coefficient-hull LP found")
+    ref = Refutation(method="coeff_lp", explanation="test", certificate=out.certificate)
+    cert = StabilizerCertificate(status="refuted", method="coeff_lp", message="", margin=1e-9, attempts=(),
+                                 refutation=ref)
+    p = prove_verdict(S, cert)
+    assert p.proved, p.reason
+    assert {r["family"] for r in p.block["rows"]} == {"coeff_hull"}
+    assert _accepts(S, p)

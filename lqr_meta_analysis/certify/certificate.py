@@ -14,21 +14,18 @@ from dataclasses import dataclass
 from .. import certcheck
 from .._atomic import write_json
 from ..systems import as_system_set
+from ._lp import MotzkinCertificate
 from .exact import (
     PROOF_BUDGET,
     ExactProof,
     exact_systems,
-    lp_row_ids,
+    identify_rows,
     motzkin_rows,
     prove_common_stabilizer,
     prove_uncontrollable_mode,
 )
 
 __all__ = ["Proof", "prove_verdict", "unproved", "systems_block", "certificate_document", "write_certificate"]
-
-#: Methods whose refutation is a Motzkin certificate of an LP in exact rationals.
-MOTZKIN_METHODS = ("slab_lp", "jury_lp", "necessary_lp")
-
 
 @dataclass(frozen=True)
 class Proof:
@@ -86,9 +83,13 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
     if result.status != "refuted" or result.refutation is None:
         return None
     method, cert = result.refutation.method, result.refutation.certificate
-    if method in MOTZKIN_METHODS:
-        ids = lp_row_ids(method, S.d, S.k, len(S))
-        rows = motzkin_rows(S, [ids[j] for j in cert.row_index], [str(y) for y in cert.multipliers])
+    if isinstance(cert, MotzkinCertificate):
+        try:
+            ids = identify_rows(S, cert.G_rows, cert.c)
+        except ValueError as exc:
+            return Proof("numerical", f"the LP rows cannot be named for the checker: {exc}",
+                         "no_common_stabilizer", None, time.perf_counter() - t0)
+        rows = motzkin_rows(S, ids, [str(y) for y in cert.multipliers])
         motzkin = {"kind": "motzkin", "method": method, "rows": rows}
         block: dict | None = motzkin
         try:

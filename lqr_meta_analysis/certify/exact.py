@@ -14,8 +14,9 @@ checker accepts the certificate.
   and ``gamma^2 P_i - A_Ki^T P_i A_Ki >= 0`` (non-strict suffices for ``rho(A_Ki) <= gamma``) are
   decided exactly. A short form keeps the integers small; when an inequality fails the next,
   longer form is tried, and finally the float values themselves.
-* **Motzkin refutations** (:func:`motzkin_rows`): the LP's rows are named by family
-  (``slab``, ``jury2``, ``trace``, ``jury_det``), so the checker recomputes each from the data.
+* **Motzkin refutations** (:func:`identify_rows`, :func:`motzkin_rows`): the LP's rows are named
+  by family (``slab``, ``jury2``, ``trace``, ``jury_det``, ``coeff_hull``), so the checker
+  recomputes each from the data.
 * **PBH refutations** (:func:`prove_uncontrollable_mode`): the controllable subspace
   ``span[B, AB, ..., A^(d-1) B]`` is computed exactly; if it is proper, a basis ``W`` of its
   left annihilator satisfies ``W B = 0`` and ``W A = X W``, and the refutation is exact when ``X``
@@ -37,7 +38,6 @@ from numpy.typing import ArrayLike
 from .. import certcheck
 from ..systems import as_system_set
 from ._exact import frac_matrix, nullspace
-from ._lp import MAX_DET_DIM
 
 __all__ = [
     "ExactProof",
@@ -46,6 +46,7 @@ __all__ = [
     "prove_common_stabilizer",
     "ExactPBH",
     "prove_uncontrollable_mode",
+    "identify_rows",
     "motzkin_rows",
     "dyadic",
     "fraction_str",
@@ -232,21 +233,43 @@ def prove_common_stabilizer(
                       attempts=tuple(attempts), **last)
 
 
-def lp_row_ids(method: str, d: int, k: int, n: int) -> list[tuple[str, int, str]]:
-    """``(family, system, row)`` of every row of the LP built by ``method``, in the builder's order
-    (:func:`~._lp.slab_system`, :func:`~._lp.jury2_system`, :func:`~._lp.necessary_system`)."""
+#: Row families tried, in order, when naming the rows of an LP refutation (certcheck.rows_of).
+FAMILIES = ("slab", "jury2", "trace", "jury_det", "coeff_hull")
+
+
+def identify_rows(
+    systems, G_rows: Sequence[Sequence[Fraction]], c: Sequence[Fraction]
+) -> list[tuple[str, int, str]]:
+    """``(family, system, row)`` of each strict row ``G_j . vec(K) < c_j`` of an LP refutation.
+
+    Each row is matched *by value* against the rows that :func:`certcheck.rows_of` computes from
+    the data for every family that applies at ``(d, k)``, so the names do not depend on how
+    the LP was assembled (:mod:`._lp`, or the coefficient-hull LP).
+
+    Raises
+    ------
+    ValueError
+        If a row is none of them.
+    """
+    S = as_system_set(systems)
+    data = exact_systems(S)
+    table: dict[tuple[tuple[Fraction, ...], Fraction], tuple[str, int, str]] = {}
     out: list[tuple[str, int, str]] = []
-    for i in range(n):
-        if method == "slab_lp":
-            out += [("slab", i, r) for r in certcheck.FAMILY_ROWS["slab"]]
-        elif method == "jury_lp":
-            out += [("jury2", i, r) for r in certcheck.FAMILY_ROWS["jury2"]]
-        elif method == "necessary_lp":
-            out += [("trace", i, r) for r in certcheck.FAMILY_ROWS["trace"]]
-            if k == 1 and 1 < d <= MAX_DET_DIM:
-                out += [("jury_det", i, r) for r in certcheck.FAMILY_ROWS["jury_det"]]
-        else:
-            raise ValueError(f"no LP rows for method {method!r}")
+    pending = list(FAMILIES)
+    for j, (G, cj) in enumerate(zip(G_rows, c, strict=True)):
+        key = (tuple(G), cj)
+        while key not in table and pending:
+            fam = pending.pop(0)
+            for i, (A, B) in enumerate(data):
+                try:
+                    rows = certcheck.rows_of(fam, A, B)
+                except certcheck.Malformed:  # the family does not apply at this (d, k)
+                    break
+                for name, (g, cc) in rows.items():
+                    table.setdefault((tuple(g), cc), (fam, i, name))
+        if key not in table:
+            raise ValueError(f"row {j} of the refutation is none of the families {FAMILIES}")
+        out.append(table[key])
     return out
 
 
