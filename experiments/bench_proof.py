@@ -2,14 +2,18 @@
 
 For each set, in the same run and process (wall seconds, ``--repeats`` runs, medians):
 
-* ``check``: the floating-point :func:`~lqr_meta_analysis.certify.check.check_meta_learnability`
-  without the exact step (the reference of the issue-9 target);
-* ``certify``: :func:`~lqr_meta_analysis.certify.certify_common_stabilizer` alone;
+* ``check``: :func:`~lqr_meta_analysis.certify.check.check_meta_learnability` with
+  ``prove=False``, the floating-point check (the reference of the issue-9 target), and
+  ``check_proved``: the default ``check``, exact step included;
+* ``certify``: :func:`~lqr_meta_analysis.certify.certify_common_stabilizer` alone (``prove=False``);
 * ``prove``: :func:`~lqr_meta_analysis.certify.certificate.prove_verdict` on that verdict
   (rounding ``K``, ``P_i``, ``gamma`` to short dyadics and the exact checker), with python-flint
   integer products and with the pure-Python fallback;
 * ``verify``: :func:`lqr_meta_analysis.certcheck.check_certificate` on the written document
   (what ``lqr-meta verify`` and the standalone script do, JSON parsing included).
+
+``check_proved - check`` is also printed, but it includes the run-to-run noise of the whole
+check; ``prove / check`` is the measured cost of the exact step itself.
 
 Sets: ``paper-2x2`` (2, 2) and ``paper-20x10`` (20, 10), 5 systems each, and ``unstable-20x10``
 (open-loop unstable, as in ``bench_check.py``). Target (issue 9): ``prove / check <= 0.20`` at
@@ -67,8 +71,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = []
     with threadpool_limits(limits=1):  # as lqr-meta does
         for name, S in sets.items():
-            t_check, _ = timed(lambda: check_meta_learnability(S, rng=args.seed), repeats)  # noqa: B023
-            t_cert, cert = timed(lambda: certify_common_stabilizer(S, rng=args.seed), repeats)  # noqa: B023
+            t_check, _ = timed(lambda: check_meta_learnability(S, rng=args.seed, prove=False),  # noqa: B023
+                               repeats)
+            t_checkp, _ = timed(lambda: check_meta_learnability(S, rng=args.seed), repeats)  # noqa: B023
+            t_cert, cert = timed(lambda: certify_common_stabilizer(S, rng=args.seed, prove=False),  # noqa: B023
+                                 repeats)
             t_prove, proof = timed(lambda: prove_verdict(S, cert), repeats)  # noqa: B023
             flint = certcheck.flint
             certcheck.flint = None
@@ -77,7 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             finally:
                 certcheck.flint = flint
             row: dict = {"set": name, "d": S.d, "k": S.k, "n": len(S), "status": cert.status,
-                         "method": cert.method, "check_seconds": t_check, "certify_seconds": t_cert,
+                         "method": cert.method, "check_seconds": t_check, "check_proved_seconds": t_checkp,
+                         "certify_seconds": t_cert,
                          "prove_seconds": t_prove, "prove_pure_python_seconds": t_pure}
             if proof is not None:
                 text = json.dumps(certificate_document(S, proof))
@@ -86,13 +94,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 row.update(verdict=proof.verdict, reason=proof.reason, verify_seconds=t_verify,
                            certificate_bytes=len(text),
                            bits=None if proof.exact is None else proof.exact.bits)
-            med = {k: statistics.median(row[f"{k}_seconds"]) for k in ("check", "certify", "prove",
-                                                                       "prove_pure_python")}
+            med = {k: statistics.median(row[f"{k}_seconds"])
+                   for k in ("check", "check_proved", "certify", "prove", "prove_pure_python")}
             row["median"] = med
             row["prove_over_check"] = med["prove"] / med["check"]
             rows.append(row)
             print(f"{name:15s} (d,k)=({S.d},{S.k}) n={len(S)} {cert.status:10s} -> {row.get('verdict')!s:9s}"
-                  f" bits={row.get('bits')!s:4s} check {med['check']:.3f} s  certify {med['certify']:.3f} s  "
+                  f" bits={row.get('bits')!s:4s} check {med['check']:.3f} s (with proof "
+                  f"{med['check_proved']:.3f} s)  certify {med['certify']:.3f} s  "
                   f"prove {med['prove']:.3f} s (pure Python {med['prove_pure_python']:.3f} s)  "
                   f"verify {statistics.median(row.get('verify_seconds', [0.0])):.3f} s  "
                   f"prove/check = {row['prove_over_check']:.1%}")
