@@ -314,3 +314,20 @@ def test_standalone_script_in_a_clean_interpreter(tmp_path, stab_doc, slab_doc):
     r = subprocess.run([sys.executable, "-I", str(script), "missing.json"], cwd=tmp_path, capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 66 and "cannot read" in r.stderr
+
+
+def test_checker_imports_only_the_standard_library():
+    """The trusted base: every import of certcheck.py is a standard-library module (or the
+    optional python-flint), and none is relative (no other module of this package)."""
+    import ast
+
+    tree = ast.parse(Path(certcheck.__file__).read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, "relative import in the checker"
+            names.add(str(node.module).split(".")[0])
+    assert names - {"flint"} <= set(sys.stdlib_module_names) | {"__future__"}, names
+    assert len(Path(certcheck.__file__).read_text().splitlines()) < 500
