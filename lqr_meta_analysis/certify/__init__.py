@@ -1,8 +1,9 @@
 """Certificates of the paper's claims (Assumption 1, Lemmas 1, 3, 4) and policy audits.
 
 Results are values (frozen dataclasses with ``status``, ``method``, ``message`` and evidence),
-re-checked in numpy. cvxpy is imported only inside the functions that solve an SDP/LMI, so
-``import lqr_meta_analysis.certify`` does not load it.
+re-checked in numpy, and proved in exact rational arithmetic where the data allow (``proof``;
+the independent checker is :mod:`lqr_meta_analysis.certcheck`). cvxpy is imported only inside
+the functions that solve an SDP/LMI, so ``import lqr_meta_analysis.certify`` does not load it.
 """
 
 from __future__ import annotations
@@ -13,6 +14,12 @@ from .audit import (
     PolicyAudit as PolicyAudit,
     audit_policy as audit_policy,
     riccati_lower_bound as riccati_lower_bound,
+)
+from .certificate import (
+    Proof as Proof,
+    certificate_document as certificate_document,
+    prove_verdict as prove_verdict,
+    write_certificate as write_certificate,
 )
 from .check import (
     CandidateGain as CandidateGain,
@@ -25,6 +32,7 @@ from .check import (
     WitnessVerification as WitnessVerification,
     check_meta_learnability as check_meta_learnability,
 )
+from .exact import ExactProof as ExactProof, prove_common_stabilizer as prove_common_stabilizer
 from .hessian_bounds import (
     CounterexampleSearch as CounterexampleSearch,
     Lemma3Check as Lemma3Check,
@@ -70,12 +78,14 @@ __all__ = [
     "CheckResult",
     "CounterexampleSearch",
     "DecayCertificate",
+    "ExactProof",
     "GainEvaluation",
     "GainSystemCheck",
     "Lemma3Check",
     "Lemma4Check",
     "MethodOutcome",
     "PolicyAudit",
+    "Proof",
     "Recommended",
     "Refutation",
     "SetLemma1",
@@ -91,16 +101,20 @@ __all__ = [
     "Verification",
     "WitnessVerification",
     "audit_policy",
+    "certificate_document",
     "certified_decay_rate",
     "certify_common_stabilizer",
     "check_meta_learnability",
     "check_stationary_point",
     "lemma3_check",
     "lemma4_check",
+    "prove_common_stabilizer",
+    "prove_verdict",
     "riccati_lower_bound",
     "safe_step_sizes",
     "search_counterexamples",
     "step_radii",
     "to_jsonable",
     "verify_common_stabilizer",
+    "write_certificate",
 ]
