@@ -350,7 +350,7 @@ def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> st
     for n, r in enumerate(rows):
         where = f"refutation.rows[{n}]"
         fam, i, row = field(r, "family", where), field(r, "system", where), field(r, "row", where)
-        if not (isinstance(i, int) and 0 <= i < len(data)):
+        if not (type(i) is int and 0 <= i < len(data)):
             raise Malformed(f"{where}: 'system' must be an index in 0..{len(data) - 1}")
         y = number(field(r, "multiplier", where), f"{where}.multiplier")
         if y < 0:
@@ -393,7 +393,7 @@ def rank_and_pivots(W: Matrix) -> list[int]:
 
 def check_uncontrollable(ref: dict, d: int, k: int, names: list[str], data: list) -> str:
     i = field(ref, "system", "refutation")
-    if not (isinstance(i, int) and 0 <= i < len(data)):
+    if not (type(i) is int and 0 <= i < len(data)):
         raise Malformed(f"refutation.system: expected an index in 0..{len(data) - 1}")
     Wraw = field(ref, "W", "refutation")
     m = len(Wraw) if isinstance(Wraw, list) else 0
