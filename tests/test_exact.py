@@ -209,3 +209,13 @@ def test_coeff_hull_refutation_is_named_and_proved():
     assert p.proved, p.reason
     assert {r["family"] for r in p.block["rows"]} == {"coeff_hull"}
     assert _accepts(S, p)
+
+
+def test_budget_used_up_keeps_the_floating_point_verdict():
+    S = lm.examples.load("paper-2x2")
+    c = certify_common_stabilizer(S, rng=0, proof_budget=0.0)
+    assert c.status == "certified" and not c.proved
+    assert c.proof.verdict == "certified" and "time budget of 0 s used up" in c.proof.reason
+    assert "not proved exactly" in c.message
+    c = certify_common_stabilizer(S, rng=0, prove=False)
+    assert c.proof.verdict == "certified" and c.proof.reason == "exact step skipped"
