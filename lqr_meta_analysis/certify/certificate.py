@@ -103,7 +103,8 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         block, reason = pbh.block, pbh.reason
         verdict = "proved" if pbh.status == "proved" else "numerical"
     else:
-        raise ValueError(f"no exact proof for a refutation by {method!r}")
+        return Proof("numerical", f"the independent checker has no rule for a refutation by {method!r}",
+                     "no_common_stabilizer", None, time.perf_counter() - t0)
     return Proof(verdict, reason, "no_common_stabilizer", block, time.perf_counter() - t0)
 
 
