@@ -49,6 +49,7 @@ __all__ = [
     "identify_rows",
     "motzkin_rows",
     "dyadic",
+    "exact_systems",
     "fraction_str",
 ]
 
