@@ -233,7 +233,7 @@ def test_pure_python_fallback_agrees(stab_doc, monkeypatch):
 small = st.fractions(min_value=-2, max_value=2, max_denominator=8)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=True)
 @given(A=st.lists(small, min_size=4, max_size=4), b=st.lists(small, min_size=2, max_size=2),
        K=st.lists(small, min_size=2, max_size=2), p=st.lists(small, min_size=3, max_size=3),
        gamma=st.fractions(min_value=Fraction(1, 8), max_value=2, max_denominator=8))
@@ -260,7 +260,7 @@ def test_stabilizer_check_is_exactly_sylvester(A, b, K, p, gamma):
     assert got == expect
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, derandomize=True)
 @given(st.lists(st.tuples(st.integers(-40, 40), st.integers(-40, 40).filter(bool)), min_size=2, max_size=4))
 def test_slab_refutation_is_proved_exactly_when_the_intervals_do_not_meet(ab):
     """d = 1: a refutation is proved iff the open intervals {K : |a_i - b_i K| < 1} (computed

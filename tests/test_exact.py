@@ -6,7 +6,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 import lqr_meta_analysis as lm
 from lqr_meta_analysis import LQRSystem, SystemSet, certcheck
@@ -16,8 +16,12 @@ from lqr_meta_analysis.certify.exact import prove_common_stabilizer, prove_uncon
 
 
 def _accepts(S, proof) -> bool:
+    return _accepts_doc(certificate_document(S, proof))
+
+
+def _accepts_doc(doc) -> bool:
     try:
-        certcheck.check_certificate(certificate_document(S, proof))
+        certcheck.check_certificate(doc)
     except certcheck.NotProved:
         return False
     return True
@@ -149,9 +153,10 @@ def test_near_boundary_slabs(x):
         assert _accepts(S, p)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), dk=st.sampled_from([(2, 1), (3, 2), (4, 1)]),
        scale=st.floats(0.3, 1.6))
+@example(seed=70688, dk=(4, 1), scale=1.5)  # certified without a decay rate (gamma None)
 def test_random_certified_sets_are_proved_and_accepted(seed, dk, scale):
     """Random pairs of systems: every certified verdict is proved, the checker accepts it, and the
     proved statement is true (numpy: rho(A_i - B_i K_q) <= gamma_q); a refuted one is proved too
@@ -174,8 +179,16 @@ def test_random_certified_sets_are_proved_and_accepted(seed, dk, scale):
     ex = p.exact
     Kq = np.array([[float(x) for x in r] for r in ex.K])
     rho = max(np.max(np.abs(np.linalg.eigvals(s.A - s.B @ Kq))) for s in S)
-    assert rho <= float(ex.gamma) * (1 + 1e-12) and ex.gamma < 1
     doc = certificate_document(S, p)
+    if ex.gamma is None:  # no decay rate was certified in floating point: rho < 1 is what is proved
+        assert rho < 1
+        for t in (1e-3, 1e-1, 1.0):  # soundness: an accepted perturbed K is truly stabilizing
+            Kt = Kq + t
+            doc["stabilizer"]["K"] = [[str(Fraction(float(x))) for x in r] for r in Kt]
+            if _accepts_doc(doc):
+                assert max(np.max(np.abs(np.linalg.eigvals(s.A - s.B @ Kt))) for s in S) < 1
+        return
+    assert rho <= float(ex.gamma) * (1 + 1e-12) and ex.gamma < 1
     doc["stabilizer"]["gamma"] = str(Fraction(0.99 * rho))
     with pytest.raises(certcheck.NotProved, match="gamma"):
         certcheck.check_certificate(doc)
