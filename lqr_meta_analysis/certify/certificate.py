@@ -1,0 +1,150 @@
+"""The ``lqr-meta/certificate`` v1 file: a self-contained, exactly checkable verdict.
+
+:func:`prove_verdict` turns a verdict of :func:`~.stabilizer.certify_common_stabilizer` into the
+claim block of a certificate and proves it with the independent checker
+(:mod:`lqr_meta_analysis.certcheck`); :func:`certificate_document` assembles the file
+(docs/certificate-schema.md), :func:`write_certificate` writes it atomically.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from .. import certcheck
+from .._atomic import write_json
+from ..systems import as_system_set
+from ._lp import MotzkinCertificate
+from .exact import (
+    PROOF_BUDGET,
+    ExactProof,
+    exact_systems,
+    identify_rows,
+    motzkin_rows,
+    prove_common_stabilizer,
+    prove_uncontrollable_mode,
+)
+
+__all__ = ["Proof", "prove_verdict", "unproved", "systems_block", "certificate_document", "write_certificate"]
+
+@dataclass(frozen=True)
+class Proof:
+    """Outcome of the exact step for one verdict.
+
+    Attributes
+    ----------
+    verdict : str
+        ``"proved"``: the independent checker accepts the claim block. Otherwise the evidence is
+        floating-point only and ``reason`` says why the exact step did not prove it:
+        ``"certified"`` for a stabilizer (numpy re-check with margin), ``"numerical"`` for a
+        refutation (e.g. a PBH test on a nearly, not exactly, uncontrollable mode).
+    reason : str
+    claim : str
+        ``"common_stabilizer"`` or ``"no_common_stabilizer"``.
+    block : dict or None
+        The certificate's ``stabilizer`` or ``refutation`` object (exact numbers as strings).
+    seconds : float
+    exact : ExactProof or None
+        Details of a stabilizer proof (rounded K, P_i, gamma, attempts).
+    """
+
+    verdict: str
+    reason: str
+    claim: str
+    block: dict | None
+    seconds: float
+    exact: ExactProof | None = None
+
+    @property
+    def proved(self) -> bool:
+        return self.verdict == "proved"
+
+    def to_dict(self) -> dict:
+        """The ``proof`` object of the check schema."""
+        ex = self.exact
+        return {
+            "verdict": self.verdict, "reason": self.reason, "claim": self.claim, "seconds": self.seconds,
+            "bits": None if ex is None else (ex.bits or 53),
+            "gamma": None if ex is None or ex.gamma is None else str(ex.gamma),
+        }
+
+
+def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proof | None:
+    """Exact proof of a certified or refuted :class:`~.stabilizer.StabilizerCertificate`.
+
+    Returns None for an inconclusive result (there is no claim to prove).
+    """
+    S = as_system_set(systems)
+    t0 = time.perf_counter()
+    if result.status == "certified":
+        ex = prove_common_stabilizer(S, result.K, result.P, result.decay_rate, time_budget=time_budget)
+        return Proof("proved" if ex.proved else "certified", ex.reason, "common_stabilizer",
+                     ex.stabilizer_block() if ex.K is not None else None, time.perf_counter() - t0, ex)
+    if result.status != "refuted" or result.refutation is None:
+        return None
+    method, cert = result.refutation.method, result.refutation.certificate
+    if isinstance(cert, MotzkinCertificate):
+        try:
+            ids = identify_rows(S, cert.G_rows, cert.c)
+        except ValueError as exc:
+            return Proof("numerical", f"the LP rows cannot be named for the checker: {exc}",
+                         "no_common_stabilizer", None, time.perf_counter() - t0)
+        rows = motzkin_rows(S, ids, [str(y) for y in cert.multipliers])
+        motzkin = {"kind": "motzkin", "method": method, "rows": rows}
+        block: dict | None = motzkin
+        try:
+            reason = certcheck.check_motzkin(motzkin, S.d, S.k, [s.label for s in S], exact_systems(S))
+            verdict = "proved"
+        except certcheck.NotProved as exc:
+            reason, verdict = f"the exact re-check of the LP multipliers failed: {exc}", "numerical"
+    elif method == "pbh":
+        index = [s.label for s in S].index(cert.name)
+        pbh = prove_uncontrollable_mode(S[index], index)
+        block, reason = pbh.block, pbh.reason
+        verdict = "proved" if pbh.status == "proved" else "numerical"
+    else:
+        return Proof("numerical", f"the independent checker has no rule for a refutation by {method!r}",
+                     "no_common_stabilizer", None, time.perf_counter() - t0)
+    return Proof(verdict, reason, "no_common_stabilizer", block, time.perf_counter() - t0)
+
+
+def unproved(result, reason: str) -> Proof | None:
+    """The :class:`Proof` of a verdict whose exact step was not run (None if inconclusive)."""
+    if result.status == "certified":
+        return Proof("certified", reason, "common_stabilizer", None, 0.0)
+    if result.status == "refuted":
+        return Proof("numerical", reason, "no_common_stabilizer", None, 0.0)
+    return None
+
+
+def systems_block(systems) -> dict:
+    """The certificate's ``systems`` object: the ``(A_i, B_i)`` data as float hex strings."""
+    S = as_system_set(systems)
+    items = [{"name": s.label, "A": [[float(x).hex() for x in r] for r in s.A],
+              "B": [[float(x).hex() for x in r] for r in s.B]} for s in S]
+    sha = certcheck.systems_sha256(S.d, S.k, [(A, B) for A, B in exact_systems(S)])
+    return {"name": S.name, "d": S.d, "k": S.k, "n": len(S), "items": items, "sha256": sha}
+
+
+def certificate_document(systems, proof: Proof, *, provenance: dict | None = None) -> dict:
+    """The ``lqr-meta/certificate`` v1 document for a proof (proved or not)."""
+    if proof.block is None:
+        raise ValueError(f"nothing to write: {proof.reason}")
+    key = "stabilizer" if proof.claim == "common_stabilizer" else "refutation"
+    doc = {
+        "format": certcheck.FORMAT,
+        "version": certcheck.VERSION,
+        "claim": proof.claim,
+        "verdict": proof.verdict,
+        "reason": proof.reason,
+        "systems": systems_block(systems),
+        key: proof.block,
+    }
+    if provenance is not None:
+        doc["provenance"] = provenance
+    return doc
+
+
+def write_certificate(path, doc: dict) -> None:
+    """Write a certificate document atomically."""
+    write_json(path, doc)
