@@ -38,6 +38,7 @@ __all__ = [
     "sigma_max_at",
     "real_stability_radius",
     "directional_radius",
+    "directional_bracket",
     "mu_real",
 ]
 
@@ -217,6 +218,12 @@ _INVPHI = (math.sqrt(5.0) - 1.0) / 2.0
 #: (``log gamma`` to ~``1e-3``; an upper estimate of ``mu_R`` at each grid frequency, used only
 #: to rank them).
 SWEEP_GAMMA_STEPS = (8, 18)
+#: Eigenvalues ``lambda`` of ``A`` with ``1 - |lambda| <`` this many grid steps add their angle to
+#: the sweep (a resonance of half-width ``~1 - |lambda|`` could fall between grid points).
+RESONANCE_STEPS = 4
+#: Relative margin below the converged ``mu_R`` of the best sweep frequencies under which a
+#: frequency's coarse upper estimate is pruned.
+FLOOR_MARGIN = 1e-4
 #: Golden-section steps of the refinement in ``theta`` (bracket ``2 pi / (grid - 1)`` to ~``2e-7``).
 REFINE_THETA_STEPS = 26
 #: ``theta`` tolerance of the zoom refinement (small systems), its points per step, and the
@@ -509,11 +516,14 @@ def real_stability_radius(
     ``G(z) = (zI - A)^{-1} B``; ``Delta`` real ``k x d`` measured in the spectral norm
     (Qiu et al. 1995; ``mu_R`` is :func:`mu_real`). All steps are vectorized over frequencies:
 
-    1. sweep: ``G`` on ``grid`` frequencies in ``[0, pi]`` plus the eigenvalue angles of ``A``
-       (one stacked solve), and ``mu_R`` at all of them at once (golden section in
-       ``log gamma``, ``sigma_2`` from stacked Gram eigenvalues). ``mu_R`` at ``theta = 0, pi``
-       is ``sigma_1(G)`` (real ``G``), a lower bound of the supremum: frequencies whose upper
-       estimate after ``SWEEP_GAMMA_STEPS[0]`` steps is below it are not searched further;
+    1. sweep: ``G`` on ``grid`` frequencies in ``[0, pi]`` plus the angles of the eigenvalues
+       of ``A`` within ``RESONANCE_STEPS`` grid steps of the unit circle (one stacked solve), and
+       upper estimates of ``mu_R`` at all of them at once, each pass only where the previous
+       estimate is not below a lower bound ``L`` of the supremum: ``sigma_1(G) >= mu_R(G)``
+       first; then golden section in ``log gamma`` (``SWEEP_GAMMA_STEPS[0]`` steps, ``sigma_2``
+       from stacked Gram eigenvalues); ``L`` is ``mu_R = sigma_1(G)`` at the real frequencies
+       ``0, pi``, raised to the converged ``mu_R`` of the ``candidates`` best coarse
+       frequencies (less ``FLOOR_MARGIN``); the survivors get ``SWEEP_GAMMA_STEPS[1]`` steps;
     2. refinement around the ``candidates`` best local maxima of the sweep, on
        ``[theta_j - h, theta_j + h]`` (``h`` the grid step), all candidates at once: zooming
        with ``ZOOM_POINTS`` points per step for small systems (``2 min(d, k) <= ZOOM_MAX_SIZE``),
@@ -523,10 +533,10 @@ def real_stability_radius(
     3. the refined points and the best grid points are re-evaluated precisely (stacked SVD,
        ``log gamma`` to ~3e-10) and the largest value is returned.
 
-    Cost (2 cores, loaded): ~15-20 ms at ``(d, k) = (2, 2)``, ~90 ms at ``(20, 10)`` (the
-    previous scalar loop took ~0.1-0.3 s and ~0.2-0.5 s). Tested against an independent
-    brute-force dense grid (scipy's Brent search per frequency) and against ``1 / ||G||_inf``
-    where the peak is at a real frequency.
+    Cost (2 cores, loaded): ~15-20 ms at ``(d, k) = (2, 2)``, ~90 ms at ``(20, 10)``; the
+    pruning keeps the number of full ``mu_R`` evaluations roughly independent of ``d``. Tested
+    against an independent brute-force dense grid (scipy's Brent search per frequency) and
+    against ``1 / ||G||_inf`` where the peak is at a real frequency.
 
     Because the value is attained at a frequency, ``1 / sup`` is an upper estimate of ``r_R``
     (exact if the peak was located; a peak narrower than the grid step that is not near a
@@ -542,13 +552,32 @@ def real_stability_radius(
     B = np.asarray(B, dtype=np.float64)
     if A.shape[0] == 0 or B.shape[1] == 0:
         return math.inf, 0.0
-    ts = np.unique(np.concatenate([np.linspace(0, math.pi, grid), np.abs(np.angle(np.linalg.eigvals(A)))]))
+    h = math.pi / (grid - 1)
+    lam = np.linalg.eigvals(A)
+    # eigenvalue angles where a resonance may be narrower than the grid step
+    near = lam[np.abs(lam) > 1.0 - RESONANCE_STEPS * h]
+    ts = np.unique(np.concatenate([np.linspace(0, math.pi, grid), np.abs(np.angle(near))]))
     G = _transfer(A, B, ts)
     # mu_R at the real frequencies 0 and pi is sigma_1(G): a lower bound of the supremum, so a
-    # frequency whose upper estimate is already below it cannot hold the peak (pruned early)
+    # frequency whose upper estimate is already below it cannot hold the peak (pruned early);
+    # sigma_1(G) >= mu_R(G) is the first, free, upper estimate
     ends = [0, ts.size - 1]
     floor = float(np.max(np.linalg.norm(G[ends].real, 2, axis=(-2, -1)))) * (1 - 1e-9)
-    vals = _mu_batch(G, SWEEP_GAMMA_STEPS, gram=True, prune_below=floor)
+    vals = np.linalg.norm(G, 2, axis=(-2, -1))
+    live = np.flatnonzero(vals >= floor)
+    live = live[(live != 0) & (live != ts.size - 1)]
+    vals[ends] = floor / (1 - 1e-9)
+    if live.size:
+        coarse = _mu_batch(G[live], SWEEP_GAMMA_STEPS[0], gram=True)
+        vals[live] = coarse
+        # the best coarse frequencies, evaluated to convergence, raise the floor (with a margin
+        # far above the golden-section tolerance, as those values are attained upper estimates)
+        top = live[np.argsort(coarse)[::-1][:candidates]]
+        best_top = float(np.max(_mu_warm(G[top], None, None)[0]))
+        floor = max(floor, best_top * (1 - FLOOR_MARGIN))
+        again = live[coarse >= floor]
+        if again.size:
+            vals[again] = _mu_batch(G[again], SWEEP_GAMMA_STEPS[1], gram=True)
     # local maxima of the sweep (endpoints count), best first
     padded = np.concatenate([[-np.inf], vals, [-np.inf]])
     is_max = (padded[1:-1] >= padded[:-2]) & (padded[1:-1] >= padded[2:])
@@ -586,8 +615,192 @@ def _duplication_pair(d: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]
     return D, D.T / np.sum(D, axis=0)[:, None]
 
 
+#: Largest ``d`` for which :func:`directional_radius` solves the Kronecker eigenproblem (size
+#: ``~d^2 / 2``, ``O(d^6)`` flops, ``O(d^4)`` memory); above it, certified eigenvalue stepping.
+KRONECKER_MAX_D = 24
+#: Relative width ``hi / lo - 1`` at which the stepping of :func:`directional_bracket` stops.
+DIRECTIONAL_RTOL = 1e-7
+#: Steps after which :func:`directional_bracket` gives up refining (the lower end stays certified).
+DIRECTIONAL_MAX_STEPS = 400
+#: Power iterations for the Perron scaling of the Gershgorin discs in :func:`_certified_step`.
+PERRON_ITERATIONS = 30
+#: Row scalings tried for the discs of the eigenvalues that limit a step.
+_DISC_SCALINGS = (0.3, 0.1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4)
+
+
+def _disc_steps(c, a, e, b, bound: float) -> NDArray[np.float64]:
+    """Largest ``s >= 0`` with ``|c_i - s e_i| + a_i + s b_i <= bound`` for each ``i``.
+
+    The left side is convex in ``s``, so the feasible set is an interval ``[0, s_i]`` (``s_i = 0``
+    if ``s = 0`` already fails, ``inf`` if no ``s`` does); bisection, vectorized, to ~1e-16
+    relative (the returned ``s_i`` always satisfies the inequality).
+    """
+    q0 = bound - a
+    ok = np.abs(c) < q0
+    ae = np.abs(e)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hi = np.minimum(
+            np.where(b > 0, q0 / b, np.inf), np.where(ae > 0, (np.abs(c) + np.abs(q0)) / ae, np.inf)
+        )
+    fin = ok & np.isfinite(hi)
+    lo = np.zeros(c.size)
+    h = np.where(fin, hi, 1.0)
+    for _ in range(56):
+        m = 0.5 * (lo + h)
+        good = np.abs(c - m * e) + a + m * b <= bound
+        lo = np.where(good, m, lo)
+        h = np.where(good, h, m)
+    return np.where(fin, lo, np.where(ok, np.inf, 0.0))
+
+
+def _certified_step(M: NDArray[np.float64], W: NDArray[np.float64]) -> tuple[float, complex, complex]:
+    """A step ``s`` such that ``M - s' W`` is Schur stable for every ``s'`` in ``[0, s]``.
+
+    With ``M X = X Lambda`` (numerical eigenvectors), ``X^{-1} (M - s W) X = T - s E``
+    (``T = X^{-1} M X``, nearly diagonal, and ``E = X^{-1} W X`` both formed explicitly, so the
+    eigenvector error is accounted for). Gershgorin: every eigenvalue lies in a disc of centre
+    ``T_ii - s E_ii`` and radius ``sum_{j != i} |T_ij - s E_ij| <= a_i + s b_i``; its largest
+    modulus is convex in ``s``, so below 1 at ``s' = 0`` and ``s' = s`` means below 1 on
+    ``[0, s]`` (:func:`_disc_steps`). The discs of the eigenvalues that limit the step are shrunk
+    by a diagonal similarity (their rows scaled by ``eps``, their columns by ``1/eps``, which
+    enlarges the other discs), trying :data:`_DISC_SCALINGS`; and all rows scaled by an
+    approximate Perron vector of ``|E - diag E|`` (which evens out the radii; about 2-4x larger
+    steps for dense ``W``); the largest certified step is taken. Returns the step, and the centre
+    ``T_jj`` and velocity ``-E_jj`` of the limiting eigenvalue ``j`` (for the Newton test).
+    """
+    lam, X = scipy.linalg.eig(M)
+    T = np.linalg.solve(X, M @ X)
+    E = np.linalg.solve(X, W @ X)
+    c, e = np.diag(T).copy(), np.diag(E).copy()
+    F, G = np.abs(T), np.abs(E)
+    np.fill_diagonal(F, 0.0)
+    np.fill_diagonal(G, 0.0)
+    d = M.shape[0]
+    bound = 1.0 - 64 * d * np.finfo(float).eps * max(1.0, float(np.max(np.abs(c))))
+    a, b = F.sum(axis=1), G.sum(axis=1)
+    s = _disc_steps(c, a, e, b, bound)
+    j = int(np.argmin(s))
+    best = float(s[j])
+    if math.isfinite(best):
+        crit = s <= 2.0 * best
+        Fc, Gc = F[:, crit].sum(axis=1), G[:, crit].sum(axis=1)
+        Fcc, Gcc = F[np.ix_(crit, crit)].sum(axis=1), G[np.ix_(crit, crit)].sum(axis=1)
+        for eps in _DISC_SCALINGS:
+            a2, b2 = a + Fc * (1 / eps - 1), b + Gc * (1 / eps - 1)
+            a2[crit] = eps * (a[crit] - Fcc) + Fcc
+            b2[crit] = eps * (b[crit] - Gcc) + Gcc
+            best = max(best, float(np.min(_disc_steps(c, a2, e, b2, bound))))
+    # the similarity diag(v) with v ~ the Perron vector of |offdiag E| (power iteration; any
+    # v > 0 is valid) makes the scaled row sums of |offdiag E| nearly equal
+    v = np.ones(d)
+    for _ in range(PERRON_ITERATIONS):
+        v = G @ v + 1e-12 * v.sum() + 1e-300
+        v /= v.max()
+    best = max(best, float(np.min(_disc_steps(c, (F @ v) / v, e, (G @ v) / v, bound))))
+    return best, complex(c[j]), complex(-e[j])
+
+
+def _lyapunov_step(M: NDArray[np.float64], W: NDArray[np.float64], *, rtol: float = 1e-2) -> float:
+    """A step ``s`` such that ``M - s' W`` is Schur stable for every ``s'`` in ``[0, s]``.
+
+    ``P = M^T P M + I`` (Stein, ``P >= I``) and ``Q(s) = P - (M - s W)^T P (M - s W)
+    = I + s (M^T P W + W^T P M) - s^2 W^T P W``; ``x^T Q(s) x`` is concave in ``s``, so
+    ``Q(0) = I > 0`` and ``Q(s) > 0`` give ``Q(s') > 0`` on ``[0, s]``, i.e. ``P`` is a Lyapunov
+    matrix of every ``M - s' W`` there. The largest such ``s`` is bracketed by Cholesky tests
+    (relative margin ``BRL_MARGIN``) to relative ``rtol`` and the lower end returned (0 if the
+    Stein solution fails). Far from the crossing its steps are several times longer than the
+    eigenvalue discs' of :func:`_certified_step`; near it, shorter.
+    """
+    d = M.shape[0]
+    try:
+        P = scipy.linalg.solve_discrete_lyapunov(M.T, np.eye(d))
+        P = 0.5 * (P + P.T)
+        np.linalg.cholesky(P)
+    except (np.linalg.LinAlgError, ValueError):
+        return 0.0
+    L = M.T @ P @ W
+    L = L + L.T
+    N = W.T @ P @ W
+    N = 0.5 * (N + N.T)
+
+    def ok(s: float) -> bool:
+        Q = np.eye(d) + s * L - s * s * N
+        try:
+            np.linalg.cholesky(Q - BRL_MARGIN * max(1.0, float(np.abs(Q).max())) * np.eye(d))
+        except np.linalg.LinAlgError:
+            return False
+        return True
+
+    nL, nN = float(np.linalg.norm(L, 2)), float(np.linalg.norm(N, 2))
+    lo = 0.5 / max(nL + math.sqrt(nN), 1e-300)  # I + s L - s^2 N >= (1 - s nL - s^2 nN) I > 0
+    if not ok(lo):
+        return 0.0
+    hi = 2 * lo
+    while ok(hi):
+        lo, hi = hi, 2 * hi
+        if hi > 1e300:
+            return math.inf
+    while hi - lo > rtol * lo:
+        m = 0.5 * (lo + hi)
+        lo, hi = (m, hi) if ok(m) else (lo, m)
+    return lo
+
+
+def directional_bracket(
+    A: NDArray[np.float64], W: NDArray[np.float64], *, rtol: float = DIRECTIONAL_RTOL,
+    max_steps: int = DIRECTIONAL_MAX_STEPS,
+) -> tuple[float, float]:
+    """Certified bracket ``lo <= t* <= hi`` of ``t* = sup{t : rho(A - s W) < 1 on [0, t]}``.
+
+    ``O(d^3)`` per step: from ``t = 0`` (``A`` Schur stable), steps certified by Gershgorin discs
+    in the eigenvector basis (:func:`_certified_step`) or by a Lyapunov matrix
+    (:func:`_lyapunov_step`), whichever is longer, prove ``rho(A - s W) < 1`` on ``[0, lo]``;
+    once a first-order (Newton) prediction of the limiting eigenvalue's modulus reaching 1 is
+    within ``rtol / 2`` of ``lo``, ``hi = lo (1 + rtol)`` is tried and accepted if
+    ``rho(A - hi W) >= 1`` (then ``t* <= hi``). Both ends up to eigenvalue accuracy. ``lo``
+    stays certified if the stepping stops after ``max_steps`` (then ``hi`` is the smallest
+    ``t`` seen with ``rho >= 1``, or ``inf``); ``(inf, inf)`` if the discs never reach the unit
+    circle (e.g. ``W = 0``). Tested against the exact Kronecker method of
+    :func:`directional_radius`.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    W = np.asarray(W, dtype=np.float64)
+    rho = lambda t: float(np.max(np.abs(np.linalg.eigvals(A - t * W))))  # noqa: E731
+    t, hi = 0.0, math.inf
+    lyap_useful = True
+    for i in range(max_steps):
+        M = A - t * W
+        try:
+            step, lam, vel = _certified_step(M, W)
+        except np.linalg.LinAlgError:  # singular eigenvector matrix: no eigenvalue discs
+            step, lam, vel = 0.0, 0j, 0j
+        if step == math.inf:
+            return math.inf, math.inf
+        if lyap_useful or i % 8 == 0:  # the Lyapunov step, while it is the longer one
+            ls = _lyapunov_step(M, W)
+            lyap_useful = ls > step
+            step = max(step, ls)
+        if not step > 0:
+            break
+        t += step
+        mod = abs(lam - step * vel)
+        rate = float(np.real(np.conj(lam - step * vel) * vel)) / max(mod, 1e-300)
+        if rate > 0 and (1.0 - mod) / rate <= 0.5 * rtol * t:
+            t_try = t * (1.0 + rtol)
+            if rho(t_try) >= 1.0:
+                return t, t_try
+    if rho(t) >= 1.0:  # a step ended on the boundary (rounding): the previous t is certified
+        hi = t
+    return t, hi
+
+
 def directional_radius(A: NDArray[np.float64], W: NDArray[np.float64], *, imag_rtol: float = 1e-7) -> float:
-    """Exact ``t* = sup{t >= 0 : rho(A - s W) < 1 for all s in [0, t]}`` (``inf`` if unbounded).
+    """``t* = sup{t >= 0 : rho(A - s W) < 1 for all s in [0, t]}`` (``inf`` if unbounded).
+
+    For ``d <= KRONECKER_MAX_D`` exact (up to eigenvalue accuracy) from the Kronecker eigenproblem
+    below; for larger ``d`` the certified lower end of :func:`directional_bracket` (``t*`` within
+    relative ``DIRECTIONAL_RTOL`` above it; ``O(d^3)`` per step instead of ``O(d^6)`` flops and
+    ``O(d^4)`` memory).
 
     For real ``M(t) = A - t W`` an eigenvalue on the unit circle means ``lambda * conj(lambda) = 1``
     for two eigenvalues of ``M(t)``, i.e. ``M(t) (x) M(t) - I`` is singular -- a quadratic
@@ -609,6 +822,8 @@ def directional_radius(A: NDArray[np.float64], W: NDArray[np.float64], *, imag_r
     ``(d, k) = (20, 10)`` size 265 instead of 420, ~4x fewer flops).
     """
     d = A.shape[0]
+    if d > KRONECKER_MAX_D:
+        return directional_bracket(A, W)[0]
     D, Dp = _duplication_pair(d)
     n = D.shape[1]
     M0 = Dp @ np.kron(A, A) @ D - np.eye(n)
