@@ -234,9 +234,56 @@ def hessian(system: LQRSystem, K: ArrayLike, *, at: ClosedLoop | None = None) ->
     return 0.5 * (H + H.T)
 
 
+#: Largest ``k d`` for which :func:`hessian_norm` builds the dense Hessian; above it, Lanczos.
+HESSIAN_DENSE_MAX = 100
+#: Relative residual at which the Lanczos iteration of :func:`hessian_norm` stops.
+LANCZOS_RTOL = 1e-10
+
+
+def _lanczos_norm(apply, n: int, *, rtol: float = LANCZOS_RTOL, max_iter: int = 300) -> float:
+    """``max |lambda|`` of a symmetric operator by Lanczos with full reorthogonalization.
+
+    Deterministic start (``ones / sqrt(n)`` plus a fixed ramp, so no eigenvector is orthogonal
+    to it by symmetry); stops when the extreme Ritz value ``theta`` has residual
+    ``|beta_m s_m| <= rtol |theta|`` (an eigenvalue lies within that of ``theta``; Ritz values
+    never exceed the spectrum, so ``|theta|`` approaches ``max |lambda|`` from below).
+    """
+    q = np.ones(n) + np.linspace(0.0, 1.0, n)
+    q /= np.linalg.norm(q)
+    Qs = np.empty((min(max_iter, n) + 1, n))
+    Qs[0] = q
+    alpha: list[float] = []
+    beta: list[float] = []
+    theta = 0.0
+    for m in range(min(max_iter, n)):
+        w = apply(Qs[m])
+        alpha.append(float(Qs[m] @ w))
+        w -= Qs[: m + 1].T @ (Qs[: m + 1] @ w)  # full reorthogonalization, twice
+        w -= Qs[: m + 1].T @ (Qs[: m + 1] @ w)
+        b = float(np.linalg.norm(w))
+        T = np.diag(alpha) + np.diag(beta, 1) + np.diag(beta, -1)
+        ev, S = np.linalg.eigh(T)
+        j = int(np.argmax(np.abs(ev)))
+        theta = float(abs(ev[j]))
+        if b * abs(S[-1, j]) <= rtol * theta or b <= 1e-300:
+            break
+        beta.append(b)
+        Qs[m + 1] = w / b
+    return theta
+
+
 def hessian_norm(system: LQRSystem, K: ArrayLike, *, at: ClosedLoop | None = None) -> float:
-    """Operator (spectral) norm ``||nabla^2 J(K)||`` of the Hessian matrix (Lemma 3)."""
-    return float(np.max(np.abs(np.linalg.eigvalsh(hessian(system, K, at=at)))))
+    """Operator (spectral) norm ``||nabla^2 J(K)||`` of the Hessian matrix (Lemma 3).
+
+    For ``k d <= HESSIAN_DENSE_MAX`` from the eigenvalues of the dense :func:`hessian`; above,
+    by Lanczos on Hessian-vector products (:func:`hessian_vector_product`), to relative residual
+    ``LANCZOS_RTOL`` (tens of products instead of ``k d``; tested against the dense value).
+    """
+    cl = at if at is not None else evaluate(system, K)
+    k, d = cl.K.shape
+    if k * d <= HESSIAN_DENSE_MAX:
+        return float(np.max(np.abs(np.linalg.eigvalsh(hessian(system, K, at=cl)))))
+    return _lanczos_norm(lambda v: _hvp(cl, v.reshape(k, d)).ravel(), k * d)
 
 
 def optimal_gain(system: LQRSystem) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

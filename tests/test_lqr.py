@@ -356,3 +356,17 @@ def test_expected_rollout_cost_rejects_bad_horizon():
     s = LQRSystem([[0.5]], [[1.0]])
     with pytest.raises(ValueError, match="horizon must be a positive integer"):
         expected_rollout_cost(s, [[0.0]], 0)
+
+
+@pytest.mark.parametrize("d,k,seed", [(12, 10, 0), (20, 10, 1), (30, 15, 2)])
+def test_hessian_norm_by_lanczos_matches_the_dense_hessian(d, k, seed):
+    """Above HESSIAN_DENSE_MAX the norm comes from Lanczos on Hessian-vector products; it must
+    equal the largest |eigenvalue| of the dense Hessian (built column by column) to 1e-9."""
+    from lqr_meta_analysis import lqr
+    from lqr_meta_analysis.generate import similar_systems
+
+    assert k * d > lqr.HESSIAN_DENSE_MAX
+    s = similar_systems(d, k, 1, rng=seed)[0]
+    for K in (np.zeros((k, d)), 0.6 * optimal_gain(s)[0]):
+        dense = float(np.max(np.abs(np.linalg.eigvalsh(hessian(s, K)))))
+        assert hessian_norm(s, K) == pytest.approx(dense, rel=1e-9)
