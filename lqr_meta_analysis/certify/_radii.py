@@ -29,7 +29,6 @@ from typing import overload
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 from numpy.typing import NDArray
 
 __all__ = [
@@ -146,6 +145,24 @@ def _brl_certificate(A: NDArray[np.float64], B: NDArray[np.float64], gamma: floa
     return True
 
 
+def _zoom_max(f, lo: float, hi: float, *, tol: float = 1e-12, points: int = 8) -> tuple[float, float]:
+    """Maximize a (locally unimodal) function on ``[lo, hi]`` by zooming: ``points`` interior
+    points per step in one stacked call ``f(array)``, the bracket shrunk to the neighbours of
+    the best one, until it is narrower than ``tol``. Returns ``(argmax, max)`` of the values
+    evaluated (attained)."""
+    best_t, best_v = 0.5 * (lo + hi), -math.inf
+    frac = np.arange(1, points + 1) / (points + 1)
+    while hi - lo > tol:
+        x = lo + (hi - lo) * frac
+        v = f(x)
+        j = int(np.argmax(v))
+        if v[j] > best_v:
+            best_t, best_v = float(x[j]), float(v[j])
+        step = (hi - lo) / (points + 1)
+        lo, hi = max(lo, float(x[j]) - step), min(hi, float(x[j]) + step)
+    return best_t, best_v
+
+
 def hinf_norm(
     A: NDArray[np.float64], B: NDArray[np.float64], *, rtol: float = HINF_RTOL, max_iter: int = 60
 ) -> HinfNorm:
@@ -154,7 +171,7 @@ def hinf_norm(
     Each iteration takes ``gamma = (1 + 2 rtol) * lower``; if the symplectic pencil has no
     unit-circle eigenvalue, ``gamma`` is an upper bound and the iteration stops; otherwise the
     circle eigenvalues give intervals where ``sigma_max >= gamma`` and ``sigma_max`` at their
-    midpoints (refined by a bounded scalar search) raises the lower bound (quadratic convergence).
+    midpoints (refined by zooming, :func:`_zoom_max`) raises the lower bound (quadratic convergence).
     A bounded-real-lemma certificate is then tried at ``upper * (1 + 1e-6)``, ``(1 + 1e-4)`` and
     ``(1 + 1e-2)``.
     """
@@ -184,14 +201,11 @@ def hinf_norm(
             lower, theta, improved = float(pv[jp]), float(pts[jp]), True
         # local refinement around the best point
         w = 1e-2
-        res = scipy.optimize.minimize_scalar(
-            lambda t: -sigma_max_at(A, B, t),
-            bounds=(max(0.0, theta - w), min(math.pi, theta + w)),
-            method="bounded",
-            options={"xatol": 1e-12},
+        t_ref, v_ref = _zoom_max(
+            lambda t: _sigma_max_batch(A, B, t), max(0.0, theta - w), min(math.pi, theta + w)
         )
-        if -res.fun > lower:
-            lower, theta, improved = float(-res.fun), float(res.x), True
+        if v_ref > lower:
+            lower, theta, improved = v_ref, t_ref, True
         if not improved:
             # cannot raise the lower bound: the circle eigenvalues are rounding artefacts at a peak
             upper = gamma

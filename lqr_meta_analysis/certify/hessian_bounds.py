@@ -55,7 +55,6 @@ from dataclasses import Field, dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import ArrayLike
 
 from .. import lqr
@@ -534,6 +533,8 @@ def search_counterexamples(
             n = nK + d * d + d * k
             x0 = np.zeros(n)
             simplex = np.vstack([x0, 0.05 * np.eye(n)])
+            import scipy.optimize
+
             res = scipy.optimize.minimize(
                 f,
                 x0,
