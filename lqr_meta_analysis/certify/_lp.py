@@ -27,7 +27,6 @@ from fractions import Fraction
 from typing import Any
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import NDArray
 
 from ._exact import affine_det_coefficients, frac_matrix, nullspace
@@ -268,6 +267,8 @@ def solve_strict(st: StrictSystem, *, chebyshev_box: float | None = None) -> LPR
         ``feasible`` (True / False / None if undecided), ``t``, ``x`` (float witness or None),
         ``certificate`` (from :func:`verify_motzkin`, or None), the LP statuses.
     """
+    import scipy.optimize  # ~0.2 s to import: only when an LP is solved
+
     G, c = st.floats()
     m, n = G.shape
     if chebyshev_box is None:

@@ -27,7 +27,10 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-__all__ = ["SearchRun", "SearchResult", "max_rho_and_gradient", "bfgs_max_rho", "search_common_stabilizer"]
+__all__ = [
+    "SearchRun", "SearchResult", "max_rho_and_gradient", "bfgs_max_rho", "search_common_stabilizer",
+    "improve_margin",
+]
 
 #: BFGS stops when the best value improved by less than STALL_RTOL (relative) in STALL_ITERS iterations.
 STALL_ITERS = 25
@@ -213,3 +216,27 @@ def search_common_stabilizer(
             found.append((f2, j, K2))
     f, _, K = min(found, key=lambda r: r[0])
     return SearchResult(K=K, max_rho=f, runs=tuple(runs))
+
+
+#: BFGS iterations per witness of :func:`improve_margin` (the bounded margin effort of ``check``).
+MARGIN_ITERATIONS = 20
+
+
+def improve_margin(systems, gains, *, max_iter: int = MARGIN_ITERATIONS) -> SearchResult:
+    """Bounded effort on the margin of a set that already has witnesses: :func:`bfgs_max_rho`
+    from each of ``gains`` for at most ``max_iter`` iterations (deterministic: no random starts,
+    no time budget). Returns the best gain seen (at worst a start itself) and one run per start.
+    """
+    As = [np.asarray(s.A) for s in systems]
+    Bs = [np.asarray(s.B) for s in systems]
+    runs: list[SearchRun] = []
+    found: list[tuple[float, NDArray[np.float64]]] = []
+    for j, K0 in enumerate(gains):
+        K0 = np.asarray(K0, dtype=np.float64)
+        f0, _ = _max_rho(As, Bs, K0)
+        K, f, it = bfgs_max_rho(As, Bs, K0, max_iter=max_iter)
+        runs.append(SearchRun(start=f"witness[{j}]", initial=f0, final=f, iterations=it, polished=False))
+        found.append((f0, K0) if f0 <= f else (f, K))
+    f, K = min(found, key=lambda r: r[0])
+    return SearchResult(K=K, max_rho=f, runs=tuple(runs))
+

@@ -616,6 +616,7 @@ def check_meta_learnability(
     stationary: bool = True,
     stationary_budget: float | None = None,
     counterexamples: bool | None = None,
+    margin_effort: str = "bounded",
 ) -> CheckResult:
     """Check whether ``systems`` is meta-learnable by MAML (Assumption 1) and with which steps.
 
@@ -635,8 +636,10 @@ def check_meta_learnability(
         with the reason).
     methods : sequence of str, optional
         Restrict :func:`certify_common_stabilizer` to these methods (its names).
-    search_starts, time_budget, margin :
-        Passed to :func:`certify_common_stabilizer`.
+    search_starts, time_budget, margin, margin_effort :
+        Passed to :func:`certify_common_stabilizer` (``margin_effort="bounded"``: once a cheap
+        witness such as ``K = 0`` is certified, only a bounded BFGS effort goes into lowering its
+        ``max rho``; ``"full"``: the multi-start search).
     stationary : bool, optional
         Run the Assumption 1.2 check (exact meta-gradient descent from the witness).
     stationary_budget : float, optional
@@ -682,7 +685,8 @@ def check_meta_learnability(
         given = K_given
         candidate = clock.run("candidate_gain", lambda: _check_candidate(S, given))
 
-    kwargs: dict[str, Any] = {"rng": rng_search, "margin": margin, "search_starts": search_starts}
+    kwargs: dict[str, Any] = {"rng": rng_search, "margin": margin, "search_starts": search_starts,
+                              "margin_effort": margin_effort}
     if methods is not None:
         kwargs["methods"] = tuple(methods)
     if time_budget is not None:

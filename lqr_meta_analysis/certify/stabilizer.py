@@ -7,6 +7,8 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
 ``pbh``
     Per-system PBH stabilizability; an uncontrollable mode with ``|lambda| >= 1`` refutes
     (certificate: ``lambda`` and a left vector ``w`` with ``w^H A = lambda w^H``, ``w^H B = 0``).
+``zero_gain``
+    The cheapest witness: ``K = 0`` re-checked (a witness exactly when every ``A_i`` is Schur).
 ``slab_lp`` (``d = 1``) and ``jury_lp`` (``d = 2, k = 1``)
     Exact LPs (:mod:`._lp`): infeasible -> refuted with Motzkin multipliers verified in exact
     rational arithmetic; feasible -> a witness (minimax for the slabs, Chebyshev center of the
@@ -16,7 +18,11 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
 ``given_gain``
     The user's gain, re-checked.
 ``search``
-    Nonsmooth BFGS on ``max_i rho(A_i - B_i K)`` from several starts (:mod:`._search`).
+    Nonsmooth BFGS on ``max_i rho(A_i - B_i K)`` from several starts (:mod:`._search`). In the
+    automatic strategy, once a cheaper stage has a witness, only a bounded effort is spent on the
+    margin (``margin_effort="bounded"``: BFGS from each witness for at most
+    :data:`~._search.MARGIN_ITERATIONS` iterations, no random starts); the message says what it
+    gained and what the full search (``margin_effort="full"``) would add.
 ``cqlf_lmi`` and ``dilated_lmi``
     Sufficient LMIs (:mod:`._lmi`, cvxpy + Clarabel). With ``methods=None`` they run only when no
     witness was found by the cheaper methods (both can fail when a stabilizer exists, the search
@@ -64,10 +70,11 @@ from ..systems import SystemSet, as_system_set
 from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_system, slab_system, solve_strict
 from ._pbh import PBHResult, pbh_test
 from ._result import STATUSES, MethodOutcome
-from ._search import search_common_stabilizer
+from ._search import MARGIN_ITERATIONS, improve_margin, search_common_stabilizer
 from .verify import Verification, lyapunov_certificates, verify_common_stabilizer
 
 __all__ = [
+    "MARGIN_EFFORTS",
     "METHODS",
     "STAGES",
     "Candidate",
@@ -81,6 +88,8 @@ __all__ = [
     "certify_common_stabilizer",
 ]
 
+#: Values of ``margin_effort`` (see :func:`certify_common_stabilizer`).
+MARGIN_EFFORTS = ("bounded", "full")
 #: Fractions of the gap ``1 - max rho`` tried (in order) when lowering the certified decay rate.
 DECAY_STEPS = (0.5, 0.2, 0.1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6)
 
@@ -259,6 +268,8 @@ class StageContext:
         Seconds for the whole run (see :meth:`remaining`).
     auto : bool
         The automatic strategy (``methods=None``).
+    margin_effort : str
+        ``"bounded"`` or ``"full"``: the search's effort once a witness exists (automatic strategy).
     attempts : list of MethodOutcome
         The attempts so far.
     candidates : list of Candidate
@@ -272,6 +283,7 @@ class StageContext:
     search_starts: int
     time_budget: float | None
     auto: bool
+    margin_effort: str = "bounded"
     attempts: list[MethodOutcome] = field(default_factory=list)
     candidates: list[Candidate] = field(default_factory=list)
     t0: float = field(default_factory=time.perf_counter)
@@ -397,7 +409,32 @@ def _given_gain(ctx: StageContext) -> StageOutcome:
     return ctx.propose("given_gain", ctx.gain, "given gain")
 
 
+def _zero_gain(ctx: StageContext) -> StageOutcome:
+    S = ctx.systems
+    return ctx.propose("zero_gain", np.zeros((S.k, S.d)), "K = 0 (open loop)")
+
+
+def _margin(ctx: StageContext) -> StageOutcome:
+    """Bounded effort on the margin of an existing witness (see the module docstring)."""
+    start = min(ctx.candidates, key=lambda c: c.max_rho)
+    found = improve_margin(ctx.systems, [c.K for c in ctx.candidates], max_iter=MARGIN_ITERATIONS)
+    effort = (f"bounded margin effort: BFGS from the {len(ctx.candidates)} witness(es) for at most "
+              f"{MARGIN_ITERATIONS} iterations")
+    more = ("more effort (margin_effort='full', CLI --margin-effort full) runs the multi-start search "
+            f"({ctx.search_starts} starts, up to 230 BFGS iterations each), which may lower max rho "
+            "further (a smaller max rho gives a larger certified decay margin, not a different verdict)")
+    if not found.max_rho < start.max_rho:
+        return StageOutcome(status="inconclusive", evidence={"runs": found.runs, "effort": "bounded"},
+                            message=f"{effort}: no lower max rho than {start.max_rho:.6g} "
+                            f"(witness of {start.method}); {more}")
+    out = ctx.propose("search", found.K, f"{effort}: max rho {start.max_rho:.6g} -> {found.max_rho:.6g}")
+    return StageOutcome(status=out.status, message=f"{out.message}; {more}", candidate=out.candidate,
+                        evidence={**out.evidence, "runs": found.runs, "effort": "bounded"})
+
+
 def _search(ctx: StageContext) -> StageOutcome:
+    if ctx.auto and ctx.candidates and ctx.margin_effort == "bounded":
+        return _margin(ctx)
     gains = ([ctx.gain] if ctx.gain is not None else []) + [c.K for c in ctx.candidates]
     found = search_common_stabilizer(ctx.systems, gains=gains, n_starts=ctx.search_starts, rng=ctx.rng,
                                      time_budget=ctx.remaining())
@@ -432,6 +469,7 @@ def _lmi_stage(method: str) -> Callable[[StageContext], StageOutcome]:
 #: The methods in the order they run (cheapest first); see "Extension points" above.
 STAGES: tuple[Stage, ...] = (
     Stage("pbh", _pbh),
+    Stage("zero_gain", _zero_gain),
     Stage("slab_lp", _slab_lp),
     Stage("jury_lp", _jury_lp),
     Stage("necessary_lp", _necessary_lp, only_without_witness=True),
@@ -506,6 +544,7 @@ def certify_common_stabilizer(
     margin: float = 1e-9,
     search_starts: int = 8,
     time_budget: float | None = None,
+    margin_effort: str = "bounded",
 ) -> StabilizerCertificate:
     """Certify or refute Assumption 1.1 (a common stabilizer of all systems), Section V.
 
@@ -527,6 +566,11 @@ def certify_common_stabilizer(
         Seconds; the search stops when it is used up and the LMIs are then skipped (an LP or
         LMI solve already started is not interrupted; at (d, k) = (20, 10) one LMI solve takes
         10-30 s on 2 cores).
+    margin_effort : {"bounded", "full"}, optional
+        Automatic strategy only: once a cheaper stage has a witness, ``"bounded"`` (default)
+        spends at most :data:`~._search.MARGIN_ITERATIONS` BFGS iterations per witness on
+        lowering ``max rho``; ``"full"`` runs the multi-start search as when there is no witness.
+        The verdict is the same either way (certified); only the witness and its margin differ.
 
     Returns
     -------
@@ -550,6 +594,8 @@ def certify_common_stabilizer(
         raise ValueError(f"margin must be in [0, 1), got {margin!r}")
     if int(search_starts) < 1:
         raise ValueError(f"search_starts must be >= 1, got {search_starts!r}")
+    if margin_effort not in MARGIN_EFFORTS:
+        raise ValueError(f"margin_effort must be one of {list(MARGIN_EFFORTS)}, got {margin_effort!r}")
     names = [stage.method for stage in STAGES]
     if methods is not None:
         unknown = [m for m in methods if m not in names]
@@ -564,6 +610,7 @@ def certify_common_stabilizer(
         search_starts=int(search_starts),
         time_budget=time_budget,
         auto=methods is None,
+        margin_effort=margin_effort,
     )
     for stage in STAGES:
         if stage.method not in selected:

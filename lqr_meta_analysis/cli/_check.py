@@ -52,6 +52,13 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--search-starts", type=positive_int, default=None, help="local search starts (default 8, quick 2)"
     )
+    p.add_argument(
+        "--margin-effort",
+        choices=("bounded", "full"),
+        default="bounded",
+        help="once a cheap witness (K = 0, --gain) is certified: 'bounded' (default) spends at most "
+        "20 BFGS iterations per witness lowering max rho; 'full' runs the multi-start search",
+    )
     p.set_defaults(func=run)
 
 
@@ -79,8 +86,10 @@ def run(args: argparse.Namespace) -> int:
         quick=args.quick,
         methods=methods,
         search_starts=args.search_starts,
+        margin_effort=args.margin_effort,
     )
-    inputs.update({"eta": args.eta, "seed": args.seed, "quick": bool(args.quick), "methods": methods})
+    inputs.update({"eta": args.eta, "seed": args.seed, "quick": bool(args.quick), "methods": methods,
+                   "margin_effort": args.margin_effort})
     data = result.to_dict(inputs=inputs, provenance=collect(command=command_of(args)))
     emit(data, format_summary(data), json_path=args.json, renderer=renderer, systems=systems)
     return result.exit_status
