@@ -643,7 +643,7 @@ def check_meta_learnability(
     stationary : bool, optional
         Run the Assumption 1.2 check (exact meta-gradient descent from the witness).
     stationary_budget : float, optional
-        Seconds for that descent (default 2, quick 0.5); when used up its status is
+        Seconds for that descent (default 1, quick 0.5); when used up its status is
         inconclusive unless already stationary.
     counterexamples : bool, optional
         Run the Lemma 3/4 counterexample search; default ``not quick``.
@@ -674,7 +674,7 @@ def check_meta_learnability(
     if search_starts is None:
         search_starts = 2 if quick else 8
     if stationary_budget is None:
-        stationary_budget = 0.5 if quick else 2.0
+        stationary_budget = 0.5 if quick else 1.0
     clock = _Clock()
     reasons: dict[str, str] = {}
 

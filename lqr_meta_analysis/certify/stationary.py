@@ -6,8 +6,13 @@ intersection of the stabilizing sets.
 .. math:: \\mathcal{L}(K) = \\sum_i p_i J_i\\big(K - \\eta \\nabla J_i(K)\\big)
 
 (eq. (obj); gradient eq. (refinedgrad), :func:`lqr_meta_analysis.maml.meta_gradient`) from a
-certified common stabilizer. Each step is ``K - a grad L(K)`` with a Barzilai-Borwein initial step
-and Armijo backtracking on :func:`~lqr_meta_analysis.maml.meta_objective` (once the decrease falls
+certified common stabilizer. Each step is ``K + a D`` along a truncated Newton direction ``D``:
+conjugate gradients on ``H D = -grad L(K)`` with ``H = sum_i p_i nabla^2 J_i(K'_i)`` (exact
+Hessian-vector products at the adapted gains ``K'_i``; ``H`` is the Hessian of ``L`` up to
+``O(eta)``), stopped at a relative residual ``min(0.1, sqrt(||grad L||_F))``, at negative
+curvature or after ``CG_MAX_ITER`` products per system. ``D = -grad L`` (with a Barzilai-Borwein
+step) when CG gives no descent direction. Armijo backtracking on
+:func:`~lqr_meta_analysis.maml.meta_objective` from ``a = 1`` (once the decrease falls
 below the rounding level of ``L``, a step is accepted if it decreases ``||grad L||_F``); a trial
 at which ``K`` or some adapted gain ``K - eta grad J_i(K)`` is not stabilizing is rejected (the objective is
 undefined there) and the step halved, so every accepted iterate and every adapted gain is
@@ -26,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._validation import as_gain
 from .._values import to_jsonable
 from ..errors import NotStabilizingError
-from ..lqr import evaluate
+from ..lqr import evaluate, hessian_vector_product
 from ..maml import meta_gradient, meta_objective
 from ..systems import as_system_set
 from .verify import verify_common_stabilizer
@@ -38,6 +43,8 @@ ARMIJO_C = 1e-4
 #: Relative size of objective changes treated as rounding; below it the line search accepts a
 #: step if it decreases ||grad L||_F instead (Armijo cannot resolve decreases below eps * |L|).
 ROUNDING_RTOL = 1e-13
+#: Conjugate-gradient iterations (Hessian-vector products per system) per Newton direction.
+CG_MAX_ITER = 40
 #: Maximal number of step halvings per iteration.
 MAX_BACKTRACK = 60
 
@@ -98,6 +105,43 @@ def _adapted_rho(S, K, eta) -> tuple[list[float], list[bool]]:
         rhos.append(chk.max_rho)
         oks.append(chk.ok)
     return rhos, oks
+
+
+def _newton_direction(
+    S, K: NDArray[np.float64], eta: float, G: NDArray[np.float64]
+) -> NDArray[np.float64] | None:
+    """Truncated-CG solution of ``H D = -G`` (module docstring); None if no descent direction."""
+    adapted = []
+    for s in S:
+        Kp = K - eta * evaluate(s, K).gradient
+        adapted.append((s, Kp, evaluate(s, Kp)))
+
+    def H(V: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = np.zeros_like(V)
+        for (s, Kp, cl), p in zip(adapted, S.weights, strict=True):
+            out += p * hessian_vector_product(s, Kp, V, at=cl)
+        return out
+
+    gn = float(np.linalg.norm(G))
+    tol = min(0.1, gn**0.5) * gn
+    D = np.zeros_like(G)
+    r = -G
+    q = r.copy()
+    rr = float(np.sum(r * r))
+    for _ in range(CG_MAX_ITER):
+        Hq = H(q)
+        curv = float(np.sum(q * Hq))
+        if not curv > 0:  # negative curvature: keep what CG has (steepest descent if nothing)
+            break
+        alpha = rr / curv
+        D = D + alpha * q
+        r = r - alpha * Hq
+        rr_new = float(np.sum(r * r))
+        if rr_new**0.5 <= tol:
+            break
+        q = r + (rr_new / rr) * q
+        rr = rr_new
+    return D if float(np.sum(D * G)) < 0 else None
 
 
 def check_stationary_point(
@@ -183,14 +227,23 @@ def check_stationary_point(
             break
         accepted = False
         Gt = None
+        try:
+            D = _newton_direction(S, K, eta, G)
+        except NotStabilizingError:
+            D = None
+        newton = D is not None
+        if D is None:
+            D = -G
+        a_try = 1.0 if newton else a
+        slope = float(np.sum(D * G))  # < 0: a descent direction
         for _ in range(MAX_BACKTRACK):
-            Kt = K - a * G
+            Kt = K + a_try * D
             try:
                 Lt = meta_objective(S, Kt, eta)
             except NotStabilizingError:
-                a *= 0.5
+                a_try *= 0.5
                 continue
-            if Lt <= L - ARMIJO_C * a * gn * gn and Lt < L:
+            if Lt <= L + ARMIJO_C * a_try * slope and Lt < L:
                 accepted = True
                 break
             if abs(Lt - L) <= ROUNDING_RTOL * abs(L):
@@ -200,16 +253,16 @@ def check_stationary_point(
                     accepted = True
                     break
                 Gt = None
-            a *= 0.5
+            a_try *= 0.5
         if not accepted:
-            reason = (f"line search failed at iteration {it + 1} "
-                      f"(no decrease along -grad L with step >= {a:.3g})")
+            reason = (f"line search failed at iteration {it + 1} (no decrease along the "
+                      f"{'Newton' if newton else 'steepest-descent'} direction with step >= {a_try:.3g})")
             break
         if Gt is None:
             Gt = meta_gradient(S, Kt, eta)
         s, y = (Kt - K).ravel(), (Gt - G).ravel()
         sy = float(s @ y)
-        a_used = a
+        a_used = a_try
         a = float(s @ s) / sy if sy > 0 else 2.0 * a
         K, L, G = Kt, Lt, Gt
         it += 1
@@ -219,7 +272,8 @@ def check_stationary_point(
     arho, aok = _adapted_rho(S, K, eta)
     if reason is None and chk.ok and all(aok):
         msg = (f"numerically stationary: ||grad L||_F = {gn:.3g} <= tol = {tol:g} after {it} iterations "
-               f"of exact meta-gradient descent (L: {L0:.6g} -> {L:.6g}); max rho = {chk.max_rho:.6g}, "
+               f"of exact meta-gradient (truncated Newton) descent (L: {L0:.6g} -> {L:.6g}); "
+               f"max rho = {chk.max_rho:.6g}, "
                f"adapted gains max rho = {max(arho):.6g} (re-checked in numpy). A numerical certificate, "
                "not a proof.")
         return result("certified", msg, K, L, G, it, L0, g0, hist)
