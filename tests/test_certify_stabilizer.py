@@ -427,3 +427,37 @@ def test_certificate_results_are_frozen():
     v = verify_common_stabilizer([LQRSystem([[0.5]], [[1.0]])], [[0.0]])
     with pytest.raises(dataclasses.FrozenInstanceError):
         v.ok = False  # type: ignore[misc]
+
+
+def test_open_loop_stable_set_is_certified_by_the_zero_gain_then_a_bounded_margin_effort():
+    """paper-2x2 is open-loop stable: K = 0 is the first witness, the LPs and LMIs are skipped,
+    and the search only runs BFGS from that witness (at most MARGIN_ITERATIONS iterations); its
+    lower max rho must pass the same numpy re-check. The full multi-start effort gives the same
+    verdict."""
+    from lqr_meta_analysis.certify._search import MARGIN_ITERATIONS
+
+    S = examples.load("paper-2x2")
+    c = certify_common_stabilizer(S, rng=0)
+    by = {a.method: a for a in c.attempts}
+    assert by["zero_gain"].status == "certified"
+    assert by["zero_gain"].evidence["max_rho"] == pytest.approx(
+        max(float(np.max(np.abs(np.linalg.eigvals(s.A)))) for s in S), rel=1e-12)
+    assert by["necessary_lp"].status == by["cqlf_lmi"].status == "skipped"
+    runs = by["search"].evidence["runs"]
+    assert len(runs) == 1 and runs[0].iterations <= MARGIN_ITERATIONS
+    assert "bounded margin effort" in by["search"].message and "--margin-effort full" in by["search"].message
+    assert c.status == "certified" and c.max_rho < by["zero_gain"].evidence["max_rho"]
+    assert verify_common_stabilizer(S, c.K, c.P, margin=c.margin, gamma=c.decay_rate).ok
+    full = certify_common_stabilizer(S, rng=0, margin_effort="full")
+    assert full.status == "certified"
+    assert len({a.method: a for a in full.attempts}["search"].evidence["runs"]) > 1
+    with pytest.raises(ValueError, match="margin_effort"):
+        certify_common_stabilizer(S, margin_effort="huge")
+
+
+def test_zero_gain_is_no_witness_when_some_system_is_open_loop_unstable():
+    S = [LQRSystem([[1.5]], [[1.0]]), LQRSystem([[0.5]], [[1.0]])]
+    c = certify_common_stabilizer(S, rng=0)
+    by = {a.method: a for a in c.attempts}
+    assert by["zero_gain"].status == "inconclusive" and by["zero_gain"].evidence["max_rho"] == 1.5
+    assert c.status == "certified" and c.method == "slab_lp"

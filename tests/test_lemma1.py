@@ -344,3 +344,74 @@ def test_real_stability_radius_matches_brute_force_dense_grid(d, k, seed):
     assert 0.05 < theta < math.pi - 0.05  # a genuinely complex peak (not the real-frequency case)
     assert 1 / rR == pytest.approx(ref, rel=1e-8)
     assert rR <= 1 / vals.max() * (1 + 1e-12)  # never below what the dense grid attains
+
+
+@pytest.mark.parametrize("d,k,seed", [(8, 4, 0), (12, 6, 1), (20, 10, 2), (24, 12, 3)])
+def test_directional_bracket_contains_the_exact_kronecker_radius(d, k, seed):
+    """The certified stepping used above KRONECKER_MAX_D against the exact Kronecker method (both
+    along -grad J and along a random direction): lo <= t* <= hi, hi / lo - 1 <= DIRECTIONAL_RTOL,
+    and plugged back, rho(A - lo W) < 1 <= rho(A - hi W)."""
+    from lqr_meta_analysis.certify import _radii
+    from lqr_meta_analysis.generate import similar_systems
+
+    assert d <= _radii.KRONECKER_MAX_D
+    rng = np.random.default_rng(seed)
+    s = similar_systems(d, k, 1, rng=seed)[0]
+    cl = lqr.evaluate(s, np.zeros((k, d)))
+    for V in (-cl.gradient, rng.standard_normal((k, d))):
+        W = s.B @ V
+        exact = directional_radius(cl.A_K, W)
+        lo, hi = _radii.directional_bracket(cl.A_K, W)
+        assert lo <= exact * (1 + 1e-9) and exact <= hi * (1 + 1e-9)
+        assert hi / lo - 1 <= _radii.DIRECTIONAL_RTOL * (1 + 1e-6)
+        assert _rho(cl.A_K - lo * W) < 1 <= _rho(cl.A_K - hi * W)
+
+
+def test_directional_radius_above_the_kronecker_size_is_the_certified_lower_end(monkeypatch):
+    """At d = 30 directional_radius steps (no d^4 Kronecker matrix); forcing the Kronecker method
+    on the same ray gives t* within DIRECTIONAL_RTOL above the returned value."""
+    from lqr_meta_analysis.certify import _radii
+    from lqr_meta_analysis.generate import similar_systems
+
+    d, k = 30, 15
+    s = similar_systems(d, k, 1, rng=7)[0]
+    cl = lqr.evaluate(s, np.zeros((k, d)))
+    W = s.B @ (-cl.gradient)
+    t = directional_radius(cl.A_K, W)
+    monkeypatch.setattr(_radii, "KRONECKER_MAX_D", 100)
+    exact = directional_radius(cl.A_K, W)
+    assert t <= exact * (1 + 1e-9)
+    assert exact <= t * (1 + _radii.DIRECTIONAL_RTOL) * (1 + 1e-9)
+
+
+def test_directional_bracket_closed_forms():
+    from lqr_meta_analysis.certify._radii import directional_bracket
+
+    A = np.diag([0.5, 0.2])
+    assert directional_bracket(A, np.zeros((2, 2))) == (math.inf, math.inf)
+    lo, hi = directional_bracket(A, np.diag([0.0, 1.0]))  # 0.2 - t reaches -1 at t = 1.2
+    assert lo <= 1.2 <= hi and hi / lo - 1 <= 2e-7
+
+
+def test_real_stability_radius_matches_a_dense_grid_at_moderate_size():
+    """(d, k) = (16, 8), golden-section refinement and the pruned sweep, against an independent
+    evaluation: mu_R by the SVD-based :func:`mu_real` on 300 frequencies plus the eigenvalue
+    angles, then scipy's Brent search in theta around the best one."""
+    import scipy.optimize
+
+    from lqr_meta_analysis.certify._radii import mu_real
+
+    d, k = 16, 8
+    A, B = _stable_pair(np.random.default_rng(11), d, k, rho=0.95)
+    mu = lambda t: mu_real(np.linalg.solve(np.exp(1j * t) * np.eye(d) - A, B))  # noqa: E731
+    ts = np.unique(np.concatenate([np.linspace(0, math.pi, 300), np.abs(np.angle(np.linalg.eigvals(A)))]))
+    vals = np.array([mu(t) for t in ts])
+    j = int(np.argmax(vals))
+    h = math.pi / 299
+    bounds = (max(0, ts[j] - h), min(math.pi, ts[j] + h))
+    res = scipy.optimize.minimize_scalar(lambda t: -mu(t), bounds=bounds, method="bounded",
+                                         options={"xatol": 1e-10})
+    ref = max(vals[j], -res.fun)
+    rR, _ = real_stability_radius(A, B)
+    assert 1 / rR == pytest.approx(ref, rel=1e-7)
+    assert rR <= 1 / vals.max() * (1 + 1e-9)
