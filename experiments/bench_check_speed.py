@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -45,7 +46,7 @@ REPO = Path(__file__).resolve().parent.parent
 #: share of the stabilizer, and the per-system kernels at the witness, summed over the systems).
 STAGES = (
     "stabilizer", "search", "per_system", "real_stability_radius", "hinf_norm", "directional_radius",
-    "lemma3", "recommended", "lemma4", "stationary_point", "total",
+    "lemma3", "recommended", "lemma4", "stationary_point", "total", "total_cpu",
 )
 
 _CHILD = r"""
@@ -60,10 +61,12 @@ if mode == "lmi":
     from lqr_meta_analysis import examples
     from lqr_meta_analysis.certify import _lmi
     S = examples.load(arg["systems"])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = _lmi.cqlf_lmi(S)
-    print(json.dumps({"seconds": time.perf_counter() - t0, "status": out["status"],
-                      "solver_status": out["solver_status"]}))
+    status = out["status"] if isinstance(out, dict) else out.status
+    solver = out["solver_status"] if isinstance(out, dict) else out.solver_status
+    print(json.dumps({"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+                      "status": status, "solver_status": solver}))
 elif mode == "stages":
     from lqr_meta_analysis.generate import similar_systems
     from lqr_meta_analysis.certify import check_meta_learnability
@@ -71,10 +74,11 @@ elif mode == "stages":
     from lqr_meta_analysis.certify.hessian_bounds import lemma3_check
     from lqr_meta_analysis.lqr import evaluate
     S = similar_systems(arg["d"], arg["k"], arg["n"], rng=arg["seed"])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = check_meta_learnability(S, quick=True, rng=arg["seed"])
-    total = time.perf_counter() - t0
-    row = {"verdict": res.verdict, "decided_by": res.decided_by, **res.timings, "total": total}
+    total, cpu = time.perf_counter() - t0, time.process_time() - c0
+    row = {"verdict": res.verdict, "decided_by": res.decided_by, **res.timings, "total": total,
+           "total_cpu": cpu}
     row["search"] = sum(a.seconds for a in res.stabilizer.attempts if a.method == "search")
     kern = {"real_stability_radius": 0.0, "hinf_norm": 0.0, "directional_radius": 0.0, "lemma3": 0.0}
     K = res.witness_gain
@@ -117,10 +121,24 @@ def _env(tree: Path) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
 
+#: CPU seconds (user + sys) of every child, by the wall time it was started at (see _timed).
+_CPU: dict[float, float] = {}
+
+
 def _timed(cmd: list[str], tree: Path, cwd: str) -> tuple[float, subprocess.CompletedProcess]:
+    """Wall seconds of one child process (its CPU seconds are recorded in ``_CPU``)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=_env(tree))
-    return time.perf_counter() - t0, proc
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    _CPU[wall] = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return wall, proc
+
+
+def _cpu(walls: Sequence[float]) -> float:
+    """Median CPU seconds of the children with these wall times."""
+    return statistics.median(_CPU[w] for w in walls)
 
 
 def _cli(*args: str) -> list[str]:
@@ -149,15 +167,20 @@ def _targets(tree: Path, repeats: int, seed: int, tmp: str) -> dict[str, Any]:
     lmi = [_child(tree, "lmi", {"systems": "paper-20x10"}, tmp) for _ in range(max(1, repeats // 2))]
     chk = _median_runs(_cli("check", "paper-20x10", "--seed", str(seed)), tree, tmp, repeats)
     lmi_med = statistics.median(r["seconds"] for r in lmi)
+    lmi_cpu = statistics.median(r["cpu_seconds"] for r in lmi)
+    chk["median_cpu_seconds"] = _cpu(chk["wall_seconds"])
     out["paper-20x10"] = {"check": chk, "cqlf_lmi": lmi, "cqlf_lmi_median_seconds": lmi_med,
-                          "ratio": chk["median_seconds"] / lmi_med, "target_ratio": 0.5}
+                          "cqlf_lmi_median_cpu_seconds": lmi_cpu,
+                          "ratio": chk["median_seconds"] / lmi_med,
+                          "cpu_ratio": chk["median_cpu_seconds"] / lmi_cpu, "target_ratio": 0.5}
     # 2. paper-2x2 check vs show, interleaved
     show, check = [], []
     for _ in range(repeats):
         show.append(_timed(_cli("show", "paper-2x2"), tree, tmp)[0])
         check.append(_timed(_cli("check", "paper-2x2", "--seed", str(seed)), tree, tmp)[0])
     out["paper-2x2"] = {"show_seconds": show, "check_seconds": check,
-                        "ratio": statistics.median(check) / statistics.median(show), "target_ratio": 3.0}
+                        "ratio": statistics.median(check) / statistics.median(show),
+                        "cpu_ratio": _cpu(check) / _cpu(show), "target_ratio": 3.0}
     # 3. check --quick at (50, 20)
     gen = Path(tmp) / "g5020.json"
     _timed(_cli("generate", "--dim", "50", "--inputs", "20", "--systems", "5", "--seed", str(seed),
@@ -165,7 +188,8 @@ def _targets(tree: Path, repeats: int, seed: int, tmp: str) -> dict[str, Any]:
     js = Path(tmp) / f"q5020-{abs(hash(str(tree)))}.json"
     dt, proc = _timed(_cli("check", str(gen), "--quick", "--seed", str(seed), "--json", str(js)), tree, tmp)
     doc = json.loads(js.read_text()) if js.exists() else {}
-    out["quick-50x20"] = {"seconds": dt, "exit_status": proc.returncode, "verdict": doc.get("verdict"),
+    out["quick-50x20"] = {"seconds": dt, "cpu_seconds": _CPU[dt], "exit_status": proc.returncode,
+                          "verdict": doc.get("verdict"),
                           "timings": doc.get("timings"), "witness_gain": doc.get("witness_gain"),
                           "radii": [{k: (e.get("lemma1") or {}).get(k) for k in
                                      ("small_gain_radius", "hinf_lower", "hinf_upper",
@@ -239,12 +263,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"[{label}] {tree}: targets", flush=True)
             t = _targets(tree, args.repeats, args.seed, tmp)
             result["targets"][label] = t
-            print(f"  paper-20x10: check {t['paper-20x10']['check']['median_seconds']:.2f} s / CQLF LMI "
-                  f"{t['paper-20x10']['cqlf_lmi_median_seconds']:.2f} s = {t['paper-20x10']['ratio']:.3f} "
-                  f"(target <= 0.5)")
-            print(f"  paper-2x2: check / show = {t['paper-2x2']['ratio']:.2f} (target <= 3)")
+            p20 = t["paper-20x10"]
+            print(f"  paper-20x10: check {p20['check']['median_seconds']:.2f} s / CQLF LMI "
+                  f"{p20['cqlf_lmi_median_seconds']:.2f} s = {p20['ratio']:.3f} (target <= 0.5; "
+                  f"CPU {p20['check']['median_cpu_seconds']:.2f} / "
+                  f"{p20['cqlf_lmi_median_cpu_seconds']:.2f} s "
+                  f"= {p20['cpu_ratio']:.3f})")
+            print(f"  paper-2x2: check / show = {t['paper-2x2']['ratio']:.2f} (target <= 3; "
+                  f"CPU {t['paper-2x2']['cpu_ratio']:.2f})")
             q = t["quick-50x20"]
-            print(f"  check --quick (50, 20): {q['seconds']:.2f} s, verdict {q['verdict']} (target < 15 s)")
+            print(f"  check --quick (50, 20): {q['seconds']:.2f} s (CPU {q['cpu_seconds']:.2f} s), "
+                  f"verdict {q['verdict']} (target < 15 s)")
         if "before" in trees:
             a, b = result["targets"]["after"], result["targets"]["before"]
             result["same_verdict_50x20"] = a["quick-50x20"]["verdict"] == b["quick-50x20"]["verdict"]

@@ -646,25 +646,24 @@ def _disc_steps(c, a, e, b, bound: float) -> NDArray[np.float64]:
     """Largest ``s >= 0`` with ``|c_i - s e_i| + a_i + s b_i <= bound`` for each ``i``.
 
     The left side is convex in ``s``, so the feasible set is an interval ``[0, s_i]`` (``s_i = 0``
-    if ``s = 0`` already fails, ``inf`` if no ``s`` does); bisection, vectorized, to ~1e-16
-    relative (the returned ``s_i`` always satisfies the inequality).
+    if ``s = 0`` already fails, ``inf`` if no ``s`` does). ``s_i`` is the smallest positive root
+    of ``|c - s e|^2 = (q - s b)^2`` (``q = bound - a``), shrunk by ``1e-12`` relative and kept
+    only where the inequality is re-checked to hold (else 0: no step, never a wrong one).
     """
-    q0 = bound - a
-    ok = np.abs(c) < q0
-    ae = np.abs(e)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        hi = np.minimum(
-            np.where(b > 0, q0 / b, np.inf), np.where(ae > 0, (np.abs(c) + np.abs(q0)) / ae, np.inf)
-        )
-    fin = ok & np.isfinite(hi)
-    lo = np.zeros(c.size)
-    h = np.where(fin, hi, 1.0)
-    for _ in range(56):
-        m = 0.5 * (lo + h)
-        good = np.abs(c - m * e) + a + m * b <= bound
-        lo = np.where(good, m, lo)
-        h = np.where(good, h, m)
-    return np.where(fin, lo, np.where(ok, np.inf, 0.0))
+    q = bound - a
+    ok = np.abs(c) < q
+    al = np.abs(e) ** 2 - b**2
+    be = 2.0 * (q * b - np.real(np.conj(c) * e))
+    ga = np.abs(c) ** 2 - q**2  # < 0 where ok
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        disc = np.sqrt(np.maximum(be * be - 4.0 * al * ga, 0.0))
+        qq = -0.5 * (be + np.where(be >= 0, disc, -disc))
+        r1, r2 = qq / al, ga / qq
+        r1 = np.where(np.isfinite(r1) & (r1 > 0), r1, np.inf)
+        r2 = np.where(np.isfinite(r2) & (r2 > 0), r2, np.inf)
+        s = np.minimum(r1, r2) * (1.0 - 1e-12)
+        holds = np.abs(c - s * e) + a + s * b <= bound
+    return np.where(ok, np.where(np.isinf(s) | holds, s, 0.0), 0.0)
 
 
 def _certified_step(M: NDArray[np.float64], W: NDArray[np.float64]) -> tuple[float, complex, complex]:
