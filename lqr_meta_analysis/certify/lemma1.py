@@ -21,8 +21,10 @@ The ``||K||`` term is odd (it is 0 at ``K = 0``, where a whole ball is feasible;
 * ``real_stability_radius``: Qiu et al. (1995) for real ``Delta`` (spectral norm), evaluated by a
   frequency sweep with refinement (an upper estimate that is exact when the peak is located;
   not a certificate). ``small_gain_radius <= real_stability_radius``.
-* ``directional_radius``: exact ``t*`` along a direction ``V`` (``K + t V`` stabilizing for
-  ``t in [0, t*)``), from a Kronecker quadratic eigenvalue problem.
+* ``directional_radius``: ``t*`` along a direction ``V`` (``K + t V`` stabilizing for
+  ``t in [0, t*)``): exact from a Kronecker quadratic eigenvalue problem for ``d <= 24``; above,
+  a certified lower bound at most ``1e-7`` (relative) below ``t*``
+  (:func:`~._radii.directional_bracket`), so a step below it is always stabilizing.
 """
 
 from __future__ import annotations
@@ -70,8 +72,8 @@ class StepRadii:
     real_stability_radius : float
         Qiu et al. (estimate; see module docstring).
     directional_radius : float
-        Exact ``t*`` along ``direction`` (``inf`` if the ray never destabilizes; NaN if no
-        direction was given).
+        ``t*`` along ``direction`` (exact, or for ``d > 24`` certified to relative 1e-7 from
+        below; ``inf`` if the ray never destabilizes; NaN if no direction was given).
     direction_norm : float
         ``||V||_2`` of the direction (so ``t* ||V||_2`` is the spectral-norm size of the step).
     conservativeness : dict
