@@ -529,6 +529,10 @@ def _verdict(ctx: StageContext) -> StabilizerCertificate:
            f"matrices re-checked in numpy (Cholesky with relative margin {margin:g})")
     msg += (f"; certified common contraction factor gamma = {gamma:.6g}" if gamma is not None
             else "; no decay rate certified")
+    first = ctx.candidates[0]
+    if first.method != method:
+        msg += (f"; first witness: {first.method} (max rho = {first.max_rho:.6g}), "
+                f"the smaller max rho is from {method}")
     return StabilizerCertificate(
         status="certified", method=method, message=msg, margin=margin, attempts=tuple(ctx.attempts),
         K=K, rho=rho, max_rho=max(rho), P=P, decay_rate=gamma, verification=chk,
