@@ -415,3 +415,16 @@ def test_real_stability_radius_matches_a_dense_grid_at_moderate_size():
     rR, _ = real_stability_radius(A, B)
     assert 1 / rR == pytest.approx(ref, rel=1e-7)
     assert rR <= 1 / vals.max() * (1 + 1e-9)
+
+
+def test_step_radii_notes_an_open_directional_bracket():
+    """A nilpotent direction at d = 30 (A - t W keeps the eigenvalues 0.5, never destabilizes):
+    the stepping cannot prove t* = inf; the radius reported is a certified lower bound (plugged
+    back: stable there) and the notes say the bracket is open."""
+    d = 30
+    s = LQRSystem(0.5 * np.eye(d), np.eye(d))
+    V = np.diag(np.ones(d - 1), 1)
+    r = step_radii(s, np.zeros((d, d)), direction=V)
+    assert 0 < r.directional_radius < math.inf
+    assert _rho(s.A - r.directional_radius * V) < 1
+    assert any("did not close the bracket" in n for n in r.notes)

@@ -779,7 +779,7 @@ def directional_bracket(
     A = np.asarray(A, dtype=np.float64)
     W = np.asarray(W, dtype=np.float64)
     rho = lambda t: float(np.max(np.abs(np.linalg.eigvals(A - t * W))))  # noqa: E731
-    t, hi = 0.0, math.inf
+    t, t_prev, hi = 0.0, 0.0, math.inf
     lyap_useful = True
     for i in range(max_steps):
         M = A - t * W
@@ -793,17 +793,19 @@ def directional_bracket(
             ls = _lyapunov_step(M, W)
             lyap_useful = ls > step
             step = max(step, ls)
+        if step == math.inf:
+            return math.inf, math.inf
         if not step > 0:
             break
-        t += step
+        t_prev, t = t, t + step
         mod = abs(lam - step * vel)
         rate = float(np.real(np.conj(lam - step * vel) * vel)) / max(mod, 1e-300)
         if rate > 0 and (1.0 - mod) / rate <= 0.5 * rtol * t:
             t_try = t * (1.0 + rtol)
             if rho(t_try) >= 1.0:
                 return t, t_try
-    if rho(t) >= 1.0:  # a step ended on the boundary (rounding): the previous t is certified
-        hi = t
+    if rho(t) >= 1.0:  # a step ended on the boundary (rounding): only the previous t is kept
+        return t_prev, t
     return t, hi
 
 

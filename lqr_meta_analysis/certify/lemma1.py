@@ -41,7 +41,14 @@ from .._values import fields_jsonable, ratio
 from ..errors import NotStabilizingError, ShapeError
 from ..maml import meta_gradient
 from ..systems import LQRSystem, as_system_set
-from ._radii import directional_radius, hinf_norm, real_stability_radius
+from ._radii import (
+    DIRECTIONAL_RTOL,
+    KRONECKER_MAX_D,
+    directional_bracket,
+    directional_radius,
+    hinf_norm,
+    real_stability_radius,
+)
 
 __all__ = ["StepRadii", "step_radii", "StepSizeRecommendation", "safe_step_sizes", "gradient_bound_on_ball"]
 
@@ -169,7 +176,14 @@ def step_radii(system: LQRSystem, K: ArrayLike, *, direction: ArrayLike | None =
     tstar, vnorm = _NAN, _NAN
     if V is not None:
         vnorm = float(np.linalg.norm(V, 2))
-        tstar = directional_radius(cl.A_K, system.B @ V) if vnorm > 0 else math.inf
+        tstar = math.inf
+        if vnorm > 0 and system.d > KRONECKER_MAX_D:
+            tstar, hi = directional_bracket(cl.A_K, system.B @ V)
+            if not hi <= tstar * (1 + 2 * DIRECTIONAL_RTOL):
+                notes.append(f"directional radius: certified lower bound {tstar:.6g}; the stepping did not "
+                             f"close the bracket (upper end {hi:.6g}), so t* may be larger")
+        elif vnorm > 0:
+            tstar = directional_radius(cl.A_K, system.B @ V)
     cons = {
         "paper_over_real": ratio(paper, rR),
         "fazel_over_real": ratio(fazel, rR),
