@@ -647,8 +647,9 @@ def _disc_steps(c, a, e, b, bound: float) -> NDArray[np.float64]:
 
     The left side is convex in ``s``, so the feasible set is an interval ``[0, s_i]`` (``s_i = 0``
     if ``s = 0`` already fails, ``inf`` if no ``s`` does). ``s_i`` is the smallest positive root
-    of ``|c - s e|^2 = (q - s b)^2`` (``q = bound - a``), shrunk by ``1e-12`` relative and kept
-    only where the inequality is re-checked to hold (else 0: no step, never a wrong one).
+    of ``|c - s e|^2 = (q - s b)^2`` (``q = bound - a``), shrunk (by ``1e-12`` relative, more if
+    rounding requires) until the inequality is re-checked to hold (else 0: no step, never a wrong
+    one).
     """
     q = bound - a
     ok = np.abs(c) < q
@@ -661,9 +662,15 @@ def _disc_steps(c, a, e, b, bound: float) -> NDArray[np.float64]:
         r1, r2 = qq / al, ga / qq
         r1 = np.where(np.isfinite(r1) & (r1 > 0), r1, np.inf)
         r2 = np.where(np.isfinite(r2) & (r2 > 0), r2, np.inf)
-        s = np.minimum(r1, r2) * (1.0 - 1e-12)
-        holds = np.abs(c - s * e) + a + s * b <= bound
-    return np.where(ok, np.where(np.isinf(s) | holds, s, 0.0), 0.0)
+        root = np.minimum(r1, r2)
+        s = np.zeros(c.size)
+        todo = ok & np.isfinite(root)
+        for shrink in (1e-12, 1e-9, 1e-6, 1e-3, 0.1, 0.5):  # rounding: shrink until it re-checks
+            trial = root * (1.0 - shrink)
+            holds = todo & (np.abs(c - trial * e) + a + trial * b <= bound)
+            s = np.where(holds, trial, s)
+            todo &= ~holds
+    return np.where(ok & np.isinf(root), np.inf, s)
 
 
 def _certified_step(M: NDArray[np.float64], W: NDArray[np.float64]) -> tuple[float, complex, complex]:
@@ -789,7 +796,7 @@ def directional_bracket(
             step, lam, vel = 0.0, 0j, 0j
         if step == math.inf:
             return math.inf, math.inf
-        if lyap_useful or i % 8 == 0:  # the Lyapunov step, while it is the longer one
+        if lyap_useful or i % 8 == 0 or not step > 0:  # the Lyapunov step, while it is the longer one
             ls = _lyapunov_step(M, W)
             lyap_useful = ls > step
             step = max(step, ls)
