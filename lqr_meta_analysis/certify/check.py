@@ -732,6 +732,7 @@ def check_meta_learnability(
     stationary_budget: float | None = None,
     counterexamples: bool | None = None,
     prove: bool = True,
+    margin_effort: str = "bounded",
 ) -> CheckResult:
     """Check whether ``systems`` is meta-learnable by MAML (Assumption 1) and with which steps.
 
@@ -751,12 +752,14 @@ def check_meta_learnability(
         with the reason).
     methods : sequence of str, optional
         Restrict :func:`certify_common_stabilizer` to these methods (its names).
-    search_starts, time_budget, margin :
-        Passed to :func:`certify_common_stabilizer`.
+    search_starts, time_budget, margin, margin_effort :
+        Passed to :func:`certify_common_stabilizer` (``margin_effort="bounded"``: once a cheap
+        witness such as ``K = 0`` is certified, only a bounded BFGS effort goes into lowering its
+        ``max rho``; ``"full"``: the multi-start search).
     stationary : bool, optional
         Run the Assumption 1.2 check (exact meta-gradient descent from the witness).
     stationary_budget : float, optional
-        Seconds for that descent (default 2, quick 0.5); when used up its status is
+        Seconds for that descent (default 1, quick 0.5); when used up its status is
         inconclusive unless already stationary.
     counterexamples : bool, optional
         Run the Lemma 3/4 counterexample search; default ``not quick``.
@@ -789,7 +792,7 @@ def check_meta_learnability(
     if search_starts is None:
         search_starts = 2 if quick else 8
     if stationary_budget is None:
-        stationary_budget = 0.5 if quick else 2.0
+        stationary_budget = 0.5 if quick else 1.0
     clock = _Clock()
     reasons: dict[str, str] = {}
 
@@ -801,7 +804,7 @@ def check_meta_learnability(
         candidate = clock.run("candidate_gain", lambda: _check_candidate(S, given))
 
     kwargs: dict[str, Any] = {"rng": rng_search, "margin": margin, "search_starts": search_starts,
-                              "prove": prove}
+                              "prove": prove, "margin_effort": margin_effort}
     if methods is not None:
         kwargs["methods"] = tuple(methods)
     if time_budget is not None:

@@ -54,7 +54,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import ArrayLike
 
 from .. import lqr
@@ -512,6 +511,8 @@ def search_counterexamples(
             n = nK + d * d + d * k
             x0 = np.zeros(n)
             simplex = np.vstack([x0, 0.05 * np.eye(n)])
+            import scipy.optimize
+
             res = scipy.optimize.minimize(
                 f,
                 x0,

@@ -21,8 +21,10 @@ The ``||K||`` term is odd (it is 0 at ``K = 0``, where a whole ball is feasible;
 * ``real_stability_radius``: Qiu et al. (1995) for real ``Delta`` (spectral norm), evaluated by a
   frequency sweep with refinement (an upper estimate that is exact when the peak is located;
   not a certificate). ``small_gain_radius <= real_stability_radius``.
-* ``directional_radius``: exact ``t*`` along a direction ``V`` (``K + t V`` stabilizing for
-  ``t in [0, t*)``), from a Kronecker quadratic eigenvalue problem.
+* ``directional_radius``: ``t*`` along a direction ``V`` (``K + t V`` stabilizing for
+  ``t in [0, t*)``): exact from a Kronecker quadratic eigenvalue problem for ``d <= 24``; above,
+  a certified lower bound at most ``1e-7`` (relative) below ``t*``
+  (:func:`~._radii.directional_bracket`), so a step below it is always stabilizing.
 """
 
 from __future__ import annotations
@@ -39,7 +41,14 @@ from .._values import fields_jsonable, ratio
 from ..errors import NotStabilizingError, ShapeError
 from ..maml import meta_gradient
 from ..systems import LQRSystem, as_system_set
-from ._radii import directional_radius, hinf_norm, real_stability_radius
+from ._radii import (
+    DIRECTIONAL_RTOL,
+    KRONECKER_MAX_D,
+    directional_bracket,
+    directional_radius,
+    hinf_norm,
+    real_stability_radius,
+)
 
 __all__ = ["StepRadii", "step_radii", "StepSizeRecommendation", "safe_step_sizes", "gradient_bound_on_ball"]
 
@@ -70,8 +79,8 @@ class StepRadii:
     real_stability_radius : float
         Qiu et al. (estimate; see module docstring).
     directional_radius : float
-        Exact ``t*`` along ``direction`` (``inf`` if the ray never destabilizes; NaN if no
-        direction was given).
+        ``t*`` along ``direction`` (exact, or for ``d > 24`` certified to relative 1e-7 from
+        below; ``inf`` if the ray never destabilizes; NaN if no direction was given).
     direction_norm : float
         ``||V||_2`` of the direction (so ``t* ||V||_2`` is the spectral-norm size of the step).
     conservativeness : dict
@@ -167,7 +176,14 @@ def step_radii(system: LQRSystem, K: ArrayLike, *, direction: ArrayLike | None =
     tstar, vnorm = _NAN, _NAN
     if V is not None:
         vnorm = float(np.linalg.norm(V, 2))
-        tstar = directional_radius(cl.A_K, system.B @ V) if vnorm > 0 else math.inf
+        tstar = math.inf
+        if vnorm > 0 and system.d > KRONECKER_MAX_D:
+            tstar, hi = directional_bracket(cl.A_K, system.B @ V)
+            if not hi <= tstar * (1 + 2 * DIRECTIONAL_RTOL):
+                notes.append(f"directional radius: certified lower bound {tstar:.6g}; the stepping did not "
+                             f"close the bracket (upper end {hi:.6g}), so t* may be larger")
+        elif vnorm > 0:
+            tstar = directional_radius(cl.A_K, system.B @ V)
     cons = {
         "paper_over_real": ratio(paper, rR),
         "fazel_over_real": ratio(fazel, rR),

@@ -61,6 +61,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--no-proof", action="store_true",
                    help="skip the exact proof of the verdict (floating-point evidence only)")
+    p.add_argument(
+        "--margin-effort",
+        choices=("bounded", "full"),
+        default="bounded",
+        help="once a cheap witness (K = 0, --gain) is certified: 'bounded' (default) spends at most "
+        "20 BFGS iterations per witness lowering max rho; 'full' runs the multi-start search",
+    )
     p.set_defaults(func=run)
 
 
@@ -89,8 +96,10 @@ def run(args: argparse.Namespace) -> int:
         methods=methods,
         search_starts=args.search_starts,
         prove=not args.no_proof,
+        margin_effort=args.margin_effort,
     )
-    inputs.update({"eta": args.eta, "seed": args.seed, "quick": bool(args.quick), "methods": methods})
+    inputs.update({"eta": args.eta, "seed": args.seed, "quick": bool(args.quick), "methods": methods,
+                   "margin_effort": args.margin_effort})
     prov = collect(command=command_of(args))
     data = result.to_dict(inputs=inputs, provenance=prov)
     emit(data, format_summary(data), json_path=args.json, renderer=renderer, systems=systems)
