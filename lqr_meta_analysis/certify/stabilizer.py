@@ -80,10 +80,9 @@ from ..systems import SystemSet, as_system_set
 from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_system, slab_system, solve_strict
 from ._pbh import PBHResult, pbh_test
 from ._result import STATUSES, MethodOutcome
-from ._search import search_common_stabilizer
+from ._search import MARGIN_ITERATIONS, improve_margin, search_common_stabilizer
 from .certificate import Proof, prove_verdict, unproved
 from .exact import PROOF_BUDGET, prove_uncontrollable_mode
-from ._search import MARGIN_ITERATIONS, improve_margin, search_common_stabilizer
 from .verify import Verification, lyapunov_certificates, verify_common_stabilizer
 
 __all__ = [
