@@ -370,3 +370,18 @@ def test_gain_summary_warns_when_eta_exceeds_the_limit_at_the_gain(tmp_path, cap
     assert f"WARNING: eta = 1e-05 is not below the certified limit {eta_max:.4g} at the given gain" in out
     assert main([*argv, "--eta", "1e-6"]) == 0
     assert "WARNING" not in capsys.readouterr().out
+
+
+def test_closed_stdout_still_writes_the_files(tmp_path):
+    """``lqr-meta check X --json J | true``: the reader has quit before anything is printed; the JSON and the
+    certificate are written anyway and no traceback or error line is printed."""
+    import subprocess
+    import sys
+
+    out, cert = tmp_path / "c.json", tmp_path / "cert.json"
+    cmd = (f"{sys.executable!r} -m lqr_meta_analysis.cli check paper-1x1 --quick --json {str(out)!r} "
+           f"--certificate {str(cert)!r} | true")
+    proc = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True, text=True, timeout=300)
+    assert out.is_file() and cert.is_file(), proc.stderr
+    assert "Traceback" not in proc.stderr and "error:" not in proc.stderr
+    assert proc.returncode in (0, 141)

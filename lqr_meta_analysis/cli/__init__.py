@@ -23,11 +23,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
 from ..errors import TaskError
 from ._common import (
+    EXIT_BROKEN_PIPE,
     EXIT_DATA,
     EXIT_FILE,
     EXIT_INTERNAL,
@@ -44,7 +46,7 @@ COMMANDS = ("examples", "generate", "show", "check", "verify", "audit", "train",
 
 EPILOG = """exit status: 0 success / certified / proved, 1 refuted / not proved, 2 inconclusive,
 64 bad usage, 65 bad data, 66 missing or unreadable file, 69 a user task raised,
-70 internal error, 130 interrupted"""
+70 internal error, 130 interrupted, 141 standard output closed early"""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -116,6 +118,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(EXIT_USAGE, str(exc))
     except KeyboardInterrupt:
         return _fail(EXIT_INTERRUPTED, "interrupted")
+    except BrokenPipeError:  # the reader of standard output quit (``lqr-meta show X | head``)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_BROKEN_PIPE
     except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         name = exc.filename if exc.filename is not None else ""
         return _fail(EXIT_FILE, f"cannot read {name!s}: {exc.strerror or exc}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,7 @@ EXIT_FILE = 66
 EXIT_TASK = 69
 EXIT_INTERNAL = 70
 EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports a pipeline reader that quit early
 
 
 class UsageError(Exception):
@@ -84,15 +86,30 @@ def report_renderer(kind: str, spec: str | None) -> tuple[Path, Any] | None:
 
 
 def emit(data: dict, summary: str, *, json_path: str | None, renderer: Any, systems: Any) -> None:
-    """Print the summary, write the JSON (atomically) and render the report, in that order."""
+    """Print the summary, write the JSON (atomically) and render the report, in that order.
+
+    A closed standard output (``lqr-meta check ... | head``) does not stop the files from being
+    written: see :func:`print_summary`."""
     from .._atomic import write_json
 
-    print(summary)
+    print_summary(summary)
     if json_path is not None:
         write_json(json_path, data)
         print(f"wrote {json_path}", file=sys.stderr)
     if renderer is not None:
         render_report(renderer, data, systems=systems)
+
+
+def print_summary(text: str) -> None:
+    """Print ``text`` to standard output; if its reader has gone (a broken pipe), send the rest of
+    standard output to ``os.devnull`` and go on, so the command still writes its files."""
+    try:
+        print(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
 
 
 def render_report(renderer: tuple[Path, Any], result: dict, *, systems: Any = None) -> None:
