@@ -1,0 +1,466 @@
+"""Moment relaxation (Lasserre; Henrion & Lasserre) of the common-stabilizer problem for k = 2.
+
+**Coordinates.** For ``k = 2`` every coefficient of ``det(zI - A_i + B_i K)`` is an affine function
+of ``z = (vec(K), mu)`` (:mod:`._coeff`; by Cauchy-Binet the determinant is linear in the minors of
+``K``), where ``vec(K) = K.ravel()`` (row-major) and ``mu_{ab} = K[0, a] K[1, b] - K[0, b] K[1, a]``,
+``a < b``, are the ``2 x 2`` minors: the Pluecker coordinates of ``[I_2 | K]``, which satisfy the
+quadratic three-term Pluecker relations ``p_ij p_kl - p_ik p_jl + p_il p_jk = 0``.
+
+**The polynomial problem.** A common stabilizer satisfies, for every system ``i``:
+
+* ``lambda_{ij}(z) > 0``, ``j = 0..d``: the Fam-Meditch coefficient-hull conditions (affine in ``z``),
+  hence the products ``lambda_{ij} lambda_{il} > 0`` (quadratic), and
+* ``H_i(z) > 0``: the Schur-Cohn matrix of the closed-loop polynomial (:mod:`._schur`, quadratic in
+  ``z``), which is *equivalent* to ``A_i - B_i K`` being Schur.
+
+**Relaxation.** The moment matrix ``Y = [[1, z^T], [z, zz^T]]`` is replaced by any ``Y \\succeq 0``
+with ``Y_00 = 1`` and the Pluecker relations holding linearly in ``Y`` (this is the order-2 moment
+relaxation in ``vec(K)`` on the basis of the minors of ``K``, since those relations span all
+quadratic relations among the Pluecker coordinates). Only the closure of the constraints is kept,
+so every stabilizer gives a feasible ``Y`` and
+
+.. math:: t^* = \\max t \\quad\\text{s.t.}\\quad Y \\succeq 0,\\; Y_{00} = 1,\\; \\rho_r(Y) = 0,\\;
+          g_l(Y) \\ge t,\\; H_i(Y) - t I \\succeq 0
+
+is ``>= 0`` whenever a stabilizer exists: **t* < 0 refutes** (``t* <= 1/(d+1)`` as the barycentric
+coordinates sum to 1). Each constraint is divided by the power of two nearest its largest
+coefficient (exact).
+
+**Certificate (the dual).** Multipliers ``w_l >= 0``, ``Z_i \\succeq 0``, free ``nu_r``, a Gram
+matrix ``Z_0 \\succeq 0`` and ``c < 0`` with the polynomial identity in ``z``
+
+.. math:: (1, z)\\, Z_0\\, (1, z)^T + \\sum_l w_l\\, g_l(z) + \\sum_i \\langle Z_i, H_i(z) \\rangle
+          + \\sum_r \\nu_r \\rho_r(z) = c
+
+are impossible at the coordinates of any stabilizer (there ``rho_r = 0`` and the left side is
+``>= 0``): a Positivstellensatz refutation. They come from a second SDP that fixes ``c = t*/2`` and
+maximizes ``lambda_min(Z_0)``, and are re-checked without the solver by :func:`check_certificate`:
+
+* *numeric*: ``w`` clipped at 0, ``Z_i`` projected onto the PSD cone; ``Z_0`` is then *determined*
+  by the identity (each monomial ``z_a z_b`` is one Gram entry); accepted iff its smallest eigenvalue
+  exceeds ``margin`` times its norm and the solver's ``Z_0`` agrees with it;
+* *exact*: ``c``, ``w``, ``nu`` and ``Z_i = L_i L_i^T`` (``L_i`` the rounded scaled eigenvectors) are
+  rational (so nonnegative / PSD exactly), ``Z_0`` is formed from the identity in exact arithmetic
+  from the exact constraint polynomials, and the refutation is accepted iff every ``LDL^T`` pivot
+  of ``Z_0`` is ``> 0`` (``Z_0`` positive definite), in the manner of Peyrl & Parrilo, "Computing
+  sum of squares decompositions with rational coefficients", Theor. Comput. Sci. 409 (2008).
+
+A feasible relaxation (``t* >= 0``) proves nothing; when ``Y`` is numerically rank one its first
+row gives a candidate ``K`` that the caller re-checks with
+:func:`~.verify.verify_common_stabilizer`.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from fractions import Fraction
+from itertools import combinations, combinations_with_replacement
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._coeff import Polynomial, closed_loop_coefficients, coeff_hull_polynomials
+from ._result import to_jsonable
+from ._schur import XPoly, padd, pmul, pscale, schur_cohn_matrix
+
+__all__ = [
+    "ZConstraint",
+    "MomentResult",
+    "z_coordinates",
+    "pluecker_relations",
+    "stabilizer_constraints",
+    "moment_relaxation",
+    "check_certificate",
+    "RANK_TOL",
+    "MARGIN",
+]
+
+#: Second-largest / largest eigenvalue of ``Y`` below which it counts as rank one.
+RANK_TOL = 1e-7
+#: Relative margin of the numeric re-check: ``lambda_min(Z_0) > MARGIN * max(1, ||Z_0||_2)``.
+MARGIN = 1e-9
+#: Solver statuses whose ``t*`` is read (an inaccurate one refutes only with the exact re-check).
+READ_STATUSES = ("optimal", "optimal_inaccurate")
+
+
+@dataclass(frozen=True)
+class ZConstraint:
+    """``G(z) >= 0`` (PSD if ``m > 1``; ``= 0`` if ``kind == "pluecker"``): exact entries."""
+
+    label: str
+    kind: str
+    entries: tuple[tuple[XPoly, ...], ...]
+
+    @property
+    def m(self) -> int:
+        return len(self.entries)
+
+
+def z_coordinates(d: int) -> tuple[int, list[tuple[int, int]]]:
+    """``(nz, pairs)``: ``z = (vec(K), mu_{ab} for (a, b) in pairs)``, ``nz = 2 d + C(d, 2)``."""
+    pairs = list(combinations(range(d), 2))
+    return 2 * d + len(pairs), pairs
+
+
+def _unit(nz: int, *idx: int) -> tuple[int, ...]:
+    e = [0] * nz
+    for i in idx:
+        e[i] += 1
+    return tuple(e)
+
+
+def to_z(p: Polynomial, d: int) -> XPoly:
+    """A polynomial in ``vec(K)`` (``k = 2``, multi-affine, alternating in the columns) as an
+    affine polynomial in ``z``.
+
+    Raises
+    ------
+    ValueError
+        If the coefficients of ``K[0,a] K[1,b]`` and ``K[0,b] K[1,a]`` are not opposite (they are
+        for every closed-loop characteristic coefficient).
+    """
+    nz, pairs = z_coordinates(d)
+    out: XPoly = {}
+    for mono, v in p.items():
+        if len(mono) <= 1:
+            e = _unit(nz, *mono)
+            out[e] = out.get(e, Fraction(0)) + v
+            continue
+        u, w = mono  # u in row 0, w in row 1
+        a, b = u, w - d
+        if a == b:
+            raise ValueError("coefficient of K[0, a] K[1, a] is nonzero")
+        if a < b:
+            partner = p.get((b, d + a), Fraction(0))
+            if partner != -v:
+                raise ValueError(f"coefficients of K[0,{a}] K[1,{b}] and K[0,{b}] K[1,{a}] are not opposite")
+            e = _unit(nz, 2 * d + pairs.index((a, b)))
+            out[e] = out.get(e, Fraction(0)) + v
+    return {e: v for e, v in out.items() if v}
+
+
+def pluecker_relations(d: int) -> list[ZConstraint]:
+    """The three-term Pluecker relations of ``[I_2 | K]`` as quadratic polynomials in ``z``."""
+    nz, pairs = z_coordinates(d)
+
+    def p(i: int, j: int) -> XPoly:  # Pluecker coordinate (columns i < j of [I_2 | K])
+        if (i, j) == (0, 1):
+            return {_unit(nz): Fraction(1)}
+        if i == 0:
+            return {_unit(nz, d + (j - 2)): Fraction(1)}  # K[1, j-2]
+        if i == 1:
+            return {_unit(nz, j - 2): Fraction(-1)}  # -K[0, j-2]
+        return {_unit(nz, 2 * d + pairs.index((i - 2, j - 2))): Fraction(1)}
+
+    out = []
+    for i, j, k, l in combinations(range(d + 2), 4):
+        rel = padd(padd(pmul(p(i, j), p(k, l)), pmul(p(i, k), p(j, l)), -1), pmul(p(i, l), p(j, k)))
+        if rel:
+            out.append(ZConstraint(f"Pluecker p{i}{j} p{k}{l} - p{i}{k} p{j}{l} + p{i}{l} p{j}{k} = 0",
+                                   "pluecker", ((rel,),)))
+    return out
+
+
+def _normalized(g: ZConstraint) -> ZConstraint:
+    big = max(abs(v) for row in g.entries for p in row for v in p.values())
+    s = Fraction(2) ** round(float(np.log2(float(big))))
+    return ZConstraint(g.label, g.kind, tuple(tuple(pscale(p, 1 / s) for p in row) for row in g.entries))
+
+
+def stabilizer_constraints(systems) -> list[ZConstraint]:
+    """Hull rows (``"hull"``, system-major, ``j = 0..d``), their products within a system
+    (``"product"``, ``j <= l``), Schur-Cohn matrices (``"schur_cohn"``) and Pluecker relations,
+    exact in ``z`` (normalized by powers of two). Needs ``k = 2``."""
+    if systems.k != 2:
+        raise ValueError(f"the moment relaxation is implemented for k = 2, got k = {systems.k}")
+    d = systems.d
+    nz, _ = z_coordinates(d)
+    polys, labels = coeff_hull_polynomials(systems)
+    zp = [to_z(p, d) for p in polys]
+    out = [ZConstraint(lab, "hull", ((p,),)) for p, lab in zip(zp, labels, strict=True)]
+    for i in range(len(systems)):
+        for a, b in combinations_with_replacement(range(i * (d + 1), (i + 1) * (d + 1)), 2):
+            out.append(ZConstraint(f"({labels[a]}) * ({labels[b]})", "product", ((pmul(zp[a], zp[b]),),)))
+    for s in systems:
+        C = closed_loop_coefficients(s.A, s.B)
+        a_: list[XPoly] = [to_z({mono: v[d - j - 1] for mono, v in C.items() if v[d - j - 1]}, d)
+                           for j in range(d)]  # a_j (coefficient of z^j) = c_{d-j}
+        a_.append({_unit(nz): Fraction(1)})
+        H = schur_cohn_matrix(a_)
+        out.append(ZConstraint(f"{s.label}: Schur-Cohn matrix H(K) >= 0", "schur_cohn",
+                               tuple(tuple(r) for r in H)))
+    out += pluecker_relations(d)
+    return [_normalized(g) for g in out]
+
+
+def _slot(e: tuple[int, ...]) -> tuple[int, int]:
+    """The Gram entry ``(a, b)``, ``a <= b``, of ``(1, z)`` whose product is the monomial ``e``."""
+    idx = [i + 1 for i, x in enumerate(e) for _ in range(x)]
+    if len(idx) > 2:
+        raise ValueError("monomial of degree > 2 in z")
+    idx = [0] * (2 - len(idx)) + idx
+    return idx[0], idx[1]
+
+
+def _linear_map(polys: list[XPoly], size: int):
+    """Sparse ``A`` with ``(A vec(Y))_l = sum_e p_l[e] Y[slot(e)]`` (``vec`` column-major)."""
+    import scipy.sparse as sp
+
+    r_, c_, v_ = [], [], []
+    for l, p in enumerate(polys):
+        for e, v in p.items():
+            a, b = _slot(e)
+            r_.append(l)
+            c_.append(b * size + a)
+            v_.append(float(v))
+    return sp.csr_matrix((v_, (r_, c_)), shape=(len(polys), size * size))
+
+
+@dataclass(frozen=True)
+class MomentResult:
+    """The moment relaxation of one set.
+
+    Attributes
+    ----------
+    status : str
+        ``"refuted"`` (``t* < 0`` and a certificate that re-checked), ``"candidate"`` (``t* >= 0``
+        and ``Y`` rank one: ``K`` to re-check), ``"feasible"`` (``t* >= 0``: proves nothing),
+        ``"inconclusive"`` (solver failure or inaccuracy, or a certificate that did not re-check).
+    message : str
+    seconds : float
+    sizes : dict
+        ``moment_matrix`` (``1 + nz``), ``scalar_constraints``, ``schur_cohn`` (their sizes),
+        ``pluecker``.
+    solver_status : str
+        Clarabel's status of the relaxation, then of the certificate SDP (if solved).
+    t : float or None
+        Optimal margin ``t*``.
+    K : ndarray or None
+        Candidate gain (rank-one ``Y``).
+    certificate : dict or None
+        ``c``, ``w``, ``nu``, ``Z``, ``Z0`` and ``check`` (:func:`check_certificate`).
+    """
+
+    status: str
+    message: str
+    seconds: float
+    sizes: dict
+    solver_status: str
+    t: float | None = None
+    K: NDArray[np.float64] | None = None
+    certificate: dict | None = None
+
+    def evidence(self) -> dict:
+        """JSON-able record (the certificate's matrices included)."""
+        return {k: to_jsonable(getattr(self, k)) for k in
+                ("status", "seconds", "sizes", "solver_status", "t", "K", "certificate")}
+
+
+def _solve(cp, prob) -> str:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            prob.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError as exc:
+            return f"solver error: {exc}"
+    return str(prob.status)
+
+
+def moment_relaxation(systems, *, exact: bool = True, constraints: list[ZConstraint] | None = None) -> MomentResult:
+    """Solve the relaxation of the module docstring (cvxpy + Clarabel) and, if ``t* < 0``, the
+    certificate SDP and its re-checks (the exact one if ``exact``).
+
+    An inaccurate solve (``optimal_inaccurate``) refutes only if the exact re-check passes; any
+    other solver status is inconclusive.
+    """
+    import cvxpy as cp
+
+    t0 = time.perf_counter()
+    d = systems.d
+    nz, _ = z_coordinates(d)
+    size = nz + 1
+    cons = stabilizer_constraints(systems) if constraints is None else constraints
+    scal = [g for g in cons if g.m == 1 and g.kind != "pluecker"]
+    mats = [g for g in cons if g.m > 1]
+    plk = [g for g in cons if g.kind == "pluecker"]
+    sizes = {"moment_matrix": size, "scalar_constraints": len(scal), "schur_cohn": [g.m for g in mats],
+             "pluecker": len(plk)}
+    GS = _linear_map([g.entries[0][0] for g in scal], size)
+    GP = _linear_map([g.entries[0][0] for g in plk], size)
+    GH = [[_linear_map([g.entries[p][q] for q in range(g.m)], size) for p in range(g.m)] for g in mats]
+    Y = cp.Variable((size, size), symmetric=True)
+    t = cp.Variable()
+    vY = cp.vec(Y, order="F")
+
+    def H_of(Gm):
+        return cp.bmat([[cp.reshape(Gm[p] @ vY, (1, len(Gm)), order="C")] for p in range(len(Gm))])
+
+    Hs = [H_of(Gm) for Gm in GH]
+    cl = [Y[0, 0] == 1, Y >> 0, GS @ vY >= t, GP @ vY == 0]
+    cl += [0.5 * (H + H.T) - t * np.eye(H.shape[0]) >> 0 for H in Hs]
+    status = _solve(cp, cp.Problem(cp.Maximize(t), cl))
+    base: dict[str, Any] = {"sizes": sizes, "solver_status": status}
+    if status not in READ_STATUSES or t.value is None:
+        return MomentResult("inconclusive", f"moment relaxation: Clarabel status {status!r}",
+                            time.perf_counter() - t0, **base)
+    tv = float(t.value)
+    if tv >= 0:
+        Yv = 0.5 * (Y.value + Y.value.T)
+        ev = np.linalg.eigvalsh(Yv)
+        K = None
+        msg = f"moment relaxation feasible, t* = {tv:.3g} >= 0 (Clarabel {status!r}): proves nothing"
+        if ev[-1] > 0 and ev[-2] <= RANK_TOL * ev[-1]:
+            K = (Yv[0, 1: 2 * d + 1] / Yv[0, 0]).reshape(2, d)
+            msg += "; moment matrix numerically rank one: candidate gain from its first row"
+        return MomentResult("candidate" if K is not None else "feasible", msg, time.perf_counter() - t0,
+                            t=tv, K=K, **base)
+    cert = _dual_certificate(cp, size, GS, GP, GH, tv)
+    base["solver_status"] = f"{status}; certificate SDP: {cert['solver_status']}"
+    if cert.get("Z0") is None:
+        return MomentResult("inconclusive", f"moment relaxation: t* = {tv:.3g} < 0 but the certificate SDP "
+                            f"returned {cert['solver_status']!r}", time.perf_counter() - t0, t=tv, **base)
+    chk = check_certificate(cons, cert, exact=exact)
+    cert["check"] = chk
+    if chk["exact"] is not None:
+        ok = chk["exact"]["ok"]
+        how = "exact rational re-check " + ("passed" if ok else "FAILED")
+    else:
+        ok = chk["numeric"]["ok"] and status == "optimal"
+        how = "numeric re-check " + ("passed" if chk["numeric"]["ok"] else "FAILED") + " (exact not run)"
+    msg = (f"moment relaxation: t* = {tv:.3g} < 0 (Clarabel {status!r}), so no gain satisfies the "
+           f"closed-loop conditions; Positivstellensatz identity with c = {cert['c']:.3g}, "
+           f"lambda_min(Z0) = {chk['numeric']['lambda_min_Z0']:.3g}: {how}")
+    return MomentResult("refuted" if ok else "inconclusive", msg, time.perf_counter() - t0, t=tv,
+                        certificate=cert, **base)
+
+
+def _dual_certificate(cp, size: int, GS, GP, GH, tv: float) -> dict:
+    """Second SDP: ``c = t*/2`` fixed, maximize ``lambda_min(Z_0)`` (module docstring)."""
+    c = tv / 2
+    Z0 = cp.Variable((size, size), symmetric=True)
+    s = cp.Variable()
+    w = cp.Variable(GS.shape[0], nonneg=True)
+    nu = cp.Variable(GP.shape[0])
+    Zs = [cp.Variable((len(Gm), len(Gm)), symmetric=True) for Gm in GH]
+    E = np.zeros((size, size))
+    E[0, 0] = 1.0
+    # identity as a symmetric matrix of Gram-entry coefficients: sym(Z0) + sym(adjoints) = c E
+    lhs = cp.vec(Z0, order="F") + GS.T @ w + GP.T @ nu
+    trace = cp.sum(w)
+    for Gm, Z in zip(GH, Zs, strict=True):
+        for p in range(len(Gm)):
+            lhs = lhs + Gm[p].T @ Z[p, :]
+        trace = trace + cp.trace(Z)
+    L = cp.reshape(lhs, (size, size), order="F")
+    cons = [0.5 * (L + L.T) == c * E, trace == 1, Z0 - s * np.eye(size) >> 0, s <= 1]
+    cons += [Z >> 0 for Z in Zs]
+    status = _solve(cp, cp.Problem(cp.Maximize(s), cons))
+    out: dict[str, Any] = {"solver_status": status, "c": c, "Z0": None}
+    if status in READ_STATUSES and Z0.value is not None:
+        out.update(Z0=0.5 * (Z0.value + Z0.value.T), s=float(s.value), w=np.asarray(w.value, dtype=np.float64),
+                   nu=np.asarray(nu.value, dtype=np.float64) if nu.value is not None else np.zeros(GP.shape[0]),
+                   Z=[0.5 * (Z.value + Z.value.T) for Z in Zs])
+    return out
+
+
+def _psd_factor(Z: NDArray[np.float64]) -> NDArray[np.float64]:
+    lam, V = np.linalg.eigh(0.5 * (Z + Z.T))
+    return V * np.sqrt(np.clip(lam, 0.0, None))
+
+
+def _ldl_positive(M: list[list[Fraction]]) -> tuple[bool, int]:
+    """Exact ``LDL^T`` without pivoting: (all pivots > 0, index of the first failing pivot or -1)."""
+    A = [row[:] for row in M]
+    n = len(A)
+    for j in range(n):
+        p = A[j][j]
+        if p <= 0:
+            return False, j
+        for i in range(j + 1, n):
+            f = A[i][j] / p
+            if f:
+                Ai, Aj = A[i], A[j]
+                for col in range(j + 1, n):
+                    Ai[col] -= f * Aj[col]
+    return True, -1
+
+
+def _gram_from_identity(cons: list[ZConstraint], size: int, c, w, nu, Zs, num):
+    """``Z_0`` forced by the identity: entry ``(a, b)`` (and ``(b, a)``) of the monomial ``z_a z_b``
+    gets ``c [a = b = 0] - (multiplier terms)`` (halved off the diagonal)."""
+    G = [[num(0)] * size for _ in range(size)]
+    G[0][0] = num(c)
+    scal = [g for g in cons if g.m == 1 and g.kind != "pluecker"]
+    plk = [g for g in cons if g.kind == "pluecker"]
+    mats = [g for g in cons if g.m > 1]
+    terms = [(wl, g.entries[0][0]) for wl, g in zip(w, scal, strict=True)]
+    terms += [(nl, g.entries[0][0]) for nl, g in zip(nu, plk, strict=True)]
+    for Z, g in zip(Zs, mats, strict=True):
+        terms += [(Z[p][q], g.entries[p][q]) for p in range(g.m) for q in range(g.m)]
+    for mult, poly in terms:
+        if not mult:
+            continue
+        for e, v in poly.items():
+            a, b = _slot(e)
+            if a == b:
+                G[a][a] -= mult * num(v)
+            else:
+                h = mult * num(v) / 2
+                G[a][b] -= h
+                G[b][a] -= h
+    return G
+
+
+def check_certificate(cons: list[ZConstraint], cert: dict, *, exact: bool = True, margin: float = MARGIN) -> dict:
+    """Re-check a refutation certificate without the solver (module docstring).
+
+    Parameters
+    ----------
+    cons : list of ZConstraint
+        The exact constraints (:func:`stabilizer_constraints`), in the order the multipliers use.
+    cert : dict
+        ``c`` (< 0), ``w`` (one per hull/product row), ``nu`` (one per Pluecker relation), ``Z``
+        (one matrix per Schur-Cohn constraint), ``Z0`` (the solver's Gram matrix, compared only).
+    exact : bool
+        Also run the exact rational check.
+    margin : float
+        Relative eigenvalue margin of the numeric check.
+
+    Returns
+    -------
+    dict
+        ``numeric``: ``ok``, ``lambda_min_Z0``, ``norm_Z0``, ``solver_Z0_difference``, ``rule``;
+        ``exact``: None or ``ok``, ``first_bad_pivot``, ``c``, ``rule``.
+    """
+    size = np.asarray(cert["Z0"]).shape[0]
+    c = float(cert["c"])
+    w = np.clip(np.asarray(cert["w"], dtype=np.float64), 0.0, None)
+    nu = np.asarray(cert["nu"], dtype=np.float64)
+    Ls = [_psd_factor(np.asarray(Z, dtype=np.float64)) for Z in cert["Z"]]
+    G = np.array(_gram_from_identity(cons, size, c, w, nu, [L @ L.T for L in Ls], float))
+    ev = np.linalg.eigvalsh(G)
+    nrm = float(max(abs(ev[0]), abs(ev[-1])))
+    numeric = {"ok": bool(c < 0 and ev[0] > margin * max(1.0, nrm)), "lambda_min_Z0": float(ev[0]),
+               "norm_Z0": nrm, "solver_Z0_difference": float(np.max(np.abs(G - np.asarray(cert["Z0"])))),
+               "rule": f"w clipped at 0, Z_i projected PSD; Z0 forced by the identity; lambda_min(Z0) > "
+                       f"{margin:g} max(1, ||Z0||)"}
+    out: dict[str, Any] = {"numeric": numeric, "exact": None}
+    if not exact:
+        return out
+    cq = Fraction(c)
+    wq = [Fraction(float(v)) for v in w]
+    nq = [Fraction(float(v)) for v in nu]
+    Zq = []
+    for L in Ls:
+        Lq = [[Fraction(float(v)) for v in row] for row in L]
+        m = len(Lq)
+        Zq.append([[sum((Lq[p][j] * Lq[q][j] for j in range(m)), Fraction(0)) for q in range(m)] for p in range(m)])
+    Gq = _gram_from_identity(cons, size, cq, wq, nq, Zq, Fraction)
+    ok, bad = _ldl_positive(Gq)
+    out["exact"] = {"ok": bool(ok and cq < 0), "first_bad_pivot": bad, "c": f"{cq.numerator}/{cq.denominator}",
+                    "rule": "c < 0, w >= 0, nu and Z_i = L_i L_i^T rational; Z0 forced by the identity in exact "
+                            "arithmetic; every LDL^T pivot of Z0 > 0"}
+    return out
