@@ -32,7 +32,7 @@ NAME = "fig_phase_diagram"
 VERDICTS = ("certified", "refuted", "inconclusive")
 
 FULL = {
-    "dims": [[1, 1], [2, 1], [3, 2], [4, 2]],
+    "dims": [[1, 1], [2, 1], [3, 1], [4, 1], [3, 2], [4, 2], [5, 2], [6, 3]],
     "spreads": [0.001, 0.004, 0.016, 0.0625, 0.25, 1.0],
     "n_sets": 10,
     "n_systems": 5,
@@ -57,22 +57,34 @@ def unstable_similar_set(d: int, k: int, n_systems: int, spread: float, rho_open
 
 
 def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
-    """One cell of the grid: ``n_sets`` sets, one certificate each."""
+    """One cell of the grid: ``n_sets`` sets, one certificate each; every refutation is re-checked
+    from the data (:func:`lqr_meta_analysis.certify._recheck.recheck_refutation`)."""
+    import time
+
+    from lqr_meta_analysis.certify._recheck import recheck_refutation
     from lqr_meta_analysis.certify.stabilizer import certify_common_stabilizer
 
     counts = dict.fromkeys(VERDICTS, 0)
     methods: dict[str, int] = {}
-    max_rho = []
+    max_rho, seconds, rechecked, search_best = [], [], [], []
     for g in rng.spawn(config["n_sets"]):
         g_set, g_cert = g.spawn(2)
         S = unstable_similar_set(
             config["d"], config["k"], config["n_systems"], config["spread"], config["rho_open"], g_set
         )
+        t0 = time.perf_counter()
         cert = certify_common_stabilizer(S, rng=g_cert, time_budget=config["time_budget"])
+        seconds.append(time.perf_counter() - t0)
         counts[cert.status] = counts.get(cert.status, 0) + 1
-        methods[cert.method] = methods.get(cert.method, 0) + 1
+        methods[str(cert.method)] = methods.get(str(cert.method), 0) + 1
         max_rho.append(cert.max_rho)
-    return {"counts": counts, "decided_by": methods, "max_rho_at_witness": max_rho}
+        search = [a.evidence.get("best_max_rho") for a in cert.attempts if a.method == "search"]
+        search_best.append(search[0] if search else None)
+        if cert.refutation is not None:
+            ok, how = recheck_refutation(S, cert.refutation)
+            rechecked.append({"method": cert.method, "ok": ok, "how": how})
+    return {"counts": counts, "decided_by": methods, "max_rho_at_witness": max_rho, "seconds": seconds,
+            "refutations_rechecked": rechecked, "search_best_max_rho": search_best}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -106,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         j = spreads.index(cell["spread"])
         for v in VERDICTS:
             frac[v][i, j] = cell["counts"].get(v, 0) / cfg["n_sets"]
-    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4), sharey=True, constrained_layout=True)
+    fig, axes = plt.subplots(1, 3, figsize=(11, 5.2), sharey=True, constrained_layout=True)
     for ax, v in zip(axes, VERDICTS, strict=True):
         im = ax.imshow(frac[v], vmin=0, vmax=1, cmap="Greys", origin="lower", aspect="auto")
         for i in range(len(dims)):

@@ -355,10 +355,11 @@ def test_methods_are_the_stages_in_cost_order():
     from lqr_meta_analysis.certify import stabilizer as st
 
     assert st.METHODS == tuple(s.method for s in st.STAGES) == (
-        "pbh", "slab_lp", "jury_lp", "necessary_lp", "given_gain", "search", "cqlf_lmi", "dilated_lmi"
+        "pbh", "slab_lp", "jury_lp", "necessary_lp", "coeff_hull", "given_gain", "search", "moment_sdp",
+        "cqlf_lmi", "dilated_lmi"
     )
     auto_skipped = {s.method for s in st.STAGES if s.only_without_witness}
-    assert auto_skipped == {"necessary_lp", "cqlf_lmi", "dilated_lmi"}
+    assert auto_skipped == {"necessary_lp", "coeff_hull", "moment_sdp", "cqlf_lmi", "dilated_lmi"}
 
 
 def test_stage_outcome_keeps_verdict_and_evidence_consistent():

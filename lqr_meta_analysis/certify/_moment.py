@@ -1,6 +1,7 @@
-"""Moment relaxation (Lasserre; Henrion & Lasserre) of the common-stabilizer problem for k = 2.
+"""Moment relaxation (Lasserre; Henrion & Lasserre) of the common-stabilizer problem for k <= 2.
 
-**Coordinates.** For ``k = 2`` every coefficient of ``det(zI - A_i + B_i K)`` is an affine function
+**Coordinates.** For ``k = 1`` the closed-loop coefficients are affine in ``z = vec(K)``. For
+``k = 2`` every coefficient of ``det(zI - A_i + B_i K)`` is an affine function
 of ``z = (vec(K), mu)`` (:mod:`._coeff`; by Cauchy-Binet the determinant is linear in the minors of
 ``K``), where ``vec(K) = K.ravel()`` (row-major) and ``mu_{ab} = K[0, a] K[1, b] - K[0, b] K[1, a]``,
 ``a < b``, are the ``2 x 2`` minors: the Pluecker coordinates of ``[I_2 | K]``, which satisfy the
@@ -57,6 +58,7 @@ import warnings
 from dataclasses import dataclass
 from fractions import Fraction
 from itertools import combinations, combinations_with_replacement
+from math import lcm
 from typing import Any
 
 import numpy as np
@@ -68,6 +70,7 @@ from ._schur import XPoly, padd, pmul, pscale, schur_cohn_matrix
 
 __all__ = [
     "ZConstraint",
+    "MomentCertificate",
     "MomentResult",
     "z_coordinates",
     "pluecker_relations",
@@ -76,6 +79,7 @@ __all__ = [
     "check_certificate",
     "RANK_TOL",
     "MARGIN",
+    "PRODUCTS",
 ]
 
 #: Second-largest / largest eigenvalue of ``Y`` below which it counts as rank one.
@@ -99,8 +103,11 @@ class ZConstraint:
         return len(self.entries)
 
 
-def z_coordinates(d: int) -> tuple[int, list[tuple[int, int]]]:
-    """``(nz, pairs)``: ``z = (vec(K), mu_{ab} for (a, b) in pairs)``, ``nz = 2 d + C(d, 2)``."""
+def z_coordinates(d: int, k: int = 2) -> tuple[int, list[tuple[int, int]]]:
+    """``(nz, pairs)``: ``z = (vec(K), mu_{ab} for (a, b) in pairs)``, ``nz = 2 d + C(d, 2)`` for
+    ``k = 2``; ``z = vec(K)`` (``nz = d``, no pairs) for ``k = 1``."""
+    if k == 1:
+        return d, []
     pairs = list(combinations(range(d), 2))
     return 2 * d + len(pairs), pairs
 
@@ -112,8 +119,8 @@ def _unit(nz: int, *idx: int) -> tuple[int, ...]:
     return tuple(e)
 
 
-def to_z(p: Polynomial, d: int) -> XPoly:
-    """A polynomial in ``vec(K)`` (``k = 2``, multi-affine, alternating in the columns) as an
+def to_z(p: Polynomial, d: int, k: int = 2) -> XPoly:
+    """A polynomial in ``vec(K)`` (``k <= 2``, multi-affine, alternating in the columns) as an
     affine polynomial in ``z``.
 
     Raises
@@ -122,7 +129,7 @@ def to_z(p: Polynomial, d: int) -> XPoly:
         If the coefficients of ``K[0,a] K[1,b]`` and ``K[0,b] K[1,a]`` are not opposite (they are
         for every closed-loop characteristic coefficient).
     """
-    nz, pairs = z_coordinates(d)
+    nz, pairs = z_coordinates(d, k)
     out: XPoly = {}
     for mono, v in p.items():
         if len(mono) <= 1:
@@ -170,29 +177,39 @@ def _normalized(g: ZConstraint) -> ZConstraint:
     return ZConstraint(g.label, g.kind, tuple(tuple(pscale(p, 1 / s) for p in row) for row in g.entries))
 
 
-def stabilizer_constraints(systems) -> list[ZConstraint]:
-    """Hull rows (``"hull"``, system-major, ``j = 0..d``), their products within a system
-    (``"product"``, ``j <= l``), Schur-Cohn matrices (``"schur_cohn"``) and Pluecker relations,
-    exact in ``z`` (normalized by powers of two). Needs ``k = 2``."""
-    if systems.k != 2:
-        raise ValueError(f"the moment relaxation is implemented for k = 2, got k = {systems.k}")
+#: Which products of hull rows :func:`stabilizer_constraints` adds: within each system, or all pairs.
+PRODUCTS = ("system", "all")
+
+
+def stabilizer_constraints(systems, products: str = "system") -> list[ZConstraint]:
+    """Hull rows (``"hull"``, system-major, ``j = 0..d``), their pairwise products (``"product"``,
+    rows ``a <= b`` in that order; within each system for ``products="system"``, every pair for
+    ``products="all"``), Schur-Cohn matrices (``"schur_cohn"``) and Pluecker relations,
+    exact in ``z`` (normalized by powers of two). Needs ``k <= 2`` (for ``k = 1``, ``z = vec(K)``
+    and there are no Pluecker relations)."""
+    k = systems.k
+    if k > 2:
+        raise ValueError(f"the moment relaxation is implemented for k <= 2, got k = {k}")
     d = systems.d
-    nz, _ = z_coordinates(d)
+    nz, _ = z_coordinates(d, k)
     polys, labels = coeff_hull_polynomials(systems)
-    zp = [to_z(p, d) for p in polys]
+    zp = [to_z(p, d, k) for p in polys]
+    if products not in PRODUCTS:
+        raise ValueError(f"products must be one of {PRODUCTS}, got {products!r}")
     out = [ZConstraint(lab, "hull", ((p,),)) for p, lab in zip(zp, labels, strict=True)]
-    for i in range(len(systems)):
-        for a, b in combinations_with_replacement(range(i * (d + 1), (i + 1) * (d + 1)), 2):
+    for a, b in combinations_with_replacement(range(len(zp)), 2):
+        if products == "all" or a // (d + 1) == b // (d + 1):
             out.append(ZConstraint(f"({labels[a]}) * ({labels[b]})", "product", ((pmul(zp[a], zp[b]),),)))
     for s in systems:
         C = closed_loop_coefficients(s.A, s.B)
-        a_: list[XPoly] = [to_z({mono: v[d - j - 1] for mono, v in C.items() if v[d - j - 1]}, d)
+        a_: list[XPoly] = [to_z({mono: v[d - j - 1] for mono, v in C.items() if v[d - j - 1]}, d, k)
                            for j in range(d)]  # a_j (coefficient of z^j) = c_{d-j}
         a_.append({_unit(nz): Fraction(1)})
         H = schur_cohn_matrix(a_)
         out.append(ZConstraint(f"{s.label}: Schur-Cohn matrix H(K) >= 0", "schur_cohn",
                                tuple(tuple(r) for r in H)))
-    out += pluecker_relations(d)
+    if k == 2:
+        out += pluecker_relations(d)
     return [_normalized(g) for g in out]
 
 
@@ -220,6 +237,69 @@ def _linear_map(polys: list[XPoly], size: int):
 
 
 @dataclass(frozen=True)
+class MomentCertificate:
+    """A Positivstellensatz refutation (module docstring) with its re-checks.
+
+    Attributes
+    ----------
+    c : float
+        The identity's constant (``< 0``).
+    w : ndarray
+        Multipliers of the hull rows and their products, in :func:`stabilizer_constraints` order.
+    nu : ndarray
+        Multipliers of the Pluecker relations.
+    Z : tuple of ndarray
+        PSD multipliers of the Schur-Cohn matrices (one per system).
+    Z0 : ndarray
+        The solver's Gram matrix on ``(1, z)`` (the re-checks recompute it from the identity).
+    labels : tuple of str
+        Labels of the scalar rows, then of the Pluecker relations, then of the matrices.
+    numeric : dict
+        The numeric re-check (:func:`check_certificate`).
+    exact : dict or None
+        The exact rational re-check (None if not run).
+    t : float
+        The relaxation's optimum ``t*``.
+    products : str
+        The ``products`` argument of :func:`stabilizer_constraints` the multipliers refer to.
+    """
+
+    c: float
+    w: NDArray[np.float64]
+    nu: NDArray[np.float64]
+    Z: tuple[NDArray[np.float64], ...]
+    Z0: NDArray[np.float64]
+    labels: tuple[str, ...]
+    numeric: dict
+    exact: dict | None
+    t: float
+    products: str = "system"
+
+    @property
+    def ok(self) -> bool:
+        """Re-checked: exactly if the exact check ran, else numerically."""
+        return bool(self.exact["ok"]) if self.exact is not None else bool(self.numeric["ok"])
+
+    @property
+    def explanation(self) -> str:
+        how = ("in exact rational arithmetic" if self.exact is not None and self.exact["ok"]
+               else f"numerically ({self.numeric['rule']})")
+        return (f"(1, z) Z0 (1, z)^T + sum_l w_l g_l(z) + sum_i <Z_i, H_i(z)> + sum_r nu_r rho_r(z) = "
+                f"{self.c:.6g} < 0 identically in z = (vec K, 2x2 minors of K), with w >= 0, Z_i >= 0 and "
+                f"Z0 > 0 (lambda_min = {self.numeric['lambda_min_Z0']:.3g}) checked {how}; the left side is "
+                ">= 0 at any common stabilizer, so none exists")
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_jsonable({
+            "kind": "positivstellensatz",
+            "coordinates": "z = (K.ravel(), mu_ab = K[0,a] K[1,b] - K[0,b] K[1,a], a < b)",
+            "c": self.c, "w": self.w, "nu": self.nu, "Z": self.Z, "Z0": self.Z0, "labels": self.labels,
+            "numeric_check": self.numeric, "exact_check": self.exact, "t": self.t, "products": self.products,
+            "explanation": self.explanation,
+        })
+
+
+@dataclass(frozen=True)
 class MomentResult:
     """The moment relaxation of one set.
 
@@ -240,8 +320,8 @@ class MomentResult:
         Optimal margin ``t*``.
     K : ndarray or None
         Candidate gain (rank-one ``Y``).
-    certificate : dict or None
-        ``c``, ``w``, ``nu``, ``Z``, ``Z0`` and ``check`` (:func:`check_certificate`).
+    certificate : MomentCertificate or None
+        The dual identity and its re-checks (also when they failed: then status is inconclusive).
     """
 
     status: str
@@ -251,12 +331,12 @@ class MomentResult:
     solver_status: str
     t: float | None = None
     K: NDArray[np.float64] | None = None
-    certificate: dict | None = None
+    certificate: MomentCertificate | None = None
 
     def evidence(self) -> dict:
         """JSON-able record (the certificate's matrices included)."""
         return {k: to_jsonable(getattr(self, k)) for k in
-                ("status", "seconds", "sizes", "solver_status", "t", "K", "certificate")}
+                ("sizes", "solver_status", "t", "K", "certificate")}
 
 
 def _solve(cp, prob) -> str:
@@ -269,9 +349,11 @@ def _solve(cp, prob) -> str:
     return str(prob.status)
 
 
-def moment_relaxation(systems, *, exact: bool = True, constraints: list[ZConstraint] | None = None) -> MomentResult:
+def moment_relaxation(systems, *, exact: bool = True, products: str = "system",
+                      constraints: list[ZConstraint] | None = None) -> MomentResult:
     """Solve the relaxation of the module docstring (cvxpy + Clarabel) and, if ``t* < 0``, the
-    certificate SDP and its re-checks (the exact one if ``exact``).
+    certificate SDP and its re-checks (the exact one if ``exact``). ``products`` selects the hull
+    products (:func:`stabilizer_constraints`; ``constraints`` overrides it).
 
     An inaccurate solve (``optimal_inaccurate``) refutes only if the exact re-check passes; any
     other solver status is inconclusive.
@@ -279,15 +361,15 @@ def moment_relaxation(systems, *, exact: bool = True, constraints: list[ZConstra
     import cvxpy as cp
 
     t0 = time.perf_counter()
-    d = systems.d
-    nz, _ = z_coordinates(d)
+    d, k = systems.d, systems.k
+    nz, _ = z_coordinates(d, k)
     size = nz + 1
-    cons = stabilizer_constraints(systems) if constraints is None else constraints
+    cons = stabilizer_constraints(systems, products) if constraints is None else constraints
     scal = [g for g in cons if g.m == 1 and g.kind != "pluecker"]
     mats = [g for g in cons if g.m > 1]
     plk = [g for g in cons if g.kind == "pluecker"]
     sizes = {"moment_matrix": size, "scalar_constraints": len(scal), "schur_cohn": [g.m for g in mats],
-             "pluecker": len(plk)}
+             "pluecker": len(plk), "products": products}
     GS = _linear_map([g.entries[0][0] for g in scal], size)
     GP = _linear_map([g.entries[0][0] for g in plk], size)
     GH = [[_linear_map([g.entries[p][q] for q in range(g.m)], size) for p in range(g.m)] for g in mats]
@@ -299,7 +381,7 @@ def moment_relaxation(systems, *, exact: bool = True, constraints: list[ZConstra
         return cp.bmat([[cp.reshape(Gm[p] @ vY, (1, len(Gm)), order="C")] for p in range(len(Gm))])
 
     Hs = [H_of(Gm) for Gm in GH]
-    cl = [Y[0, 0] == 1, Y >> 0, GS @ vY >= t, GP @ vY == 0]
+    cl = [Y[0, 0] == 1, Y >> 0, GS @ vY >= t] + ([GP @ vY == 0] if plk else [])
     cl += [0.5 * (H + H.T) - t * np.eye(H.shape[0]) >> 0 for H in Hs]
     status = _solve(cp, cp.Problem(cp.Maximize(t), cl))
     base: dict[str, Any] = {"sizes": sizes, "solver_status": status}
@@ -313,7 +395,7 @@ def moment_relaxation(systems, *, exact: bool = True, constraints: list[ZConstra
         K = None
         msg = f"moment relaxation feasible, t* = {tv:.3g} >= 0 (Clarabel {status!r}): proves nothing"
         if ev[-1] > 0 and ev[-2] <= RANK_TOL * ev[-1]:
-            K = (Yv[0, 1: 2 * d + 1] / Yv[0, 0]).reshape(2, d)
+            K = (Yv[0, 1: k * d + 1] / Yv[0, 0]).reshape(k, d)
             msg += "; moment matrix numerically rank one: candidate gain from its first row"
         return MomentResult("candidate" if K is not None else "feasible", msg, time.perf_counter() - t0,
                             t=tv, K=K, **base)
@@ -323,7 +405,10 @@ def moment_relaxation(systems, *, exact: bool = True, constraints: list[ZConstra
         return MomentResult("inconclusive", f"moment relaxation: t* = {tv:.3g} < 0 but the certificate SDP "
                             f"returned {cert['solver_status']!r}", time.perf_counter() - t0, t=tv, **base)
     chk = check_certificate(cons, cert, exact=exact)
-    cert["check"] = chk
+    labels = tuple(g.label for g in scal) + tuple(g.label for g in plk) + tuple(g.label for g in mats)
+    certificate = MomentCertificate(c=cert["c"], w=cert["w"], nu=cert["nu"], Z=tuple(cert["Z"]),
+                                    Z0=cert["Z0"], labels=labels, numeric=chk["numeric"],
+                                    exact=chk["exact"], t=tv, products=products)
     if chk["exact"] is not None:
         ok = chk["exact"]["ok"]
         how = "exact rational re-check " + ("passed" if ok else "FAILED")
@@ -334,7 +419,7 @@ def moment_relaxation(systems, *, exact: bool = True, constraints: list[ZConstra
            f"closed-loop conditions; Positivstellensatz identity with c = {cert['c']:.3g}, "
            f"lambda_min(Z0) = {chk['numeric']['lambda_min_Z0']:.3g}: {how}")
     return MomentResult("refuted" if ok else "inconclusive", msg, time.perf_counter() - t0, t=tv,
-                        certificate=cert, **base)
+                        certificate=certificate, **base)
 
 
 def _dual_certificate(cp, size: int, GS, GP, GH, tv: float) -> dict:
@@ -343,12 +428,12 @@ def _dual_certificate(cp, size: int, GS, GP, GH, tv: float) -> dict:
     Z0 = cp.Variable((size, size), symmetric=True)
     s = cp.Variable()
     w = cp.Variable(GS.shape[0], nonneg=True)
-    nu = cp.Variable(GP.shape[0])
+    nu = cp.Variable(GP.shape[0]) if GP.shape[0] else None
     Zs = [cp.Variable((len(Gm), len(Gm)), symmetric=True) for Gm in GH]
     E = np.zeros((size, size))
     E[0, 0] = 1.0
     # identity as a symmetric matrix of Gram-entry coefficients: sym(Z0) + sym(adjoints) = c E
-    lhs = cp.vec(Z0, order="F") + GS.T @ w + GP.T @ nu
+    lhs = cp.vec(Z0, order="F") + GS.T @ w + (GP.T @ nu if nu is not None else 0)
     trace = cp.sum(w)
     for Gm, Z in zip(GH, Zs, strict=True):
         for p in range(len(Gm)):
@@ -360,8 +445,9 @@ def _dual_certificate(cp, size: int, GS, GP, GH, tv: float) -> dict:
     status = _solve(cp, cp.Problem(cp.Maximize(s), cons))
     out: dict[str, Any] = {"solver_status": status, "c": c, "Z0": None}
     if status in READ_STATUSES and Z0.value is not None:
-        out.update(Z0=0.5 * (Z0.value + Z0.value.T), s=float(s.value), w=np.asarray(w.value, dtype=np.float64),
-                   nu=np.asarray(nu.value, dtype=np.float64) if nu.value is not None else np.zeros(GP.shape[0]),
+        out.update(Z0=0.5 * (Z0.value + Z0.value.T), s=float(s.value),
+                   w=np.asarray(w.value, dtype=np.float64),
+                   nu=np.asarray(nu.value, dtype=np.float64) if nu is not None else np.zeros(0),
                    Z=[0.5 * (Z.value + Z.value.T) for Z in Zs])
     return out
 
@@ -388,11 +474,8 @@ def _ldl_positive(M: list[list[Fraction]]) -> tuple[bool, int]:
     return True, -1
 
 
-def _gram_from_identity(cons: list[ZConstraint], size: int, c, w, nu, Zs, num):
-    """``Z_0`` forced by the identity: entry ``(a, b)`` (and ``(b, a)``) of the monomial ``z_a z_b``
-    gets ``c [a = b = 0] - (multiplier terms)`` (halved off the diagonal)."""
-    G = [[num(0)] * size for _ in range(size)]
-    G[0][0] = num(c)
+def _identity_terms(cons: list[ZConstraint], w, nu, Zs) -> list[tuple[Any, XPoly]]:
+    """``(multiplier, polynomial)`` pairs of the identity's multiplier terms."""
     scal = [g for g in cons if g.m == 1 and g.kind != "pluecker"]
     plk = [g for g in cons if g.kind == "pluecker"]
     mats = [g for g in cons if g.m > 1]
@@ -400,21 +483,39 @@ def _gram_from_identity(cons: list[ZConstraint], size: int, c, w, nu, Zs, num):
     terms += [(nl, g.entries[0][0]) for nl, g in zip(nu, plk, strict=True)]
     for Z, g in zip(Zs, mats, strict=True):
         terms += [(Z[p][q], g.entries[p][q]) for p in range(g.m) for q in range(g.m)]
-    for mult, poly in terms:
-        if not mult:
-            continue
+    return [(m, poly) for m, poly in terms if m]
+
+
+def _gram_float(cons, size, c, w, nu, Zs) -> NDArray[np.float64]:
+    """``Z_0`` forced by the identity: entry ``(a, b)`` (and ``(b, a)``) of the monomial ``z_a z_b``
+    gets ``c [a = b = 0] - (multiplier terms)`` (halved off the diagonal)."""
+    G = np.zeros((size, size))
+    G[0, 0] = c
+    for mult, poly in _identity_terms(cons, w, nu, Zs):
         for e, v in poly.items():
             a, b = _slot(e)
-            if a == b:
-                G[a][a] -= mult * num(v)
-            else:
-                h = mult * num(v) / 2
-                G[a][b] -= h
-                G[b][a] -= h
+            G[a, b] -= mult * float(v) / (1 if a == b else 2)
+            if a != b:
+                G[b, a] = G[a, b]
     return G
 
 
-def check_certificate(cons: list[ZConstraint], cert: dict, *, exact: bool = True, margin: float = MARGIN) -> dict:
+def _gram_exact(cons, size, c: Fraction, w, nu, Zs) -> list[list[Fraction]]:
+    """:func:`_gram_float` in exact arithmetic: integer sums over one common denominator."""
+    terms = _identity_terms(cons, w, nu, Zs)
+    D = lcm(c.denominator, *(m.denominator * v.denominator for m, poly in terms for v in poly.values()))
+    acc = [[0] * size for _ in range(size)]
+    acc[0][0] = c.numerator * (D // c.denominator)
+    for mult, poly in terms:
+        for e, v in poly.items():
+            a, b = _slot(e)
+            acc[a][b] -= mult.numerator * v.numerator * (D // (mult.denominator * v.denominator))
+    return [[Fraction(acc[a][b] if a == b else acc[min(a, b)][max(a, b)], D if a == b else 2 * D)
+             for b in range(size)] for a in range(size)]
+
+
+def check_certificate(cons: list[ZConstraint], cert: dict, *, exact: bool = True,
+                      margin: float = MARGIN) -> dict:
     """Re-check a refutation certificate without the solver (module docstring).
 
     Parameters
@@ -440,7 +541,7 @@ def check_certificate(cons: list[ZConstraint], cert: dict, *, exact: bool = True
     w = np.clip(np.asarray(cert["w"], dtype=np.float64), 0.0, None)
     nu = np.asarray(cert["nu"], dtype=np.float64)
     Ls = [_psd_factor(np.asarray(Z, dtype=np.float64)) for Z in cert["Z"]]
-    G = np.array(_gram_from_identity(cons, size, c, w, nu, [L @ L.T for L in Ls], float))
+    G = _gram_float(cons, size, c, w, nu, [L @ L.T for L in Ls])
     ev = np.linalg.eigvalsh(G)
     nrm = float(max(abs(ev[0]), abs(ev[-1])))
     numeric = {"ok": bool(c < 0 and ev[0] > margin * max(1.0, nrm)), "lambda_min_Z0": float(ev[0]),
@@ -457,10 +558,12 @@ def check_certificate(cons: list[ZConstraint], cert: dict, *, exact: bool = True
     for L in Ls:
         Lq = [[Fraction(float(v)) for v in row] for row in L]
         m = len(Lq)
-        Zq.append([[sum((Lq[p][j] * Lq[q][j] for j in range(m)), Fraction(0)) for q in range(m)] for p in range(m)])
-    Gq = _gram_from_identity(cons, size, cq, wq, nq, Zq, Fraction)
+        Zq.append([[sum((Lq[p][j] * Lq[q][j] for j in range(m)), Fraction(0)) for q in range(m)]
+                   for p in range(m)])
+    Gq = _gram_exact(cons, size, cq, wq, nq, Zq)
     ok, bad = _ldl_positive(Gq)
-    out["exact"] = {"ok": bool(ok and cq < 0), "first_bad_pivot": bad, "c": f"{cq.numerator}/{cq.denominator}",
-                    "rule": "c < 0, w >= 0, nu and Z_i = L_i L_i^T rational; Z0 forced by the identity in exact "
-                            "arithmetic; every LDL^T pivot of Z0 > 0"}
+    out["exact"] = {"ok": bool(ok and cq < 0), "first_bad_pivot": bad,
+                    "c": f"{cq.numerator}/{cq.denominator}",
+                    "rule": "c < 0, w >= 0, nu and Z_i = L_i L_i^T rational; Z0 forced by the identity "
+                            "in exact arithmetic; every LDL^T pivot of Z0 > 0"}
     return out

@@ -17,6 +17,7 @@ coefficients have degree ``<= k`` in ``vec(K)``, ``H`` has degree ``<= 2k``.
 from __future__ import annotations
 
 from fractions import Fraction
+from math import lcm
 
 __all__ = ["XPoly", "from_monomials", "padd", "pmul", "pscale", "degree", "schur_cohn_matrix"]
 
@@ -41,13 +42,23 @@ def padd(p: XPoly, q: XPoly, s: int = 1) -> XPoly:
     return {m: v for m, v in out.items() if v}
 
 
+def _integers(p: XPoly) -> tuple[int, dict[tuple[int, ...], int]]:
+    """``(L, {e: L * p[e]})`` with ``L`` the least common denominator."""
+    L = lcm(*(v.denominator for v in p.values())) if p else 1
+    return L, {e: v.numerator * (L // v.denominator) for e, v in p.items()}
+
+
 def pmul(p: XPoly, q: XPoly) -> XPoly:
-    out: XPoly = {}
-    for m1, v1 in p.items():
-        for m2, v2 in q.items():
+    """Exact product (integer arithmetic on common denominators)."""
+    Lp, pi = _integers(p)
+    Lq, qi = _integers(q)
+    out: dict[tuple[int, ...], int] = {}
+    for m1, v1 in pi.items():
+        for m2, v2 in qi.items():
             m = tuple(a + b for a, b in zip(m1, m2, strict=True))
-            out[m] = out.get(m, Fraction(0)) + v1 * v2
-    return {m: v for m, v in out.items() if v}
+            out[m] = out.get(m, 0) + v1 * v2
+    L = Lp * Lq
+    return {m: Fraction(v, L) for m, v in out.items() if v}
 
 
 def pscale(p: XPoly, s: Fraction) -> XPoly:

@@ -13,10 +13,21 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     Jury polytope).
 ``necessary_lp``
     Affine necessary conditions (``|tr(A_i - B_i K)| < d``; Jury's for ``k = 1``); refutes only.
+``coeff_hull``
+    The Fam-Meditch coefficient-space conditions (:mod:`._coeff`): the closed-loop characteristic
+    coefficients of every system lie in the open simplex spanned by ``(z-1)^j (z+1)^(d-j)``. An
+    exact strict LP in ``vec(K)`` for ``k = 1`` (implies the trace test, strictly stronger for
+    ``d >= 3``), in the lifted monomials of ``vec(K)`` for ``k >= 2``; refutes only, with exact
+    Motzkin multipliers.
 ``given_gain``
     The user's gain, re-checked.
 ``search``
     Nonsmooth BFGS on ``max_i rho(A_i - B_i K)`` from several starts (:mod:`._search`).
+``moment_sdp`` (``k <= 2``)
+    The moment relaxation of "every ``A_i - B_i K`` is Schur" (:mod:`._moment`: Schur-Cohn
+    matrices, hull rows and their products in the Pluecker coordinates of ``[I | K]``, cvxpy +
+    Clarabel), only where no witness was found: ``t* < 0`` refutes with a Positivstellensatz
+    identity re-checked in exact rational arithmetic; a rank-one moment matrix proposes a gain.
 ``cqlf_lmi`` and ``dilated_lmi``
     Sufficient LMIs (:mod:`._lmi`, cvxpy + Clarabel). With ``methods=None`` they run only when no
     witness was found by the cheaper methods (both can fail when a stabilizer exists, the search
@@ -52,7 +63,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -61,7 +72,9 @@ from numpy.typing import ArrayLike, NDArray
 from .._validation import as_gain
 from .._values import to_jsonable
 from ..systems import SystemSet, as_system_set
+from ._coeff import MAX_MONOMIALS, coeff_hull_system
 from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_system, slab_system, solve_strict
+from ._moment import MomentCertificate
 from ._pbh import PBHResult, pbh_test
 from ._result import STATUSES, MethodOutcome
 from ._search import search_common_stabilizer
@@ -96,19 +109,21 @@ class Refutation:
     Attributes
     ----------
     method : str
-        The method that refuted (``"pbh"`` or an LP method).
+        The method that refuted (``"pbh"``, an LP method or ``"moment_sdp"``).
     explanation : str
         The certificate in words.
-    certificate : PBHResult or MotzkinCertificate
-        An uncontrollable mode with ``|lambda| >= 1`` of one system, or exact Motzkin multipliers
-        of an infeasible system of strict linear inequalities in ``vec(K)``.
+    certificate : PBHResult, MotzkinCertificate or MomentCertificate
+        An uncontrollable mode with ``|lambda| >= 1`` of one system, exact Motzkin multipliers
+        of an infeasible system of strict linear inequalities in ``vec(K)`` (or, for
+        ``coeff_hull`` with ``k >= 2``, in its lifted monomials), or a Positivstellensatz identity.
     t : float or None
-        For an LP refutation, the LP optimum ``t*`` (``<= 0``, or None if the primal LP failed).
+        For an LP refutation, the LP optimum ``t*`` (``<= 0``, or None if the primal LP failed);
+        for ``moment_sdp`` the relaxation's ``t* < 0``.
     """
 
     method: str
     explanation: str
-    certificate: PBHResult | MotzkinCertificate
+    certificate: PBHResult | MotzkinCertificate | MomentCertificate
     t: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -391,16 +406,79 @@ def _necessary_lp(ctx: StageContext) -> StageOutcome:
     )
 
 
+#: Largest d for the exact coefficient computation of ``coeff_hull`` (O((d+1)^k d^4) rationals).
+MAX_COEFF_DIM = 12
+#: Largest d of the moment relaxation (moment matrix 1 + d for k = 1, 1 + 2d + d(d-1)/2 for k = 2).
+MAX_MOMENT_DIM = 8
+
+
+def _coeff_hull(ctx: StageContext) -> StageOutcome:
+    S = ctx.systems
+    if S.d > MAX_COEFF_DIM or (S.d + 1) ** S.k > MAX_MONOMIALS:
+        return StageOutcome(status="skipped",
+                            message=f"(d, k) = ({S.d}, {S.k}): exact coefficients too costly (needs "
+                            f"d <= {MAX_COEFF_DIM} and (d + 1)^k <= {MAX_MONOMIALS})")
+    st, variables = coeff_hull_system(S)
+    out = solve_strict(st)
+    space = "vec(K)" if S.k == 1 else f"{len(variables)} lifted monomials of vec(K)"
+    if out.feasible is False and out.certificate is not None:
+        return _lp_refutation("coeff_hull", out.t, out.certificate,
+                              f"coefficient-hull conditions (Fam-Meditch, linear in {space})",
+                              "are incompatible")
+    return StageOutcome(
+        status="inconclusive",
+        message=f"coefficient-hull conditions ({len(st.c)} strict inequalities in {space}) are satisfiable "
+        f"(t* = {out.t}); necessary only",
+        evidence={"t": out.t, "rows": st.labels, "lp_status": out.lp_status},
+    )
+
+
+def _moment_sdp(ctx: StageContext) -> StageOutcome:
+    S = ctx.systems
+    if S.k > 2 or S.d > MAX_MOMENT_DIM or (S.k == 1 and S.d < 3):
+        return StageOutcome(status="skipped",
+                            message=f"implemented for k <= 2, d <= {MAX_MOMENT_DIM} (d >= 3 for k = 1, where "
+                            "jury_lp is exact below); "
+                            f"here (d, k) = ({S.d}, {S.k})")
+    if ctx.remaining() == 0.0:
+        return StageOutcome(status="skipped", message=f"time budget of {ctx.time_budget:g} s used up")
+    from ._moment import moment_relaxation
+
+    res = moment_relaxation(S)
+    levels = [res]
+    if res.status == "feasible" and ctx.remaining() != 0.0:  # not decided: all cross-system products
+        res = moment_relaxation(S, products="all")
+        levels.append(res)
+    if len(levels) > 1:
+        res = replace(res, seconds=sum(r.seconds for r in levels),
+                      message=f"within-system products: {levels[0].message}; all products: {res.message}")
+    if res.status == "refuted" and res.certificate is not None:
+        cert = res.certificate
+        refutation = Refutation(method="moment_sdp", explanation=cert.explanation, certificate=cert, t=res.t)
+        return StageOutcome(status="refuted", message=res.message, evidence=res.evidence(),
+                            refutation=refutation)
+    if res.status == "candidate" and res.K is not None:
+        out = ctx.propose("moment_sdp", res.K, res.message)
+        return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
+                            evidence={**res.evidence(), **out.evidence})
+    return StageOutcome(status="inconclusive", message=res.message, evidence=res.evidence())
+
+
 def _given_gain(ctx: StageContext) -> StageOutcome:
     if ctx.gain is None:
         return StageOutcome(status="skipped", message="no gain given")
     return ctx.propose("given_gain", ctx.gain, "given gain")
 
 
+#: Share of the remaining time budget the search may use (the rest is left to moment_sdp and the LMIs).
+SEARCH_SHARE = 0.5
+
+
 def _search(ctx: StageContext) -> StageOutcome:
     gains = ([ctx.gain] if ctx.gain is not None else []) + [c.K for c in ctx.candidates]
+    left = ctx.remaining()
     found = search_common_stabilizer(ctx.systems, gains=gains, n_starts=ctx.search_starts, rng=ctx.rng,
-                                     time_budget=ctx.remaining())
+                                     time_budget=None if left is None else SEARCH_SHARE * left)
     if found.max_rho < 1:
         out = ctx.propose("search", found.K, f"BFGS search ({len(found.runs)} starts)")
         return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
@@ -435,8 +513,10 @@ STAGES: tuple[Stage, ...] = (
     Stage("slab_lp", _slab_lp),
     Stage("jury_lp", _jury_lp),
     Stage("necessary_lp", _necessary_lp, only_without_witness=True),
+    Stage("coeff_hull", _coeff_hull, only_without_witness=True),
     Stage("given_gain", _given_gain),
     Stage("search", _search),
+    Stage("moment_sdp", _moment_sdp, only_without_witness=True),
     Stage("cqlf_lmi", _lmi_stage("cqlf_lmi"), only_without_witness=True),
     Stage("dilated_lmi", _lmi_stage("dilated_lmi"), only_without_witness=True),
 )
@@ -524,9 +604,9 @@ def certify_common_stabilizer(
     search_starts : int, optional
         Number of starting gains of the local search.
     time_budget : float, optional
-        Seconds; the search stops when it is used up and the LMIs are then skipped (an LP or
-        LMI solve already started is not interrupted; at (d, k) = (20, 10) one LMI solve takes
-        10-30 s on 2 cores).
+        Seconds; the search may use :data:`SEARCH_SHARE` of what is left when it starts, and
+        ``moment_sdp`` and the LMIs are skipped once it is used up (an LP, SDP or LMI solve already
+        started is not interrupted; at (d, k) = (20, 10) one LMI solve takes 10-30 s on 2 cores).
 
     Returns
     -------

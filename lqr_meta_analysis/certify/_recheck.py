@@ -1,0 +1,56 @@
+"""Re-check a refutation of Assumption 1.1 from the data alone (no object of the run is trusted).
+
+:func:`recheck_refutation` rebuilds the rows or constraints the certificate refers to from the
+systems (the float data as exact rationals) and verifies the certificate's numbers against them:
+
+* Motzkin (``slab_lp``, ``jury_lp``, ``necessary_lp``, ``coeff_hull``): the rows at ``row_index``
+  of the rebuilt :class:`~._lp.StrictSystem` must equal the certificate's, and ``y >= 0``,
+  ``y != 0``, ``sum_j y_j G_j = 0``, ``sum_j y_j c_j <= 0`` hold exactly;
+* ``moment_sdp``: :func:`~._moment.check_certificate` with exact arithmetic on the rebuilt
+  constraints;
+* ``pbh``: the PBH test of the named system, run again, finds it not stabilizable.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+from ._coeff import coeff_hull_system
+from ._lp import MotzkinCertificate, jury2_system, necessary_system, slab_system
+from ._moment import MomentCertificate, check_certificate, stabilizer_constraints
+from ._pbh import PBHResult, pbh_test
+
+__all__ = ["recheck_refutation"]
+
+_BUILDERS = {
+    "slab_lp": slab_system,
+    "jury_lp": jury2_system,
+    "necessary_lp": necessary_system,
+    "coeff_hull": lambda S: coeff_hull_system(S)[0],
+}
+
+
+def recheck_refutation(systems, refutation) -> tuple[bool, str]:
+    """``(ok, how)``: whether ``refutation`` (a :class:`~.stabilizer.Refutation`) re-checks."""
+    cert = refutation.certificate
+    if isinstance(cert, PBHResult):
+        again = [pbh_test(s) for s in systems if s.label == cert.name]
+        ok = bool(again) and not again[0].stabilizable
+        return ok, "PBH test re-run on the named system"
+    if isinstance(cert, MomentCertificate):
+        numbers = {"c": cert.c, "w": cert.w, "nu": cert.nu, "Z": cert.Z, "Z0": cert.Z0}
+        chk = check_certificate(stabilizer_constraints(systems, cert.products), numbers, exact=True)
+        exact = chk["exact"]
+        return bool(exact is not None and exact["ok"]), "Positivstellensatz identity re-checked exactly"
+    if isinstance(cert, MotzkinCertificate):
+        st = _BUILDERS[refutation.method](systems)
+        rows = [st.G[j] for j in cert.row_index]
+        cs = [st.c[j] for j in cert.row_index]
+        y = list(cert.multipliers)
+        same = list(cs) == list(cert.c) and all(
+            list(r) == list(g) for r, g in zip(rows, cert.G_rows, strict=True))
+        comb = [sum((yj * r[col] for yj, r in zip(y, rows, strict=True)), Fraction(0)) for col in range(st.n)]
+        rhs = sum((yj * cj for yj, cj in zip(y, cs, strict=True)), Fraction(0))
+        ok = same and all(v >= 0 for v in y) and any(v > 0 for v in y) and not any(comb) and rhs <= 0
+        return bool(ok), "Motzkin multipliers re-checked exactly on rows rebuilt from the data"
+    return False, f"unknown certificate type {type(cert).__name__}"
