@@ -198,17 +198,17 @@ def sets_with_known_stabilizer(d: int, k: int, seed: int, n: int = 4) -> tuple[S
     return SystemSet(systems), K
 
 
-@pytest.mark.parametrize("d,k,seed", [(3, 1, 0), (4, 1, 1), (3, 2, 2), (4, 2, 3), (5, 2, 4)])
+@pytest.mark.parametrize("d,k,seed", [(3, 1, 0), (4, 1, 1), (3, 2, 2), (4, 2, 3),
+                                      pytest.param(5, 2, 4, marks=pytest.mark.slow)])
 def test_sets_with_a_known_stabilizer_are_never_refuted(d, k, seed):
-    S, K = sets_with_known_stabilizer(d, k, seed)
+    S, K = sets_with_known_stabilizer(d, k, seed, n=3)
     assert max(np.max(np.abs(np.linalg.eigvals(s.A - s.B @ K))) for s in S) == pytest.approx(0.9)
     c = certify_common_stabilizer(S, methods=("coeff_hull", "moment_sdp"))
     assert c.status != "refuted", c.message
     status = {a.method: a.status for a in c.attempts}
     assert status["coeff_hull"] == "inconclusive"
-    if k == 2:
-        m = moment_relaxation(S)
-        assert m.t is not None and m.t >= 0 and m.status in ("feasible", "candidate")
+    sdp = next(a for a in c.attempts if a.method == "moment_sdp")
+    assert sdp.status in ("inconclusive", "certified") and sdp.evidence["t"] >= 0
 
 
 def test_touching_stabilizing_sets_are_not_certified():

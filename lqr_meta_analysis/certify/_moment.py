@@ -285,9 +285,12 @@ class MomentCertificate:
         how = ("in exact rational arithmetic" if self.exact is not None and self.exact["ok"]
                else f"numerically ({self.numeric['rule']})")
         return (f"(1, z) Z0 (1, z)^T + sum_l w_l g_l(z) + sum_i <Z_i, H_i(z)> + sum_r nu_r rho_r(z) = "
-                f"{self.c:.6g} < 0 identically in z = (vec K, 2x2 minors of K), with w >= 0, Z_i >= 0 and "
-                f"Z0 > 0 (lambda_min = {self.numeric['lambda_min_Z0']:.3g}) checked {how}; the left side is "
-                ">= 0 at any common stabilizer, so none exists")
+                f"{self.c:.6g} < 0 identically in z = (vec K, 2x2 minors of K), where g_l are the "
+                "coefficient-hull rows lambda_j(c_i(K)) and their products, H_i the Schur-Cohn matrices of "
+                "the closed-loop characteristic polynomials (positive definite iff A_i - B_i K is Schur) "
+                f"and rho_r the Pluecker relations of the minors; w >= 0, Z_i >= 0 and Z0 > 0 (lambda_min = "
+                f"{self.numeric['lambda_min_Z0']:.3g}) checked {how}. At a common stabilizer every term on "
+                "the left is >= 0, so none exists")
 
     def to_dict(self) -> dict[str, Any]:
         return to_jsonable({

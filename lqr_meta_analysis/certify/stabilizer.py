@@ -134,6 +134,7 @@ class Refutation:
         else:
             out["t"] = self.t
             out.update(self.certificate.to_dict())
+            out["explanation"] = self.explanation
         return to_jsonable(out)
 
 
@@ -351,11 +352,12 @@ def _pbh(ctx: StageContext) -> StageOutcome:
 
 
 def _lp_refutation(
-    method: str, t: float | None, cert: MotzkinCertificate, subject: str, verdict: str
+    method: str, t: float | None, cert: MotzkinCertificate, subject: str, verdict: str, meaning: str = ""
 ) -> StageOutcome:
-    """The outcome of an infeasible LP (its Motzkin certificate)."""
+    """The outcome of an infeasible LP (its Motzkin certificate); ``meaning`` (if given) says
+    why the rows are necessary and is prepended to the refutation's explanation."""
     expl = f"{subject} " + "; ".join(cert.rows) + f" {verdict}: " + cert.explanation
-    refutation = Refutation(method=method, explanation=cert.explanation, certificate=cert, t=t)
+    refutation = Refutation(method=method, explanation=meaning + cert.explanation, certificate=cert, t=t)
     return StageOutcome(status="refuted", message=expl, refutation=refutation,
                         evidence={"t": t, **cert.to_dict()})
 
@@ -422,9 +424,12 @@ def _coeff_hull(ctx: StageContext) -> StageOutcome:
     out = solve_strict(st)
     space = "vec(K)" if S.k == 1 else f"{len(variables)} lifted monomials of vec(K)"
     if out.feasible is False and out.certificate is not None:
+        meaning = ("every common stabilizer K puts the closed-loop characteristic coefficients of each "
+                   "system strictly inside the simplex spanned by (z-1)^j (z+1)^(d-j) (Fam & Meditch), i.e. "
+                   f"all rows lambda_j(c_i(K)) > 0 hold, linear in {space}; but ")
         return _lp_refutation("coeff_hull", out.t, out.certificate,
                               f"coefficient-hull conditions (Fam-Meditch, linear in {space})",
-                              "are incompatible")
+                              "are incompatible", meaning)
     return StageOutcome(
         status="inconclusive",
         message=f"coefficient-hull conditions ({len(st.c)} strict inequalities in {space}) are satisfiable "

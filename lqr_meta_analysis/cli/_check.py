@@ -136,18 +136,24 @@ def _witness_lines(data: dict[str, Any]) -> list[str]:
 def _refutation_lines(ref: dict[str, Any]) -> list[str]:
     lines = [f"refutation ({ref.get('method')}): {ref.get('explanation')}"]
     if ref.get("multipliers") is not None and ref.get("rows") is not None:
-        pairs = zip(ref["multipliers"], ref["rows"], strict=False)
-        terms = ", ".join(f"{y} x [{row}]" for y, row in pairs)
-        lines.append(f"  certificate: nonnegative multipliers {terms}")
+        floats = ref.get("multipliers_float") or ref["multipliers"]
+        shown = [y if len(str(y)) <= 24 else _g(yf)
+                 for y, yf in zip(ref["multipliers"], floats, strict=False)]
+        terms = ", ".join(f"{y} x [{row}]" for y, row in zip(shown, ref["rows"], strict=False))
+        rounded = shown != ref["multipliers"]
+        exact_note = " (long exact values rounded here; exact p/q in the JSON)" if rounded else ""
+        lines.append(f"  certificate: nonnegative multipliers {terms}{exact_note}")
         if ref.get("G_rows") is not None and ref.get("c") is not None:
             rows = zip(ref["rows"], ref["G_rows"], ref["c"], strict=False)
             shown = "; ".join(
-                f"{name.split(':')[0]}: [{', '.join(_g(g) for g in G)}] . vec(K) < {_g(c)}"
+                f"{name.split(':')[0]}: [{', '.join(_g(g) for g in G)}] . x < {_g(c)}"
                 for name, G, c in rows
             )
-            lines.append(f"  rows G_j . vec(K) < c_j: {shown}")
+            lines.append("  rows G_j . x < c_j (x = vec(K), or its lifted monomials for coeff_hull with "
+                         f"k >= 2): {shown}")
             if ref.get("combined_rhs_exact") is not None:
                 rhs = ref["combined_rhs_exact"]
+                rhs = rhs if len(rhs) <= 40 else _g(ref.get("combined_rhs"))
                 lines.append(f"  sum_j y_j G_j = 0 but sum_j y_j c_j = {rhs} <= 0: no K satisfies all rows")
     return lines
 
