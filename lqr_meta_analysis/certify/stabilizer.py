@@ -446,13 +446,11 @@ def _moment_sdp(ctx: StageContext) -> StageOutcome:
                             message=f"implemented for k <= 2, d <= {MAX_MOMENT_DIM} (d >= 3 for k = 1, where "
                             "jury_lp is exact below); "
                             f"here (d, k) = ({S.d}, {S.k})")
-    if ctx.remaining() == 0.0:
-        return StageOutcome(status="skipped", message=f"time budget of {ctx.time_budget:g} s used up")
     from ._moment import moment_relaxation
 
-    res = moment_relaxation(S)
+    res = moment_relaxation(S)  # runs even when the time budget is used up (its size is bounded)
     levels = [res]
-    if res.status == "feasible" and ctx.remaining() != 0.0:  # not decided: all cross-system products
+    if res.status in ("feasible", "inconclusive") and ctx.remaining() != 0.0:  # all cross-system products
         res = moment_relaxation(S, products="all")
         levels.append(res)
     if len(levels) > 1:
@@ -615,8 +613,10 @@ def certify_common_stabilizer(
         Number of starting gains of the local search.
     time_budget : float, optional
         Seconds; the search may use :data:`SEARCH_SHARE` of what is left when it starts, and
-        ``moment_sdp`` and the LMIs are skipped once it is used up (an LP, SDP or LMI solve already
-        started is not interrupted; at (d, k) = (20, 10) one LMI solve takes 10-30 s on 2 cores).
+        the LMIs and ``moment_sdp``'s second relaxation (all cross-system products) are skipped
+        once it is used up; its first relaxation always runs (d <= 8, k <= 2 bound its size). An LP,
+        SDP or LMI solve already started is not interrupted (at (d, k) = (20, 10) one LMI solve
+        takes 10-30 s on 2 cores).
 
     Returns
     -------
