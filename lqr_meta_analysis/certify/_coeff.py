@@ -217,6 +217,7 @@ def coeff_hull_system(systems) -> tuple[StrictSystem, list[Monomial]]:
     (StrictSystem, list of Monomial)
     """
     polys, labels = coeff_hull_polynomials(systems)
+    variables: list[Monomial]
     if systems.k == 1:
         variables = [(v,) for v in range(systems.d)]
     else:

@@ -393,7 +393,8 @@ def moment_relaxation(systems, *, exact: bool = True, products: str = "system",
                             time.perf_counter() - t0, **base)
     tv = float(t.value)
     if tv >= 0:
-        Yv = 0.5 * (Y.value + Y.value.T)
+        Yv = np.asarray(Y.value, dtype=np.float64)
+        Yv = 0.5 * (Yv + Yv.T)
         ev = np.linalg.eigvalsh(Yv)
         K = None
         msg = f"moment relaxation feasible, t* = {tv:.3g} >= 0 (Clarabel {status!r}): proves nothing"

@@ -145,12 +145,12 @@ def _refutation_lines(ref: dict[str, Any]) -> list[str]:
         lines.append(f"  certificate: nonnegative multipliers {terms}{exact_note}")
         if ref.get("G_rows") is not None and ref.get("c") is not None:
             rows = zip(ref["rows"], ref["G_rows"], ref["c"], strict=False)
-            shown = "; ".join(
+            row_text = "; ".join(
                 f"{name.split(':')[0]}: [{', '.join(_g(g) for g in G)}] . x < {_g(c)}"
                 for name, G, c in rows
             )
             lines.append("  rows G_j . x < c_j (x = vec(K), or its lifted monomials for coeff_hull with "
-                         f"k >= 2): {shown}")
+                         f"k >= 2): {row_text}")
             if ref.get("combined_rhs_exact") is not None:
                 rhs = ref["combined_rhs_exact"]
                 rhs = rhs if len(rhs) <= 40 else _g(ref.get("combined_rhs"))
