@@ -322,7 +322,8 @@ class MomentResult:
     t : float or None
         Optimal margin ``t*``.
     K : ndarray or None
-        Candidate gain (rank-one ``Y``).
+        The first-order moments as a gain whenever the relaxation is feasible: a candidate if ``Y``
+        is rank one (status ``"candidate"``), else only a starting point for a local search.
     certificate : MomentCertificate or None
         The dual identity and its re-checks (also when they failed: then status is inconclusive).
     """
@@ -396,13 +397,13 @@ def moment_relaxation(systems, *, exact: bool = True, products: str = "system",
         Yv = np.asarray(Y.value, dtype=np.float64)
         Yv = 0.5 * (Yv + Yv.T)
         ev = np.linalg.eigvalsh(Yv)
-        K = None
+        first = (Yv[0, 1: k * d + 1] / Yv[0, 0]).reshape(k, d)
+        rank_one = bool(ev[-1] > 0 and ev[-2] <= RANK_TOL * ev[-1])
         msg = f"moment relaxation feasible, t* = {tv:.3g} >= 0 (Clarabel {status!r}): proves nothing"
-        if ev[-1] > 0 and ev[-2] <= RANK_TOL * ev[-1]:
-            K = (Yv[0, 1: k * d + 1] / Yv[0, 0]).reshape(k, d)
+        if rank_one:
             msg += "; moment matrix numerically rank one: candidate gain from its first row"
-        return MomentResult("candidate" if K is not None else "feasible", msg, time.perf_counter() - t0,
-                            t=tv, K=K, **base)
+        return MomentResult("candidate" if rank_one else "feasible", msg, time.perf_counter() - t0,
+                            t=tv, K=first, **base)
     cert = _dual_certificate(cp, size, GS, GP, GH, tv)
     base["solver_status"] = f"{status}; certificate SDP: {cert['solver_status']}"
     if cert.get("Z0") is None:

@@ -27,7 +27,9 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     The moment relaxation of "every ``A_i - B_i K`` is Schur" (:mod:`._moment`: Schur-Cohn
     matrices, hull rows and their products in the Pluecker coordinates of ``[I | K]``, cvxpy +
     Clarabel), only where no witness was found: ``t* < 0`` refutes with a Positivstellensatz
-    identity re-checked in exact rational arithmetic; a rank-one moment matrix proposes a gain.
+    identity re-checked in exact rational arithmetic; a rank-one moment matrix proposes a gain,
+    and otherwise the BFGS search is restarted from the first moments (a gain near the
+    relaxation's optimum); if neither decides, it is retried with all cross-system products.
 ``cqlf_lmi`` and ``dilated_lmi``
     Sufficient LMIs (:mod:`._lmi`, cvxpy + Clarabel). With ``methods=None`` they run only when no
     witness was found by the cheaper methods (both can fail when a stabilizer exists, the search
@@ -449,6 +451,14 @@ def _moment_sdp(ctx: StageContext) -> StageOutcome:
     from ._moment import moment_relaxation
 
     res = moment_relaxation(S)  # runs even when the time budget is used up (its size is bounded)
+    if res.status == "feasible" and res.K is not None:  # the first moments as a search start
+        found = search_common_stabilizer(S, gains=[res.K], n_starts=2, rng=ctx.rng,
+                                         time_budget=ctx.remaining())
+        if found.max_rho < 1:
+            out = ctx.propose("moment_sdp", found.K, f"{res.message}; BFGS from its first moments")
+            if out.candidate is not None:
+                return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
+                                    evidence={**res.evidence(), **out.evidence})
     levels = [res]
     if res.status in ("feasible", "inconclusive") and ctx.remaining() != 0.0:  # all cross-system products
         res = moment_relaxation(S, products="all")
