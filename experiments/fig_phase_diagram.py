@@ -3,7 +3,11 @@
 For each cell (state dimension ``d``, spread ``s``) the script draws ``n_sets`` sets of
 ``n_systems`` systems and asks :func:`lqr_meta_analysis.certify.stabilizer.certify_common_stabilizer`
 whether one gain stabilizes them all (Assumption 1.1). The figure shows the fraction of sets in
-each verdict.
+each verdict. Rows (d, k): (1, 1), (2, 1), (3, 1), (4, 1), (3, 2), (4, 2), (5, 2), (6, 3), so that
+dimension and inputs are separated. Every refutation is re-checked from the data alone
+(:func:`lqr_meta_analysis.certify._recheck.recheck_refutation`: Motzkin multipliers on rebuilt
+rows, or the Positivstellensatz identity of ``moment_sdp`` in exact arithmetic); the JSON keeps,
+per cell, the deciding methods, the per-set seconds and the re-check results.
 
 Generator: the paper's own recipe (Section VI, :func:`lqr_meta_analysis.generate.similar_systems`)
 with the spread ``s`` as its variance (the paper's 0.25 is on the grid), but without the stability
