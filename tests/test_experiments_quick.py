@@ -109,6 +109,10 @@ def test_phase_diagram_fractions_and_witnesses(tmp_path):
     assert len(data["cells"]) == len(cfg["dims"]) * len(cfg["spreads"])
     for cell in data["cells"]:
         assert sum(cell["counts"].values()) == cfg["n_sets"]
+        # every refutation was re-checked from the data alone, and passed
+        assert len(cell["refutations_rechecked"]) == cell["counts"]["refuted"]
+        assert all(r["ok"] for r in cell["refutations_rechecked"])
+        assert len(cell["seconds"]) == cfg["n_sets"]
         i, j = cfg["dims"].index([cell["d"], cell["k"]]), cfg["spreads"].index(cell["spread"])
         for v, n in cell["counts"].items():
             assert data["fractions"][v][i][j] == pytest.approx(n / cfg["n_sets"])
