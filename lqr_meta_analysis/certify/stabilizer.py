@@ -466,16 +466,18 @@ def _moment_sdp(ctx: StageContext) -> StageOutcome:
     if len(levels) > 1:
         res = replace(res, seconds=sum(r.seconds for r in levels),
                       message=f"within-system products: {levels[0].message}; all products: {res.message}")
+    per_level = [{"products": r.sizes.get("products"), "status": r.status, "t": r.t, "seconds": r.seconds,
+                  "solver_status": r.solver_status, "sizes": r.sizes} for r in levels]
+    evidence = {**res.evidence(), "levels": per_level}
     if res.status == "refuted" and res.certificate is not None:
         cert = res.certificate
         refutation = Refutation(method="moment_sdp", explanation=cert.explanation, certificate=cert, t=res.t)
-        return StageOutcome(status="refuted", message=res.message, evidence=res.evidence(),
-                            refutation=refutation)
+        return StageOutcome(status="refuted", message=res.message, evidence=evidence, refutation=refutation)
     if res.status == "candidate" and res.K is not None:
         out = ctx.propose("moment_sdp", res.K, res.message)
         return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
-                            evidence={**res.evidence(), **out.evidence})
-    return StageOutcome(status="inconclusive", message=res.message, evidence=res.evidence())
+                            evidence={**evidence, **out.evidence})
+    return StageOutcome(status="inconclusive", message=res.message, evidence=evidence)
 
 
 def _given_gain(ctx: StageContext) -> StageOutcome:
