@@ -38,6 +38,7 @@ from __future__ import annotations
 
 from fractions import Fraction
 from itertools import product
+from math import lcm
 
 from ._exact import FMatrix, frac_matrix
 from ._lp import StrictSystem
@@ -46,6 +47,7 @@ __all__ = [
     "Monomial",
     "Polynomial",
     "charpoly",
+    "charpoly_int",
     "fam_meditch_vertices",
     "barycentric_matrix",
     "closed_loop_coefficients",
@@ -73,6 +75,23 @@ def charpoly(M: FMatrix) -> list[Fraction]:
     for m in range(1, d + 1):
         MN = [[sum((M[i][l] * N[l][j] for l in range(d)), Fraction(0)) for j in range(d)] for i in range(d)]
         cm = -sum((MN[i][i] for i in range(d)), Fraction(0)) / m
+        c.append(cm)
+        N = [[MN[i][j] + (cm if i == j else 0) for j in range(d)] for i in range(d)]
+    return c
+
+
+def charpoly_int(M: list[list[int]]) -> list[int]:
+    """:func:`charpoly` of an integer matrix in integer arithmetic (the divisions by ``m`` of the
+    Faddeev-LeVerrier recursion are exact: the coefficients are integers)."""
+    d = len(M)
+    c = [1]
+    N = [[int(i == j) for j in range(d)] for i in range(d)]
+    for m in range(1, d + 1):
+        MN = [[sum(M[i][l] * N[l][j] for l in range(d)) for j in range(d)] for i in range(d)]
+        tr = -sum(MN[i][i] for i in range(d))
+        if tr % m:
+            raise ArithmeticError("Faddeev-LeVerrier: inexact division")
+        cm = tr // m
         c.append(cm)
         N = [[MN[i][j] + (cm if i == j else 0) for j in range(d)] for i in range(d)]
     return c
@@ -140,22 +159,27 @@ def closed_loop_coefficients(A, B) -> dict[Monomial, list[Fraction]]:
     d, k = len(Af), len(Bf[0])
     if (d + 1) ** k > MAX_MONOMIALS:
         raise ValueError(f"(d + 1)^k = {(d + 1) ** k} multi-affine monomials exceed {MAX_MONOMIALS}")
-    cache: dict[tuple[int, ...], list[Fraction]] = {}
+    # floats are dyadic: with D = 2^e a common denominator, N = D (A - B K) is an integer matrix and
+    # c_m(A - B K) = c_m(N) / D^m, computed in integer arithmetic
+    D = lcm(*(v.denominator for row in Af + Bf for v in row))
+    An = [[int(v * D) for v in row] for row in Af]
+    Bn = [[int(v * D) for v in row] for row in Bf]
+    cache: dict[tuple[int, ...], list[int]] = {}
 
-    def value(choice: tuple[int, ...]) -> list[Fraction]:  # choice[a] = column j of the 1 in row a, or -1
+    def value(choice: tuple[int, ...]) -> list[int]:  # choice[a] = column j of the 1 in row a, or -1
         if choice not in cache:
-            M = [row[:] for row in Af]
+            M = [row[:] for row in An]
             for a, j in enumerate(choice):
                 if j >= 0:
                     for r in range(d):
-                        M[r][j] -= Bf[r][a]  # A - B K with K[a, j] = 1
-            cache[choice] = charpoly(M)[1:]
+                        M[r][j] -= Bn[r][a]  # D (A - B K) with K[a, j] = 1
+            cache[choice] = charpoly_int(M)[1:]
         return cache[choice]
 
     out: dict[Monomial, list[Fraction]] = {}
     for choice in product(range(-1, d), repeat=k):
         active = [a for a in range(k) if choice[a] >= 0]
-        coef = [Fraction(0)] * d
+        coef = [0] * d
         for mask in range(1 << len(active)):
             sub = list(choice)
             drop = 0
@@ -166,7 +190,8 @@ def closed_loop_coefficients(A, B) -> dict[Monomial, list[Fraction]]:
             sign = -1 if drop % 2 else 1
             coef = [x + sign * y for x, y in zip(coef, value(tuple(sub)), strict=True)]
         if any(coef):
-            out[tuple(a * d + choice[a] for a in active)] = coef
+            mono = tuple(a * d + choice[a] for a in active)
+            out[mono] = [Fraction(v, D ** (m + 1)) for m, v in enumerate(coef)]
     return out
 
 
