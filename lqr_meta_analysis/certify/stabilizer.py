@@ -450,17 +450,17 @@ def _moment_sdp(ctx: StageContext) -> StageOutcome:
                             f"here (d, k) = ({S.d}, {S.k})")
     from ._moment import moment_relaxation
 
-    res = moment_relaxation(S)  # runs even when the time budget is used up (its size is bounded)
+    # the whole stage runs even when the time budget is used up: d <= 8, k <= 2 bound its cost
+    res = moment_relaxation(S)
     if res.status == "feasible" and res.K is not None:  # the first moments as a search start
-        found = search_common_stabilizer(S, gains=[res.K], n_starts=2, rng=ctx.rng,
-                                         time_budget=ctx.remaining())
+        found = search_common_stabilizer(S, gains=[res.K], n_starts=2, rng=ctx.rng)
         if found.max_rho < 1:
             out = ctx.propose("moment_sdp", found.K, f"{res.message}; BFGS from its first moments")
             if out.candidate is not None:
                 return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
                                     evidence={**res.evidence(), **out.evidence})
     levels = [res]
-    if res.status in ("feasible", "inconclusive") and ctx.remaining() != 0.0:  # all cross-system products
+    if res.status in ("feasible", "inconclusive"):  # retry with all cross-system products
         res = moment_relaxation(S, products="all")
         levels.append(res)
     if len(levels) > 1:
@@ -625,10 +625,10 @@ def certify_common_stabilizer(
         Number of starting gains of the local search.
     time_budget : float, optional
         Seconds; the search may use :data:`SEARCH_SHARE` of what is left when it starts, and
-        the LMIs and ``moment_sdp``'s second relaxation (all cross-system products) are skipped
-        once it is used up; its first relaxation always runs (d <= 8, k <= 2 bound its size). An LP,
-        SDP or LMI solve already started is not interrupted (at (d, k) = (20, 10) one LMI solve
-        takes 10-30 s on 2 cores).
+        the LMIs are skipped once it is used up. ``moment_sdp`` always runs in full (two SDPs
+        and a 2-start search at most; d <= 8, k <= 2 bound its size). An LP, SDP or LMI solve
+        already started is not interrupted (at (d, k) = (20, 10) one LMI solve takes 10-30 s on
+        2 cores).
 
     Returns
     -------
