@@ -297,3 +297,26 @@ def test_refuted_sets_admit_no_stabilizer_from_a_long_independent_search(d, k, i
     assert c.status == "refuted", c.message
     assert recheck_refutation(S, c.refutation)[0]
     assert _independent_best_rho(S, starts=12, seed=index) >= 1.0
+
+
+def test_moment_refutation_in_the_check_json_and_recheck():
+    """The refutation serializes to the documented fields; tampering with it is caught by the
+    independent re-check from the data."""
+    import dataclasses
+    import json
+
+    S = phase_set(4, 2, 7)
+    c = certify_common_stabilizer(S, methods=("pbh", "moment_sdp"))
+    assert c.status == "refuted" and c.method == "moment_sdp"
+    doc = json.loads(json.dumps(c.to_dict()))
+    ref = doc["refutation"]
+    assert ref["kind"] == "positivstellensatz" and ref["exact_check"]["ok"] and ref["c"] < 0
+    assert len(ref["w"]) == len([lab for lab in ref["labels"] if "Pluecker" not in lab and "Schur" not in lab])
+    assert len(ref["Z"]) == len(S) and len(ref["nu"]) == 15 and ref["t"] < 0
+    assert "Schur-Cohn" in ref["explanation"] and ref["explanation"] == c.refutation.explanation
+    levels = next(a for a in c.attempts if a.method == "moment_sdp").evidence["levels"]
+    assert levels[-1]["status"] == "refuted" and levels[0]["sizes"]["moment_matrix"] == 15
+    assert recheck_refutation(S, c.refutation)[0]
+    cert = c.refutation.certificate
+    bad = dataclasses.replace(c.refutation, certificate=dataclasses.replace(cert, c=-2 * cert.c))
+    assert not recheck_refutation(S, bad)[0]
