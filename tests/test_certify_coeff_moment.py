@@ -311,7 +311,8 @@ def test_moment_refutation_in_the_check_json_and_recheck():
     doc = json.loads(json.dumps(c.to_dict()))
     ref = doc["refutation"]
     assert ref["kind"] == "positivstellensatz" and ref["exact_check"]["ok"] and ref["c"] < 0
-    assert len(ref["w"]) == len([lab for lab in ref["labels"] if "Pluecker" not in lab and "Schur" not in lab])
+    scalar_rows = [lab for lab in ref["labels"] if "Pluecker" not in lab and "Schur" not in lab]
+    assert len(ref["w"]) == len(scalar_rows)
     assert len(ref["Z"]) == len(S) and len(ref["nu"]) == 15 and ref["t"] < 0
     assert "Schur-Cohn" in ref["explanation"] and ref["explanation"] == c.refutation.explanation
     levels = next(a for a in c.attempts if a.method == "moment_sdp").evidence["levels"]
