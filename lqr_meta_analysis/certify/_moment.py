@@ -71,6 +71,8 @@ from ._schur import XPoly, padd, pmul, pscale, schur_cohn_matrix
 __all__ = [
     "ZConstraint",
     "MomentCertificate",
+    "BranchCertificate",
+    "relaxation_constraints",
     "MomentResult",
     "z_coordinates",
     "pluecker_relations",
@@ -213,6 +215,30 @@ def stabilizer_constraints(systems, products: str = "system") -> list[ZConstrain
     return [_normalized(g) for g in out]
 
 
+#: A branch ``(v, s, side)``: the half-space ``side * (z_v - s) >= 0`` (``side`` = +1 or -1).
+Branch = tuple[int, float, int]
+
+
+def relaxation_constraints(systems, products: str = "system",
+                           branch: Branch | None = None) -> list[ZConstraint]:
+    """:func:`stabilizer_constraints`, plus for a ``branch`` ``(v, s, side)`` the affine row
+    ``l(z) = side (z_v - s) >= 0`` and its products with the hull rows (kind ``"branch"``),
+    ``s`` read as the exact rational value of the float."""
+    cons = stabilizer_constraints(systems, products)
+    if branch is None:
+        return cons
+    v, s, side = int(branch[0]), Fraction(float(branch[1])), int(branch[2])
+    if side not in (1, -1):
+        raise ValueError(f"branch side must be +1 or -1, got {side!r}")
+    nz, _ = z_coordinates(systems.d, systems.k)
+    ell = {e: c for e, c in ((_unit(nz), -side * s), (_unit(nz, v), Fraction(side))) if c}
+    label = f"branch: {'+' if side > 0 else '-'}(z_{v} - {float(s):.6g}) >= 0"
+    out = [ZConstraint(label, "branch", ((ell,),))]
+    out += [ZConstraint(f"({label}) * ({g.label})", "branch", ((pmul(ell, g.entries[0][0]),),))
+            for g in cons if g.kind == "hull"]
+    return cons + [_normalized(g) for g in out]
+
+
 def _slot(e: tuple[int, ...]) -> tuple[int, int]:
     """The Gram entry ``(a, b)``, ``a <= b``, of ``(1, z)`` whose product is the monomial ``e``."""
     idx = [i + 1 for i, x in enumerate(e) for _ in range(x)]
@@ -262,6 +288,8 @@ class MomentCertificate:
         The relaxation's optimum ``t*``.
     products : str
         The ``products`` argument of :func:`stabilizer_constraints` the multipliers refer to.
+    branch : tuple or None
+        The half-space ``(v, s, side)`` of :func:`relaxation_constraints` this piece assumes.
     """
 
     c: float
@@ -274,6 +302,7 @@ class MomentCertificate:
     exact: dict | None
     t: float
     products: str = "system"
+    branch: Branch | None = None
 
     @property
     def ok(self) -> bool:
@@ -298,8 +327,31 @@ class MomentCertificate:
             "coordinates": "z = (K.ravel(), mu_ab = K[0,a] K[1,b] - K[0,b] K[1,a], a < b)",
             "c": self.c, "w": self.w, "nu": self.nu, "Z": self.Z, "Z0": self.Z0, "labels": self.labels,
             "numeric_check": self.numeric, "exact_check": self.exact, "t": self.t, "products": self.products,
-            "explanation": self.explanation,
+            "branch": self.branch, "explanation": self.explanation,
         })
+
+
+@dataclass(frozen=True)
+class BranchCertificate:
+    """A refutation split in two: ``z_v <= s`` and ``z_v >= s`` each refuted by a
+    :class:`MomentCertificate` (their union is all of ``z``-space)."""
+
+    pieces: tuple[MomentCertificate, MomentCertificate]
+
+    @property
+    def ok(self) -> bool:
+        return all(p.ok for p in self.pieces)
+
+    @property
+    def explanation(self) -> str:
+        assert self.pieces[0].branch is not None
+        v, s, _ = self.pieces[0].branch
+        return (f"split on z_{v} = {s:.6g} (z = (vec K, 2x2 minors of K)); on each side: "
+                + " | ".join(p.explanation for p in self.pieces))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "branch", "pieces": [p.to_dict() for p in self.pieces],
+                "explanation": self.explanation}
 
 
 @dataclass(frozen=True)
@@ -353,11 +405,13 @@ def _solve(cp, prob) -> str:
     return str(prob.status)
 
 
-def moment_relaxation(systems, *, exact: bool = True, products: str = "system",
-                      constraints: list[ZConstraint] | None = None) -> MomentResult:
+def moment_relaxation(
+    systems, *, exact: bool = True, products: str = "system", branch: Branch | None = None,
+    constraints: list[ZConstraint] | None = None,
+) -> MomentResult:
     """Solve the relaxation of the module docstring (cvxpy + Clarabel) and, if ``t* < 0``, the
-    certificate SDP and its re-checks (the exact one if ``exact``). ``products`` selects the hull
-    products (:func:`stabilizer_constraints`; ``constraints`` overrides it).
+    certificate SDP and its re-checks (the exact one if ``exact``). ``products`` and ``branch``
+    select the constraints (:func:`relaxation_constraints`; ``constraints`` overrides them).
 
     An inaccurate solve (``optimal_inaccurate``) refutes only if the exact re-check passes; any
     other solver status is inconclusive.
@@ -368,7 +422,7 @@ def moment_relaxation(systems, *, exact: bool = True, products: str = "system",
     d, k = systems.d, systems.k
     nz, _ = z_coordinates(d, k)
     size = nz + 1
-    cons = stabilizer_constraints(systems, products) if constraints is None else constraints
+    cons = relaxation_constraints(systems, products, branch) if constraints is None else constraints
     scal = [g for g in cons if g.m == 1 and g.kind != "pluecker"]
     mats = [g for g in cons if g.m > 1]
     plk = [g for g in cons if g.kind == "pluecker"]
@@ -413,7 +467,7 @@ def moment_relaxation(systems, *, exact: bool = True, products: str = "system",
     labels = tuple(g.label for g in scal) + tuple(g.label for g in plk) + tuple(g.label for g in mats)
     certificate = MomentCertificate(c=cert["c"], w=cert["w"], nu=cert["nu"], Z=tuple(cert["Z"]),
                                     Z0=cert["Z0"], labels=labels, numeric=chk["numeric"],
-                                    exact=chk["exact"], t=tv, products=products)
+                                    exact=chk["exact"], t=tv, products=products, branch=branch)
     if chk["exact"] is not None:
         ok = chk["exact"]["ok"]
         how = "exact rational re-check " + ("passed" if ok else "FAILED")

@@ -7,7 +7,7 @@ systems (the float data as exact rationals) and verifies the certificate's numbe
   of the rebuilt :class:`~._lp.StrictSystem` must equal the certificate's, and ``y >= 0``,
   ``y != 0``, ``sum_j y_j G_j = 0``, ``sum_j y_j c_j <= 0`` hold exactly;
 * ``moment_sdp``: :func:`~._moment.check_certificate` with exact arithmetic on the rebuilt
-  constraints;
+  constraints (for a split, on both halves, which must be the two sides of one hyperplane);
 * ``pbh``: the PBH test of the named system, run again, finds it not stabilizable.
 """
 
@@ -17,10 +17,17 @@ from fractions import Fraction
 
 from ._coeff import coeff_hull_system
 from ._lp import MotzkinCertificate, jury2_system, necessary_system, slab_system
-from ._moment import MomentCertificate, check_certificate, stabilizer_constraints
+from ._moment import BranchCertificate, MomentCertificate, check_certificate, relaxation_constraints
 from ._pbh import PBHResult, pbh_test
 
 __all__ = ["recheck_refutation"]
+
+def _moment_ok(systems, cert: MomentCertificate) -> bool:
+    numbers = {"c": cert.c, "w": cert.w, "nu": cert.nu, "Z": cert.Z, "Z0": cert.Z0}
+    cons = relaxation_constraints(systems, cert.products, cert.branch)
+    exact = check_certificate(cons, numbers, exact=True)["exact"]
+    return bool(exact is not None and exact["ok"])
+
 
 _BUILDERS = {
     "slab_lp": slab_system,
@@ -37,11 +44,13 @@ def recheck_refutation(systems, refutation) -> tuple[bool, str]:
         again = [pbh_test(s) for s in systems if s.label == cert.name]
         ok = bool(again) and not again[0].stabilizable
         return ok, "PBH test re-run on the named system"
+    if isinstance(cert, BranchCertificate):
+        sides = {p.branch[2] for p in cert.pieces if p.branch is not None}
+        same = len({(p.branch[0], p.branch[1]) for p in cert.pieces if p.branch is not None}) == 1
+        ok = same and sides == {1, -1} and all(_moment_ok(systems, p) for p in cert.pieces)
+        return ok, "both halves of the split re-checked exactly (Positivstellensatz identities)"
     if isinstance(cert, MomentCertificate):
-        numbers = {"c": cert.c, "w": cert.w, "nu": cert.nu, "Z": cert.Z, "Z0": cert.Z0}
-        chk = check_certificate(stabilizer_constraints(systems, cert.products), numbers, exact=True)
-        exact = chk["exact"]
-        return bool(exact is not None and exact["ok"]), "Positivstellensatz identity re-checked exactly"
+        return _moment_ok(systems, cert), "Positivstellensatz identity re-checked exactly"
     if isinstance(cert, MotzkinCertificate):
         st = _BUILDERS[refutation.method](systems)
         rows = [st.G[j] for j in cert.row_index]

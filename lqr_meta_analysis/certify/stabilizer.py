@@ -29,7 +29,9 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     Clarabel), only where no witness was found: ``t* < 0`` refutes with a Positivstellensatz
     identity re-checked in exact rational arithmetic; a rank-one moment matrix proposes a gain,
     and otherwise the BFGS search is restarted from the first moments (a gain near the
-    relaxation's optimum); if neither decides, it is retried with all cross-system products.
+    relaxation's optimum); if neither decides, it is retried with all cross-system products,
+    and then split in two at the first moment of ``z_0 = K[0, 0]`` (refuted if both halves are,
+    each with its own exact identity).
 ``cqlf_lmi`` and ``dilated_lmi``
     Sufficient LMIs (:mod:`._lmi`, cvxpy + Clarabel). With ``methods=None`` they run only when no
     witness was found by the cheaper methods (both can fail when a stabilizer exists, the search
@@ -77,7 +79,7 @@ from .._values import to_jsonable
 from ..systems import SystemSet, as_system_set
 from ._coeff import MAX_MONOMIALS, coeff_hull_system
 from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_system, slab_system, solve_strict
-from ._moment import MomentCertificate
+from ._moment import BranchCertificate, MomentCertificate
 from ._pbh import PBHResult, pbh_test
 from ._result import STATUSES, MethodOutcome
 from ._search import search_common_stabilizer
@@ -126,7 +128,7 @@ class Refutation:
 
     method: str
     explanation: str
-    certificate: PBHResult | MotzkinCertificate | MomentCertificate
+    certificate: PBHResult | MotzkinCertificate | MomentCertificate | BranchCertificate
     t: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -466,9 +468,25 @@ def _moment_sdp(ctx: StageContext) -> StageOutcome:
     if len(levels) > 1:
         res = replace(res, seconds=sum(r.seconds for r in levels),
                       message=f"within-system products: {levels[0].message}; all products: {res.message}")
+    split = None
+    if res.status == "feasible" and res.K is not None:  # split at the first moment of z_0: both halves
+        s0 = float(res.K.ravel()[0])
+        halves = [moment_relaxation(S, products="all", branch=(0, s0, side)) for side in (1, -1)]
+        levels += halves
+        pieces = [h.certificate for h in halves if h.status == "refuted" and h.certificate is not None]
+        if len(pieces) == 2:
+            split = BranchCertificate(pieces=(pieces[0], pieces[1]))
+            res = replace(res, status="refuted", seconds=sum(r.seconds for r in levels),
+                          message=f"{res.message}; split at z_0 = {s0:.6g}: both halves refuted ("
+                          f"t* = {halves[0].t:.3g}, {halves[1].t:.3g}), exact rational re-checks passed")
     per_level = [{"products": r.sizes.get("products"), "status": r.status, "t": r.t, "seconds": r.seconds,
                   "solver_status": r.solver_status, "sizes": r.sizes} for r in levels]
     evidence = {**res.evidence(), "levels": per_level}
+    if split is not None:
+        refutation = Refutation(method="moment_sdp", explanation=split.explanation, certificate=split,
+                                t=res.t)
+        return StageOutcome(status="refuted", message=res.message, evidence=evidence,
+                            refutation=refutation)
     if res.status == "refuted" and res.certificate is not None:
         cert = res.certificate
         refutation = Refutation(method="moment_sdp", explanation=cert.explanation, certificate=cert, t=res.t)
