@@ -321,3 +321,22 @@ def test_moment_refutation_in_the_check_json_and_recheck():
     cert = c.refutation.certificate
     bad = dataclasses.replace(c.refutation, certificate=dataclasses.replace(cert, c=-2 * cert.c))
     assert not recheck_refutation(S, bad)[0]
+
+
+@pytest.mark.slow
+def test_split_refutation_where_the_relaxation_is_feasible():
+    """(3, 2) s = 0.25 set 8 (best max rho 1.035 over 40 search starts): the all-products
+    relaxation is feasible (t* ~ 5e-5), but each half of a split at the first moment of K[0, 0]
+    is infeasible with an exact identity; both halves must be the two sides of one hyperplane."""
+    import dataclasses
+
+    from lqr_meta_analysis.certify._moment import BranchCertificate
+
+    S = phase_set(3, 2, 8, spread=0.25)
+    c = certify_common_stabilizer(S, methods=("moment_sdp",))
+    assert c.status == "refuted" and isinstance(c.refutation.certificate, BranchCertificate)
+    pieces = c.refutation.certificate.pieces
+    assert {p.branch[2] for p in pieces} == {1, -1} and all(p.exact["ok"] and p.c < 0 for p in pieces)
+    assert recheck_refutation(S, c.refutation)[0]
+    one_side = dataclasses.replace(c.refutation.certificate, pieces=(pieces[0], pieces[0]))
+    assert not recheck_refutation(S, dataclasses.replace(c.refutation, certificate=one_side))[0]
