@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import base64
 import math
-import re
 from html.parser import HTMLParser
 from typing import Any
 
@@ -65,6 +64,7 @@ class ReportHTML(HTMLParser):
         self.verdict_text = ""
         self.title = ""
         self.tables: dict[str, dict[str, Any]] = {}
+        self.table_list: list[dict[str, Any]] = []
         self.figures: dict[str, list[str]] = {}
         self.tags: list[str] = []
         self.urls: list[str] = []
@@ -120,6 +120,7 @@ class ReportHTML(HTMLParser):
             self._row = None
         elif tag == "table" and self._table is not None:
             self.tables[self._table["id"]] = self._table
+            self.table_list.append(self._table)
             self._table = None
         elif tag == "figure":
             self._figure = None
@@ -180,30 +181,14 @@ def same_number(shown: str, value: Any) -> bool:
     )
 
 
-def _md_cell_text(c: str) -> str:
-    if len(c) > 1 and c[0] == c[-1] == "`":
-        return c[1:-1]  # code span: no escapes but \|
-    if c.startswith("**") and c.endswith("**"):
-        c = c[2:-2]
-    return c.replace("\\*", "*")
-
-
 def markdown_tables(md: str) -> list[list[list[str]]]:
-    """Every pipe table of a Markdown text as rows of cell texts (header row first, separator dropped)."""
-    tables, cur = [], None
-    for line in md.splitlines():
-        if line.startswith("|"):
-            cells = [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", line.strip())[1:-1]]
-            if all(re.fullmatch(r"-{3,}", c) for c in cells):
-                continue
-            cells = [_md_cell_text(c) for c in cells]
-            if cur is None:
-                cur = []
-                tables.append(cur)
-            cur.append(cells)
-        else:
-            cur = None
-    return tables
+    """Every pipe table of a Markdown text as rows of cell texts (header row first), as a
+    CommonMark + GFM-tables parser (markdown-it-py) reads them: escapes resolved, code spans
+    and emphasis reduced to their text."""
+    from markdown_it import MarkdownIt
+
+    p = parse_html("<body>" + MarkdownIt("commonmark").enable("table").render(md) + "</body>")
+    return [html_table_texts(t) for t in p.table_list]
 
 
 def html_table_texts(t: dict[str, Any]) -> list[list[str]]:

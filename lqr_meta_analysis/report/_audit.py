@@ -17,7 +17,7 @@ from ._common import (
     require_format,
 )
 from ._format import fmt_num
-from ._model import Document, Figure, Section, num
+from ._model import Document, Figure, Section, num, user
 
 __all__ = ["build_audit_document", "audit_blocks", "AUDIT_COLUMNS"]
 
@@ -145,7 +145,7 @@ def _headline(a: Mapping[str, Any]) -> str:
             f"{fmt_num(a.get('ratio_before'))} at K, {fmt_num(a.get('ratio_after'))} after one "
             f"adaptation step"
         )
-    failing = ", ".join(map(str, a.get("failing_systems") or [])) or "some systems"
+    failing = ", ".join(map(user, a.get("failing_systems") or [])) or "some systems"
     return f"AUDIT: the gain does NOT stabilize {failing} (max rho = {mr})"
 
 
@@ -159,7 +159,7 @@ def build_audit_document(result: Mapping[str, Any]) -> Document:
         f"Policy audit on {inputs.get('systems', 'a set of systems')}",
         _headline(a),
         "audit" if ok else "audit-fail",
-        str(a.get("message", "")),
+        user(a.get("message", "")),
     )
     top = Section("summary", "Summary")
     rb, ra = a.get("ratio_before"), a.get("ratio_after")

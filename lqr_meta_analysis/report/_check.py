@@ -21,7 +21,7 @@ from ._common import (
     scalar_items,
 )
 from ._format import fmt_num, fmt_value
-from ._model import Bullets, Cell, Document, Figure, Paragraph, Section, Table, num, text
+from ._model import Bullets, Cell, Document, Figure, Paragraph, Section, Table, num, text, user
 
 __all__ = ["build_check_document", "stable_set_figure", "closed_loop_eigenvalues"]
 
@@ -39,7 +39,7 @@ def _headline(r: Mapping[str, Any]) -> str:
         "refuted": f"no single gain stabilizes all {n} systems (Assumption 1 fails)",
         "inconclusive": f"could not decide whether one gain stabilizes all {n} systems",
     }.get(v, f"unknown verdict {v!r}")
-    return f"{VERDICT_WORDS.get(v, str(v).upper())}: {phrase}; decided by `{r.get('decided_by') or 'n/a'}`"
+    return f"{VERDICT_WORDS.get(v, str(v).upper())}: {phrase}; decided by `{user(r.get('decided_by') or 'n/a')}`"
 
 
 def _names(r: Mapping[str, Any]) -> list[str]:
@@ -94,7 +94,7 @@ def stable_set_figure(r: Mapping[str, Any], systems: Any) -> Figure | None:
             title="Stabilizing gains of each system and their intersection",
         )
         desc = ", ".join(
-            f"{n}: ({fmt_num(iv[0])}, {fmt_num(iv[1])})" if iv else f"{n}: empty"
+            f"{user(n)}: ({fmt_num(iv[0])}, {fmt_num(iv[1])})" if iv else f"{user(n)}: empty"
             for n, iv in zip(names, ivs, strict=True)
         )
         inter_s = f"({fmt_num(inter[0])}, {fmt_num(inter[1])})" if inter else "empty"
@@ -153,7 +153,7 @@ def stable_set_figure(r: Mapping[str, Any], systems: Any) -> Figure | None:
 def _advice(r: Mapping[str, Any]) -> Bullets | None:
     v = r.get("verdict")
     methods = r.get("methods") or []
-    tried = ", ".join(f"`{m.get('method')}` ({m.get('status')})" for m in methods) or "none recorded"
+    tried = ", ".join(f"`{user(m.get('method'))}` ({user(m.get('status'))})" for m in methods) or "none recorded"
     if v == "certified":
         return Bullets(
             [
@@ -172,7 +172,7 @@ def _advice(r: Mapping[str, Any]) -> Bullets | None:
             f"Methods run: {tried}. The refutation is a certificate (below), not a failed search: "
             "no choice of options will find a common stabilizer for this set.",
             "Drop or replace the conflicting systems"
-            + (f" ({', '.join(map(str, who))})" if who else "")
+            + (f" ({', '.join(map(user, who))})" if who else "")
             + " and check again; or split the set into groups that each have a common stabilizer.",
             "Reduce the spread of the systems (e.g. a smaller variance around the nominal A_0, B_0 "
             "in the generator).",
@@ -341,9 +341,10 @@ def _farkas_in_words(ref: Mapping[str, Any]) -> str | None:
     ):
         return None
     terms = "; ".join(
-        f"'{r}' times {m if isinstance(m, str) else fmt_num(m)}" for r, m in zip(rows, mult, strict=True)
+        f"'{user(r)}' times {user(m) if isinstance(m, str) else fmt_num(m)}"
+        for r, m in zip(rows, mult, strict=True)
     )
-    rhs_s = rhs if isinstance(rhs, str) else fmt_num(rhs)
+    rhs_s = user(rhs) if isinstance(rhs, str) else fmt_num(rhs)
     return (
         f"In words: add up the strict inequalities {terms}. The terms in K cancel exactly, so the sum says "
         f"0 < {rhs_s}, which is false. Hence no gain K satisfies all of them at once: the stable "
@@ -404,7 +405,7 @@ def _evidence_section(r: Mapping[str, Any]) -> Section:
         sec.para(
             "Independent numpy re-check of the witness ("
             + ("passed" if ver.get("ok") else "**FAILED**")
-            + f"; Lyapunov matrices from: {ver.get('P_source', 'n/a')}): eigenvalues of P_i and of "
+            + f"; Lyapunov matrices from: {user(ver.get('P_source', 'n/a'))}): eigenvalues of P_i and of "
             f"the decrease "
             "P_i - A_Ki^T P_i A_Ki, and Cholesky factorizations with the stated margin "
             f"{fmt_num(ver.get('margin'))}."
@@ -429,7 +430,10 @@ def _evidence_section(r: Mapping[str, Any]) -> Section:
         )
     ref = r.get("refutation")
     if ref:
-        sec.para(f"**Refutation certificate** (`{ref.get('method', 'n/a')}`): {ref.get('explanation', '')}")
+        sec.para(
+            f"**Refutation certificate** (`{user(ref.get('method', 'n/a'))}`): "
+            f"{user(ref.get('explanation', ''))}"
+        )
         words = _farkas_in_words(ref)
         if words:
             sec.para(words)
@@ -447,7 +451,7 @@ def _evidence_section(r: Mapping[str, Any]) -> Section:
         sec.para(
             "Assumption 1.2 (a stationary point of the meta-objective inside the common stable set), checked "
             "by exact meta-gradient descent from the witness:"
-            + (f" {sp['message']}" if sp.get("message") else "")
+            + (f" {user(sp['message'])}" if sp.get("message") else "")
         )
         t = dict_table(
             "stationary-point",
@@ -588,7 +592,7 @@ def _counterexample_blocks(cs: Mapping[str, Any]) -> list[Any]:
         inst = entry.get("instance") or {}
         blocks.append(
             Paragraph(
-                f"**Counterexample to `{claim}`**: exact = {fmt_num(entry.get('exact'))} > bound = "
+                f"**Counterexample to `{user(claim)}`**: exact = {fmt_num(entry.get('exact'))} > bound = "
                 f"{fmt_num(entry.get('bound'))} (ratio {fmt_num(entry.get('ratio'))}). "
                 "The instance below reproduces it."
             )
@@ -620,7 +624,7 @@ def _lemma34_section(r: Mapping[str, Any]) -> Section:
     if not have3 and not l4:
         sec.para(
             "Not evaluated at a witness: "
-            + str((r.get("reasons") or {}).get("lemma4", "no witness gain"))
+            + user((r.get("reasons") or {}).get("lemma4", "no witness gain"))
             + "."
         )
     if have3:
@@ -706,7 +710,7 @@ def _lemma34_section(r: Mapping[str, Any]) -> Section:
             )
     else:
         why = (r.get("reasons") or {}).get("counterexample_search")
-        sec.para("Counterexample search: " + (why or "not run") + ".")
+        sec.para("Counterexample search: " + (user(why) if why else "not run") + ".")
     return sec
 
 
@@ -728,7 +732,7 @@ def _recommended_section(r: Mapping[str, Any]) -> Section:
         )
     )
     if rec.get("why"):
-        sec.para(f"Why: {rec['why']}")
+        sec.para(f"Why: {user(rec['why'])}")
     limits = (r.get("lemma1") or {}).get("step_sizes") or {}
     rows = [
         (k, v, f"lemma1.step_sizes.{k}") for k, v in scalar_items(limits, skip=("why", "r", "eta", "alpha"))
@@ -743,7 +747,7 @@ def build_check_document(result: Mapping[str, Any], *, systems: Any = None) -> D
     r = require_format(result, "lqr-meta/check")
     inputs = r.get("inputs") or {}
     title = f"Meta-learnability check of {inputs.get('systems', 'a set of systems')}"
-    doc = Document("check", title, _headline(r), str(r.get("verdict")), str(r.get("message", "")))
+    doc = Document("check", title, _headline(r), str(r.get("verdict")), user(r.get("message", "")))
     top = Section("verdict", "Verdict")
     mr = r.get("max_spectral_radius")
     top.add(
@@ -785,7 +789,7 @@ def build_check_document(result: Mapping[str, Any], *, systems: Any = None) -> D
             inputs,
             reproduce_hint="Re-run the command above with `--json OUT.json` to get the "
             "machine-readable result this "
-            "report was rendered from" + (f"; the systems file must have sha256 {sha}." if sha else "."),
+            "report was rendered from" + (f"; the systems file must have sha256 {user(sha)}." if sha else "."),
         )
     )
     return doc

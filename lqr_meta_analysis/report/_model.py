@@ -6,6 +6,13 @@ JSON-like result dict; the templates only lay it out. Every numeric :class:`Cell
 ``path`` of the value it shows in the source dict (e.g. ``"systems.0.rho_at_witness"``), written
 into the HTML as ``data-path`` so that anyone (and the tests) can re-check a number against the
 JSON.
+
+Text of a block (paragraphs, bullets, notes, figure captions, the headline and summary) is a
+small markup: `code` spans and **bold**, written by the builders. Anything a user chose (system
+and set names, file names, messages from the result) enters that markup only through
+:func:`user`, which fences it with two private-use characters; each renderer escapes the fenced
+text for its format (``lqr_meta_analysis._escape``) and never reads markup inside it. Table
+cells, headers, captions and titles are plain text: :func:`text` drops the fences.
 """
 
 from __future__ import annotations
@@ -25,8 +32,39 @@ __all__ = [
     "Table",
     "lookup",
     "num",
+    "plain",
+    "split_user",
     "text",
+    "user",
 ]
+
+#: Fences of user text inside block markup (Unicode private-use characters).
+USER_OPEN, USER_CLOSE = "\ue000", "\ue001"
+
+
+def user(value: Any) -> str:
+    """``value`` as user text inside block markup (escaped by every renderer, never markup)."""
+    return USER_OPEN + plain(value) + USER_CLOSE
+
+
+def plain(value: Any) -> str:
+    """``value`` as a string without user-text fences (for plain-text fields)."""
+    return str(value).replace(USER_OPEN, "").replace(USER_CLOSE, "")
+
+
+def split_user(s: str) -> list[tuple[bool, str]]:
+    """``s`` as ``(is_user_text, piece)`` pairs, in order."""
+    out: list[tuple[bool, str]] = []
+    rest = s
+    while USER_OPEN in rest:
+        before, _, after = rest.partition(USER_OPEN)
+        inside, _, rest = after.partition(USER_CLOSE)
+        if before:
+            out.append((False, before))
+        out.append((True, inside))
+    if rest:
+        out.append((False, rest))
+    return out
 
 
 @dataclass(frozen=True)
@@ -52,7 +90,7 @@ def num(
 
 
 def text(value: Any, *, code: bool = False, emphasis: str | None = None) -> Cell:
-    return Cell("" if value is None else str(value), "code" if code else "text", None, None, emphasis)
+    return Cell("" if value is None else plain(value), "code" if code else "text", None, None, emphasis)
 
 
 @dataclass(frozen=True)

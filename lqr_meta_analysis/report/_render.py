@@ -17,8 +17,9 @@ from typing import Any
 import jinja2
 
 from .._atomic import atomic_open, write_text
+from .._escape import html_text, markdown_code, markdown_fence, markdown_text
 from ._format import fmt_num
-from ._model import Bullets, Cell, Code, Document, Figure, Paragraph, Table
+from ._model import Bullets, Cell, Code, Document, Figure, Paragraph, Table, plain, split_user
 
 __all__ = ["render_document", "output_format", "to_html", "to_markdown"]
 
@@ -41,21 +42,48 @@ def output_format(path: str | os.PathLike[str], fmt: str | None = None) -> str:
 
 
 def _inline_html(s: str) -> str:
-    """Escape, then ``code`` spans and **bold**: the only markup the builders use."""
-    out = html.escape(s, quote=False)
+    """Block markup as HTML: ``code`` spans and **bold**; user text escaped, never markup."""
+    users: list[str] = []
+    marked = []
+    for is_user, piece in split_user(str(s)):
+        if is_user:  # a placeholder the markup rules below cannot touch
+            marked.append(f"\ue002{len(users)}\ue003")
+            users.append(piece)
+        else:
+            marked.append(piece)
+    out = html.escape("".join(marked), quote=False)
     out = re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
     out = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", out)
-    return out
+    return re.sub("\ue002(\\d+)\ue003", lambda m: html_text(users[int(m.group(1))]), out)
 
 
-def _md_cell(s: str) -> str:
-    """A Markdown table cell: ``|`` and ``*`` escaped, one line."""
-    return s.replace("*", "\\*").replace("|", "\\|").replace("\n", " ")
+def _inline_md(s: str, *, in_table: bool = False) -> str:
+    """Block markup as Markdown: the builders' markup kept, user text escaped.
 
-
-def _md_code(s: str) -> str:
-    """A code span inside a table cell: only ``|`` is escaped (GFM), one line."""
-    return s.replace("|", "\\|").replace("\n", " ")
+    User text outside a code span is backslash-escaped; a code span holding user text is
+    re-fenced as a whole (:func:`~lqr_meta_analysis._escape.markdown_code`).
+    """
+    out: list[str] = []
+    code: list[str] | None = None  # the pieces of an open code span
+    for is_user, piece in split_user(str(s)):
+        if is_user:
+            if code is not None:
+                code.append(piece)
+            else:
+                out.append(markdown_text(piece))
+            continue
+        for j, part in enumerate(piece.split("`")):
+            if j:
+                if code is None:
+                    code = []
+                else:
+                    out.append(markdown_code("".join(code), in_table=in_table))
+                    code = None
+            if part:
+                (code if code is not None else out).append(part)
+    if code is not None:  # an unclosed backtick: show it literally
+        out.append("\\`" + markdown_text("".join(code)))
+    return "".join(out)
 
 
 def _cell_text(c: Cell) -> str:
@@ -87,8 +115,11 @@ def _environment(autoescape: bool) -> jinja2.Environment:
     env.filters["num"] = fmt_num  # the one number format, used by every template
     env.filters["cell"] = _cell_text
     env.filters["inline"] = lambda s: jinja2.utils.markupsafe.Markup(_inline_html(str(s)))
-    env.filters["mdcell"] = _md_cell
-    env.filters["mdcode"] = _md_code
+    env.filters["plain"] = plain
+    env.filters["md"] = _inline_md
+    env.filters["mdtext"] = lambda s: markdown_text(plain(s))
+    env.filters["mdcode"] = lambda s: markdown_code(plain(s), in_table=True)
+    env.filters["fence"] = markdown_fence
     env.filters["b64"] = lambda b: base64.b64encode(b).decode("ascii")
     env.globals["kind"] = _block_kind
     return env

@@ -25,7 +25,7 @@ from . import figures
 from ._audit import audit_blocks
 from ._common import add_gain, dict_table, is_number, provenance_section
 from ._format import fmt_num
-from ._model import Document, Figure, Section, Table, num, text
+from ._model import Document, Figure, Section, Table, num, text, user
 
 __all__ = ["load_run", "build_run_document", "history_rows_shown", "MAX_HISTORY_ROWS"]
 
@@ -112,9 +112,9 @@ def _headline(run: Mapping[str, Any]) -> str:
     h = run["history"]
     first = (s.get("initial") or {}).get("cost_ratio", h[0].get("cost_ratio") if h else None)
     last = (s.get("final") or {}).get("cost_ratio", h[-1].get("cost_ratio") if h else None)
-    method = s.get("method") or (run.get("config") or {}).get("method", "?")
+    method = user(s.get("method") or (run.get("config") or {}).get("method", "?"))
     iters = s.get("iterations", len(h))
-    stop = s.get("stop_reason", "n/a")
+    stop = user(s.get("stop_reason", "n/a"))
     return (
         f"TRAINING RUN ({method}): {iters} iterations, stopped: {stop}; average cost ratio "
         f"{fmt_num(first)} -> {fmt_num(last)}"
@@ -132,7 +132,7 @@ def build_run_document(run: Mapping[str, Any], *, audit: Mapping[str, Any] | Non
         f"Training run {Path(str(run.get('run_dir', ''))).name or ''}".strip(),
         _headline(run),
         status,
-        str(s.get("message", "")),
+        user(s.get("message", "")),
     )
     top = Section("summary", "Summary")
     rows = [

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import io
+import warnings
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
@@ -24,6 +25,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure as MplFigure
 
+from .._escape import figure_text
 from ._format import fmt_num
 
 if TYPE_CHECKING:
@@ -121,9 +123,20 @@ def _new(width: float = 6.4, height: float = 3.3, ncols: int = 1) -> tuple[MplFi
     return fig, axes
 
 
+#: Longest system name shown in a figure (longer ones end with an ellipsis).
+LABEL_WIDTH = 32
+
+
+def _labels(names: Sequence[Any]) -> list[str]:
+    """System names as figure labels: one line, no mathtext, at most :data:`LABEL_WIDTH` long."""
+    return [figure_text(n, width=LABEL_WIDTH) for n in names]
+
+
 def _png(fig: MplFigure) -> bytes:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
+    with warnings.catch_warnings():  # a name in a script the font lacks is drawn as boxes
+        warnings.filterwarnings("ignore", message=r"Glyph \d+ .* missing from", category=UserWarning)
+        fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
     return buf.getvalue()
 
 
@@ -134,7 +147,7 @@ def _finite(values: Sequence[Any]) -> np.ndarray:
 def _ticks(ax: Any, names: Sequence[str]) -> None:
     ax.set_xticks(np.arange(len(names)))
     ax.set_xticklabels(
-        names, rotation=30 if len(names) > 6 else 0, ha="right" if len(names) > 6 else "center"
+        _labels(names), rotation=30 if len(names) > 6 else 0, ha="right" if len(names) > 6 else "center"
     )
 
 
@@ -198,7 +211,7 @@ def eigenvalue_plot(
         t = np.linspace(0, 2 * np.pi, 721)
         ax.plot(np.cos(t), np.sin(t), color="0.0", linestyle="--", linewidth=1.1, label="unit circle")
         lim = 1.05
-        for i, (name, ev) in enumerate(zip(names, eigenvalues, strict=True)):
+        for i, (name, ev) in enumerate(zip(_labels(names), eigenvalues, strict=True)):
             z = np.asarray(ev, dtype=np.float64).reshape(-1, 2)
             lim = max(lim, 1.1 * float(np.max(np.abs(z))) if z.size else lim)
             ax.plot(
@@ -245,7 +258,7 @@ def stable_sets_1d(
         lo, hi = (min(finite), max(finite)) if finite else (-1.0, 1.0)
         pad = 0.15 * (hi - lo if hi > lo else 1.0)
         lo, hi = lo - pad, hi + pad
-        rows = [*names, "intersection"]
+        rows = [*_labels(names), "intersection"]
         for j, iv in enumerate([*intervals, intersection]):
             y = len(rows) - 1 - j
             if iv is None:
@@ -309,7 +322,7 @@ def stable_sets_2d(
         from matplotlib.lines import Line2D
         from matplotlib.patches import Patch
 
-        for i, name in enumerate(names):
+        for i, name in enumerate(_labels(names)):
             ls = LINESTYLES[i % len(LINESTYLES)]
             if np.nanmin(rho[i]) < 1.0 < np.nanmax(rho[i]):
                 ax.contour(k1, k2, rho[i], levels=[1.0], colors=["0.0"], linestyles=[ls], linewidths=1.3)
