@@ -33,7 +33,17 @@ import html
 import re
 import unicodedata
 
-__all__ = ["html_text", "markdown_text", "markdown_code", "markdown_fence", "terminal_text", "figure_text"]
+__all__ = [
+    "html_text",
+    "markdown_text",
+    "markdown_code",
+    "markdown_fence",
+    "terminal_text",
+    "terminal_table",
+    "display_width",
+    "figure_text",
+    "TERMINAL_NAME_WIDTH",
+]
 
 # Characters with a meaning inside CommonMark / GFM inline text or tables, plus "$" (math in
 # MyST, Jupyter and many Markdown viewers). CommonMark allows a backslash before any ASCII
@@ -91,12 +101,12 @@ def markdown_fence(s: object) -> str:
 
 def terminal_text(s: object, *, width: int | None = None) -> str:
     """``s`` on one terminal line: control, format and separator characters escaped
-    (``\\n``, ``\\x1b``, ``\\u202e``), shortened to ``width`` characters with ``…`` if given."""
+    (``\\n``, ``\\x1b``, ``\\u202e``), shortened to ``width`` characters with ``…`` if given.
+
+    Applying it twice gives the same text as once."""
     out = []
     for c in str(s):
-        if c == "\\":
-            out.append("\\\\")
-        elif unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp"):
+        if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp"):
             r = repr(c)[1:-1]
             out.append(r if r.startswith("\\") else f"\\u{ord(c):04x}")
         else:
@@ -105,6 +115,34 @@ def terminal_text(s: object, *, width: int | None = None) -> str:
     if width is not None and len(t) > width:
         t = t[: max(width - 1, 0)] + "…"
     return t
+
+
+def display_width(s: str) -> int:
+    """Terminal columns of ``s`` (East Asian wide and full-width characters take two)."""
+    return sum(2 if unicodedata.east_asian_width(c) in "WF" else 1 for c in s)
+
+
+def terminal_table(header: list[str], rows: list[list[str]], *, left: int = 1) -> list[str]:
+    """Rows of a terminal table, each cell escaped with :func:`terminal_text`; the first ``left``
+    columns are left-aligned, the others right-aligned; user text longer than
+    :data:`TERMINAL_NAME_WIDTH` in the first column ends with ``…``."""
+    cells = [
+        [terminal_text(c, width=TERMINAL_NAME_WIDTH if j == 0 else None) for j, c in enumerate(r)]
+        for r in [header, *rows]
+    ]
+    widths = [max(display_width(r[j]) for r in cells) for j in range(len(header))]
+
+    def pad(c: str, w: int, j: int) -> str:
+        fill = " " * (w - display_width(c))
+        return c + fill if j < left else fill + c
+
+    return [
+        "  " + "  ".join(pad(c, w, j) for j, (c, w) in enumerate(zip(r, widths, strict=True))) for r in cells
+    ]
+
+
+#: Longest system name a terminal table shows in full.
+TERMINAL_NAME_WIDTH = 40
 
 
 def figure_text(s: object, *, width: int | None = None) -> str:

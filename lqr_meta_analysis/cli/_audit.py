@@ -16,6 +16,7 @@ import argparse
 import math
 from typing import Any
 
+from .._escape import terminal_table, terminal_text
 from ._check import emit, load_inputs, report_renderer
 from ._common import EXIT_OK, command_of, nonneg_float
 
@@ -94,16 +95,13 @@ def format_summary(data: dict[str, Any]) -> str:
     lines = [head, f"systems: {inp['systems']}, gain: {inp['gain_file']}, eta = {_g(inp['eta'])}"]
     header = ["system", "status", *(label for _, label in _COLUMNS)]
     table = [[str(r["name"]), str(r["status"]), *(_g(r.get(key)) for key, _ in _COLUMNS)] for r in rows]
-    widths = [max(len(r[j]) for r in [header, *table]) for j in range(len(header))]
-    for r in [header, *table]:
-        cells = (c.ljust(w) if j < 2 else c.rjust(w) for j, (c, w) in enumerate(zip(r, widths, strict=True)))
-        lines.append("  " + "  ".join(cells))
+    lines.extend(terminal_table(header, table, left=2))
     lines.append(
         f"average cost ratio (J - J*) / J*: before adaptation {_g(data['ratio_before'])}, "
         f"after one step {_g(data['ratio_after'])}"
     )
     lines.append(str(data["message"]))
-    return "\n".join(lines)
+    return "\n".join(terminal_text(line) for line in lines)
 
 
 def run(args: argparse.Namespace) -> int:

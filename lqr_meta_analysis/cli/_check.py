@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .._escape import terminal_table, terminal_text
 from ._common import UsageError, command_of, nonneg_float, positive_int
 
 DESCRIPTION = """Check Assumption 1 of Pan & Zhu for a set of LQR systems (a common stabilizing gain,
@@ -179,12 +180,6 @@ def _g(x: Any, spec: str = ".4g") -> str:
         return str(x)
 
 
-def _table(rows: list[list[str]], header: list[str]) -> list[str]:
-    widths = [max(len(r[j]) for r in [header, *rows]) for j in range(len(header))]
-    fmt = "  ".join(f"{{:<{w}}}" if j == 0 else f"{{:>{w}}}" for j, w in enumerate(widths))
-    return ["  " + fmt.format(*header), *("  " + fmt.format(*r) for r in rows)]
-
-
 def _matrix(M: list[list[float]]) -> list[str]:
     return ["  [" + "  ".join(f"{x: .6g}" for x in row) + "]" for row in M]
 
@@ -243,7 +238,7 @@ def _system_rows(data: dict[str, Any]) -> list[str]:
         ]
         for e in data["systems"]
     ]
-    return ["per system:", *_table(rows, header)]
+    return ["per system:", *terminal_table(header, rows)]
 
 
 def _lemma_lines(data: dict[str, Any]) -> list[str]:
@@ -257,7 +252,10 @@ def _lemma_lines(data: dict[str, Any]) -> list[str]:
             + [_g(l1.get("directional_radius"))]
             + [_g(l3.get(k)) for k in ("exact", "bound", "ratio", "holds")]
         )
-    lines = ["Lemma 1 radii and Lemma 3 (||Hessian|| exact vs bound) at the witness:", *_table(rows, header)]
+    lines = [
+        "Lemma 1 radii and Lemma 3 (||Hessian|| exact vs bound) at the witness:",
+        *terminal_table(header, rows),
+    ]
     l4 = data.get("lemma4") or {}
     if l4:
         lines.append(
@@ -320,4 +318,4 @@ def format_summary(data: dict[str, Any]) -> str:
     if data.get("witness_gain") is not None:
         lines.extend(_lemma_lines(data))
     lines.extend(_tail_lines(data))
-    return "\n".join(lines)
+    return "\n".join(terminal_text(line) for line in lines)

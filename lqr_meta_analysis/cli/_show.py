@@ -47,6 +47,7 @@ def _rows(S: Any) -> list[dict[str, Any]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .._escape import terminal_table, terminal_text
     from ._common import load_systems_arg
 
     S = load_systems_arg(args.systems)
@@ -62,13 +63,19 @@ def run(args: argparse.Namespace) -> int:
     def num(x: float | None) -> str:
         return "-" if x is None or not math.isfinite(x) else f"{x:.6g}"
 
-    print(f"{S.name or args.systems}: {len(S)} systems, d = {S.d}, k = {S.k}")
-    width = max(4, *(len(r["name"]) for r in rows))
-    print(f"  {'name':<{width}}  {'weight':>8}  {'rho(A)':>10}  {'J*':>12}  {'||K*||_F':>10}")
-    for r in rows:
-        note = "" if r["stabilizable"] else "  (not stabilizable: no DARE solution)"
-        print(
-            f"  {r['name']:<{width}}  {r['weight']:>8.4g}  {r['open_loop_rho']:>10.6g}  "
-            f"{num(r['optimal_cost']):>12}  {num(r['optimal_gain_norm']):>10}{note}"
-        )
+    print(terminal_text(f"{S.name or args.systems}: {len(S)} systems, d = {S.d}, k = {S.k}"))
+    header = ["name", "weight", "rho(A)", "J*", "||K*||_F", ""]
+    table = [
+        [
+            r["name"],
+            f"{r['weight']:.4g}",
+            f"{r['open_loop_rho']:.6g}",
+            num(r["optimal_cost"]),
+            num(r["optimal_gain_norm"]),
+            "" if r["stabilizable"] else "(not stabilizable: no DARE solution)",
+        ]
+        for r in rows
+    ]
+    for line in terminal_table(header, table):
+        print(line.rstrip())
     return 0

@@ -39,7 +39,8 @@ def _headline(r: Mapping[str, Any]) -> str:
         "refuted": f"no single gain stabilizes all {n} systems (Assumption 1 fails)",
         "inconclusive": f"could not decide whether one gain stabilizes all {n} systems",
     }.get(v, f"unknown verdict {v!r}")
-    return f"{VERDICT_WORDS.get(v, str(v).upper())}: {phrase}; decided by `{user(r.get('decided_by') or 'n/a')}`"
+    by = user(r.get("decided_by") or "n/a")
+    return f"{VERDICT_WORDS.get(v, str(v).upper())}: {phrase}; decided by `{by}`"
 
 
 def _names(r: Mapping[str, Any]) -> list[str]:
@@ -153,7 +154,10 @@ def stable_set_figure(r: Mapping[str, Any], systems: Any) -> Figure | None:
 def _advice(r: Mapping[str, Any]) -> Bullets | None:
     v = r.get("verdict")
     methods = r.get("methods") or []
-    tried = ", ".join(f"`{user(m.get('method'))}` ({user(m.get('status'))})" for m in methods) or "none recorded"
+    tried = (
+        ", ".join(f"`{user(m.get('method'))}` ({user(m.get('status'))})" for m in methods)
+        or "none recorded"
+    )
     if v == "certified":
         return Bullets(
             [
@@ -789,7 +793,8 @@ def build_check_document(result: Mapping[str, Any], *, systems: Any = None) -> D
             inputs,
             reproduce_hint="Re-run the command above with `--json OUT.json` to get the "
             "machine-readable result this "
-            "report was rendered from" + (f"; the systems file must have sha256 {user(sha)}." if sha else "."),
+            "report was rendered from"
+            + (f"; the systems file must have sha256 {user(sha)}." if sha else "."),
         )
     )
     return doc
