@@ -58,8 +58,8 @@ def _one_line(s: str) -> str:
 
 
 def _without_controls(s: str) -> str:
-    """Drop C0/C1 control characters (tabs become spaces); used where no escape can show them."""
-    return "".join(" " if c == "\t" else c for c in s if unicodedata.category(c) != "Cc" or c == "\t")
+    """Drop C0/C1 control characters but whitespace (tab, line feed, carriage return)."""
+    return "".join(c for c in s if unicodedata.category(c) != "Cc" or c in "\t\n\r")
 
 
 def html_text(s: object) -> str:
@@ -69,7 +69,7 @@ def html_text(s: object) -> str:
 
 def markdown_text(s: object) -> str:
     """``s`` as literal Markdown inline text on one line (safe inside a GFM table cell)."""
-    t = _MD_SPECIAL.sub(r"\\\1", _without_controls(_one_line(str(s))))
+    t = _MD_SPECIAL.sub(r"\\\1", _without_controls(_one_line(str(s))).replace("\t", " "))
     m = _MD_LINE_START.match(t)
     if m and m.group(2)[0].isdigit():  # "1." or "1)" would start an ordered list
         end = m.end()

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _atomic
+from ._display import NotebookDisplay
 from ._linalg import spectral_radius_of
 from ._validation import as_gain
 from .config import TrainConfig
@@ -241,8 +242,8 @@ def probe_stability(
     return StabilityProbe(not flagged, tuple(flagged), tuple(growth), tuple(ndiv), rollouts * len(systems))
 
 
-@dataclass(frozen=True, eq=False)
-class TrainResult:
+@dataclass(frozen=True, eq=False, repr=False)
+class TrainResult(NotebookDisplay):
     """Result of :func:`train`.
 
     Attributes
@@ -266,6 +267,15 @@ class TrainResult:
     message: str
     iterations: int
     final: dict[str, Any] = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        first = self.history[0].get("cost_ratio") if self.history else None
+        last = self.final.get("cost_ratio")
+        ratio = " -> ".join("None" if x is None else f"{x:.6g}" for x in (first, last))
+        return (
+            f"TrainResult(stop_reason={self.stop_reason!r}, iterations={self.iterations}, "
+            f"cost_ratio {ratio}, K shape {tuple(np.shape(self.K))})"
+        )
 
 
 def _iteration_rng(seed: int, n: int) -> np.random.Generator:

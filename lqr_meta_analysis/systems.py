@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, cast, overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._display import NotebookDisplay
 from ._validation import as_matrix, check_definite, check_symmetric
 from .errors import ShapeError, ValidationError
 
@@ -157,7 +158,7 @@ class LQRSystem:
         return f"LQRSystem(name={self.name!r}, d={self.d}, k={self.k})"
 
 
-class SystemSet(Sequence[LQRSystem]):
+class SystemSet(NotebookDisplay, Sequence[LQRSystem]):
     """An ordered collection of systems sharing ``(d, k)``, with sampling weights ``p``.
 
     Parameters

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import lqr
+from .._display import NotebookDisplay
 from .._linalg import SteinSolver
 from ..errors import NotStabilizableError, NotStabilizingError
 from ..systems import LQRSystem, as_system_set
@@ -226,8 +227,8 @@ def riccati_lower_bound(system: LQRSystem) -> float:
     return float("nan") if v is None else v
 
 
-@dataclass(frozen=True)
-class PolicyAudit:
+@dataclass(frozen=True, repr=False)
+class PolicyAudit(NotebookDisplay):
     """Audit of a gain over a set (see module docstring).
 
     Attributes
@@ -255,6 +256,15 @@ class PolicyAudit:
 
     def to_dict(self) -> dict:
         return {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
+
+    def __repr__(self) -> str:
+        def g(x: float | None) -> str:
+            return "None" if x is None else f"{x:.6g}"
+
+        return (
+            f"PolicyAudit(n={len(self.per_system)}, all_stabilizing={self.all_stabilizing}, "
+            f"ratio_before={g(self.ratio_before)}, ratio_after={g(self.ratio_after)}, eta={self.eta:g})"
+        )
 
 
 def exact_suboptimality(system: LQRSystem, K: ArrayLike, K_star, P_star) -> float:

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._display import NotebookDisplay
 from .._linalg import spectral_radius_of
 from .._validation import as_gain
 from ..lqr import evaluate, optimal_gain
@@ -57,8 +58,8 @@ VERDICTS = ("certified", "refuted", "inconclusive")
 _NO_WITNESS = "no certified common stabilizer (verdict {verdict}), so there is no witness gain to evaluate at"
 
 
-@dataclass(frozen=True, eq=False)
-class CheckResult:
+@dataclass(frozen=True, eq=False, repr=False)
+class CheckResult(NotebookDisplay):
     """Everything ``lqr-meta check`` reports; :meth:`to_dict` is the ``lqr-meta/check`` JSON.
 
     Attributes
@@ -110,6 +111,16 @@ class CheckResult:
     verification: dict | None = None
     reasons: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        S = self.systems
+        rho = None if self.witness_gain is None else _max_rho(self)
+        return (
+            f"CheckResult(verdict={self.verdict!r}, decided_by={self.decided_by!r}, "
+            f"systems={S.name!r} (n={len(S)}, d={S.d}, k={S.k}), max_rho="
+            + ("None" if rho is None else f"{rho:.6g}")
+            + ")"
+        )
 
     @property
     def exit_status(self) -> int:

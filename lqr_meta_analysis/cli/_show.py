@@ -20,38 +20,13 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _rows(S: Any) -> list[dict[str, Any]]:
-    import numpy as np
-
-    from ..errors import NotStabilizableError
-    from ..lqr import optimal_gain, spectral_radius
-
-    rows = []
-    for s, w in zip(S, S.weights, strict=True):
-        row: dict[str, Any] = {
-            "name": s.label,
-            "weight": float(w),
-            "open_loop_rho": spectral_radius(s, np.zeros((s.k, s.d))),
-        }
-        try:
-            K, P = optimal_gain(s)
-            row.update(
-                stabilizable=True,
-                optimal_cost=float(np.sum(P * s.Psi)),
-                optimal_gain_norm=float(np.linalg.norm(K)),
-            )
-        except NotStabilizableError:
-            row.update(stabilizable=False, optimal_cost=None, optimal_gain_norm=None)
-        rows.append(row)
-    return rows
-
-
 def run(args: argparse.Namespace) -> int:
     from .._escape import terminal_table, terminal_text
+    from ..report._systems import system_rows
     from ._common import load_systems_arg
 
     S = load_systems_arg(args.systems)
-    rows = _rows(S)
+    rows = system_rows(S)
     if args.json:
         import json
 

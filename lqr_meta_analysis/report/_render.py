@@ -19,9 +19,9 @@ import jinja2
 from .._atomic import atomic_open, write_text
 from .._escape import html_text, markdown_code, markdown_fence, markdown_text
 from ._format import fmt_num
-from ._model import Bullets, Cell, Code, Document, Figure, Paragraph, Table, plain, split_user
+from ._model import Bullets, Cell, Code, Document, Figure, Paragraph, Section, Table, plain, split_user
 
-__all__ = ["render_document", "output_format", "to_html", "to_markdown"]
+__all__ = ["render_document", "output_format", "to_html", "to_markdown", "to_notebook_html"]
 
 _TEMPLATES = Path(__file__).with_name("templates")
 
@@ -128,6 +128,29 @@ def _environment(autoescape: bool) -> jinja2.Environment:
 def to_html(doc: Document) -> str:
     """The whole report as one HTML string."""
     return _environment(True).get_template("report.html.j2").render(doc=doc, figures=doc.figures)
+
+
+def to_notebook_html(
+    doc: Document,
+    *,
+    sections: tuple[str, ...] | None = None,
+    figures: tuple[str, ...] = (),
+    more: str = "",
+) -> str:
+    """An HTML fragment for a Jupyter output cell: the headline, the summary, the tables of the
+    sections whose ids are in ``sections`` (all if ``None``) and the figures whose ids are in
+    ``figures``, then the line ``more``.
+
+    Same blocks and filters as :func:`to_html`; the style is scoped to the fragment."""
+    def keep(b: object) -> bool:
+        return isinstance(b, Table) or (isinstance(b, Figure) and b.id in figures)
+
+    shown = [
+        Section(s.id, s.title, [b for b in s.blocks if keep(b)])
+        for s in doc.sections
+        if sections is None or s.id in sections
+    ]
+    return _environment(True).get_template("notebook.html.j2").render(doc=doc, sections=shown, more=more)
 
 
 def to_markdown(doc: Document, assets_rel: str) -> str:

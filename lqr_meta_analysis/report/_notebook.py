@@ -1,0 +1,98 @@
+"""Notebook display (``_repr_html_``) of a check result, an audit, a training result and a
+system set: the report's headline and main tables (and, for training, the learning curve),
+built by the same builders from the same JSON dict as the reports.
+
+======================  =====================================================================
+object                  shown
+======================  =====================================================================
+``CheckResult``         verdict, summary; verdict, per-system, Lemma 1 and step-size tables
+``PolicyAudit``         headline; summary and per-system audit tables
+``TrainResult``         headline; run summary, learning curve (average cost ratio), history
+``SystemSet``           the table ``lqr-meta show`` prints
+======================  =====================================================================
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ._model import Document
+from ._render import to_notebook_html
+
+__all__ = ["notebook_html", "document_of"]
+
+_CHECK_SECTIONS = ("verdict", "witness", "lemma1", "recommended")
+
+
+def _check(result: Any) -> tuple[Document, dict[str, Any]]:
+    from ._check import build_check_document
+
+    doc = build_check_document(result.to_dict(provenance=False), systems=result.systems)
+    return doc, {
+        "sections": _CHECK_SECTIONS,
+        "more": "Everything (evidence, Lemmas 3/4, figures): `render_check(result.to_dict(), 'check.html')` "
+        "from `lqr_meta_analysis.report`, or `lqr-meta check --report`.",
+    }
+
+
+def _audit(audit: Any) -> tuple[Document, dict[str, Any]]:
+    from ._audit import build_audit_document
+
+    data = {"format": "lqr-meta/audit", "version": 1, **audit.to_dict()}
+    data["failing_systems"] = [r["name"] for r in data["per_system"] if r["status"] == "not-stabilizing"]
+    return build_audit_document(data), {"sections": ("summary", "per-system")}
+
+
+def _train(result: Any) -> tuple[Document, dict[str, Any]]:
+    from ._run import build_run_document
+
+    final = dict(result.final or {})
+    first = result.history[0] if result.history else {}
+    summary = {
+        "stop_reason": result.stop_reason,
+        "iterations": result.iterations,
+        "message": result.message,
+        "initial": {
+            k: first[k] for k in ("cost_ratio", "adapted_cost_ratio", "meta_objective") if k in first
+        },
+        "final": final,
+    }
+    run = {
+        "history": list(result.history),
+        "summary": summary,
+        "final_gain": {"K": np.asarray(result.K).tolist()},
+        "config": None,
+    }
+    return build_run_document(run), {"sections": ("summary", "curves"), "figures": ("cost-ratio",)}
+
+
+def _systems(S: Any) -> tuple[Document, dict[str, Any]]:
+    from ._systems import build_systems_document
+
+    return build_systems_document(S), {}
+
+
+def document_of(obj: Any) -> tuple[Document, dict[str, Any]]:
+    """The report :class:`Document` of ``obj`` and the options of its notebook view."""
+    from ..certify.audit import PolicyAudit
+    from ..certify.check import CheckResult
+    from ..learner import TrainResult
+    from ..systems import SystemSet
+
+    for cls, build in (
+        (CheckResult, _check),
+        (PolicyAudit, _audit),
+        (TrainResult, _train),
+        (SystemSet, _systems),
+    ):
+        if isinstance(obj, cls):
+            return build(obj)
+    raise TypeError(f"no notebook display for {type(obj).__name__}")
+
+
+def notebook_html(obj: Any) -> str:
+    """The HTML a notebook shows for ``obj`` (a fragment with a scoped style)."""
+    doc, options = document_of(obj)
+    return to_notebook_html(doc, **options)
