@@ -73,7 +73,8 @@ def test_system_set_html_is_the_show_table() -> None:
     S = lm.examples.load("paper-2x2")
     shown = json.loads(
         subprocess.run(
-            [sys.executable, "-c", "from lqr_meta_analysis.cli import main; main()", "show", "paper-2x2", "--json"],
+            [sys.executable, "-c", "from lqr_meta_analysis.cli import main; main()"]
+            + ["show", "paper-2x2", "--json"],
             capture_output=True,
             text=True,
             check=True,
