@@ -80,6 +80,8 @@ def sample_sphere(
 
     Normalized Gaussian matrices (rotation invariance gives the uniform law).
 
+    Paper: ``U ~ Unif(S_r)`` of eq. (steinidtty), used by Algorithms 1 and 2.
+
     Examples
     --------
     >>> U = sample_sphere(3, 2, 2, 0.05, rng=0)
@@ -102,7 +104,11 @@ def query_costs(
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
 ) -> RolloutCosts:
-    """Cost of each gain in ``K`` (shape ``(N, k, d)``) from the chosen oracle."""
+    """Cost of each gain in ``K`` (shape ``(N, k, d)``) from the chosen oracle.
+
+    Paper: the cost queries ``J_i(K + U)`` of Algorithms 1 and 2 (rollouts of length ``l``), or their
+    exact means.
+    """
     if oracle == "rollout":
         return rollout_costs(system, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound)
     if oracle == "expected":

@@ -42,6 +42,8 @@ def nearest_spd(M: NDArray[np.float64], min_eig: float) -> NDArray[np.float64]:
     min_eig)) U^T``. A matrix that is already symmetric with ``lambda_min >= min_eig`` is
     returned unchanged up to rounding.
 
+    Paper: Section VI ("adjust Q0, R0, Psi0 to be symmetric and positive definite").
+
     Examples
     --------
     >>> np.linalg.eigvalsh(nearest_spd(np.array([[1.0, 2.0], [0.0, -1.0]]), 0.1)).round(6).tolist()
@@ -242,6 +244,9 @@ def perturbed_family(
     With ``include_nominal=True`` system 0 is ``system`` itself (renamed
     ``"<name>-0"``), followed by ``n_systems - 1`` variants ``"<name>-1"``, ...
     Randomness: one spawned child stream per variant, as in :func:`similar_systems`.
+
+    Paper: like Section VI, systems centered around a nominal one (here with multiplicative
+    perturbations).
 
     Parameters
     ----------

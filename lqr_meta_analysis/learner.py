@@ -97,6 +97,8 @@ def initial_gain(systems: SystemSet, K0: ArrayLike | None = None) -> NDArray[np.
     """``K0`` if given (checked to stabilize every system), else ``0`` when every system is
     open-loop stable.
 
+    Paper: the initial ``K_0`` of Algorithm 3, which must lie in the common stable set (Assumption 1).
+
     Raises
     ------
     NotStabilizingError
@@ -216,6 +218,9 @@ def probe_stability(
     ``<= Tr(Q_K Sigma_K) / Tr(Q_K Sigma_transient)``, close to 1 once mixed; an unstable one
     with ``rho > 1`` grows like ``rho^horizon``. A barely unstable gain
     (``rho^horizon < growth_factor``) is not detectable from rollouts of this length.
+
+    Paper: keeps the iterates of Algorithm 3 in the common stable set of Assumption 1 (the probe itself
+    is not in the paper).
     """
     rng = np.random.default_rng(rng)
     flagged, growth, ndiv = [], [], []
@@ -594,7 +599,10 @@ def run_summary(
     command: str | None = None,
     inputs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The ``summary.json`` document of a run (JSON-able; NaN written as None)."""
+    """The ``summary.json`` document of a run (JSON-able; NaN written as None).
+
+    Not in the paper: the record of a run of Algorithm 3.
+    """
     from .provenance import collect, sha256_systems
 
     hist = result.history
@@ -645,6 +653,8 @@ def evaluate_adaptation(
     ``sum_i p_i (J_i - J_i*) / sum_i p_i J_i*`` after each number of steps. An adapted gain that
     is not stabilizing gives ``inf`` for that system and later steps (convert before writing
     JSON).
+
+    Paper: the inner step ``K - eta grad J_i(K)`` of eq. (obj), exact and repeated.
     """
     S = as_system_set(systems)
     K = as_gain(K, S.k, S.d)

@@ -127,6 +127,8 @@ def evaluate(system: LQRSystem, K: ArrayLike, *, what: str = "gain K") -> Closed
 def spectral_radius(system: LQRSystem, K: ArrayLike) -> float:
     """``rho(A - B K)``, the largest closed-loop eigenvalue modulus.
 
+    Paper: Section III-A (``K`` is stable for system ``i`` iff ``rho(A_i - B_i K) < 1``).
+
     Examples
     --------
     >>> s = LQRSystem([[3.0]], [[4.0]])
@@ -138,7 +140,10 @@ def spectral_radius(system: LQRSystem, K: ArrayLike) -> float:
 
 
 def is_stabilizing(system: LQRSystem, K: ArrayLike) -> bool:
-    """Whether ``rho(A - B K) < 1``."""
+    """Whether ``rho(A - B K) < 1``.
+
+    Paper: Section III-A (the stable set ``K_i = {K : rho(A_i - B_i K) < 1}``).
+    """
     return spectral_radius(system, K) < 1.0
 
 
@@ -221,6 +226,8 @@ def hessian(system: LQRSystem, K: ArrayLike, *, at: ClosedLoop | None = None) ->
 
     Column ``j`` is ``hessian_vector_product(system, K, e_j)``; the result is symmetrized
     (the asymmetry of the unsymmetrized matrix is at rounding level, see the tests).
+
+    Paper: ``nabla^2 J_i(K)`` in eq. (refinedgrad), bounded by Lemma 3.
     """
     cl = at if at is not None else evaluate(system, K)
     k, d = cl.K.shape
@@ -269,7 +276,10 @@ def optimal_gain(system: LQRSystem) -> tuple[NDArray[np.float64], NDArray[np.flo
 
 
 def optimal_cost(system: LQRSystem) -> float:
-    """``J* = Tr(P* Psi)``, the optimal ergodic cost."""
+    """``J* = Tr(P* Psi)``, the optimal ergodic cost.
+
+    Paper: Section III-A (``J_i(K_i*)``, with ``P*`` from the discrete algebraic Riccati equation).
+    """
     _, P = optimal_gain(system)
     return float(np.sum(P * system.Psi))
 

@@ -107,7 +107,10 @@ def meta_gradient(
 
 
 def optimal_costs(systems: SystemsLike) -> NDArray[np.float64]:
-    """``[J_i*]`` for each system (DARE)."""
+    """``[J_i*]`` for each system (DARE).
+
+    Paper: Section III-A (DARE); the denominators of the metric of Section VI.
+    """
     return np.array([optimal_cost(s) for s in as_system_set(systems)])
 
 

@@ -117,7 +117,11 @@ def _horizon(horizon: int) -> int:
 
 
 def noise_block_size(horizon: int, d: int) -> int:
-    """Rollouts per noise stream (a power of two depending only on ``(horizon, d)``)."""
+    """Rollouts per noise stream (a power of two depending only on ``(horizon, d)``).
+
+    Not in the paper: how the rollouts of Algorithm 1 draw their noise (results do not depend on the
+    chunking).
+    """
     per = (horizon + 1) * d
     return max(16, 2 ** math.ceil(math.log2(max(1.0, _BLOCK_NORMALS / per))))
 
@@ -309,6 +313,8 @@ def expected_costs(
     ``E g_t = Tr(Q_K S_t)`` with ``S_0 = Sigma0``, ``S_t = A_K S_{t-1} A_K^T + Psi``; equals
     :func:`lqr_meta_analysis.lqr.expected_rollout_cost` per gain. A gain is flagged diverged
     when the expected stage cost exceeds ``divergence_bound`` (then its cost is ``inf``).
+
+    Paper: the mean of the rollout cost estimate of Algorithm 1 (horizon ``l``).
     """
     l = _horizon(horizon)
     K = _gains(system, K)
@@ -347,6 +353,9 @@ def ergodic_costs(system: LQRSystem, K: ArrayLike) -> RolloutCosts:
     (``S <- S + A^n S (A^n)^T``, ``A^n <- A^n A^n``) until ``A^n`` is negligible: batched over
     gains and exact to rounding. Gains with ``rho(A - B K_m) >= 1`` are flagged ``diverged``
     with cost ``inf`` (the ergodic cost is infinite there).
+
+    Paper: ``J_i(K) = Tr((Q_i + K^T R_i K) Sigma_K)`` of Section III-A, with ``Sigma_K`` from eq.
+    (xgramian).
     """
     K = _gains(system, K)
     N = K.shape[0]

@@ -262,7 +262,10 @@ class SystemSet(NotebookDisplay, Sequence[LQRSystem]):
 
 
 def as_system_set(systems: SystemSet | LQRSystem | Iterable[LQRSystem]) -> SystemSet:
-    """Accept a :class:`SystemSet`, one :class:`LQRSystem` or an iterable of them."""
+    """Accept a :class:`SystemSet`, one :class:`LQRSystem` or an iterable of them.
+
+    Paper: the set ``S = {(A_i, B_i, Q_i, R_i, Psi_i)}`` of Section III-A.
+    """
     if isinstance(systems, SystemSet):
         return systems
     if isinstance(systems, LQRSystem):

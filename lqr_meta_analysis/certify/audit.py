@@ -158,6 +158,9 @@ def riccati_lower_bound_details(system: LQRSystem) -> LowerBound:
     second candidate, the DARE's ``P*``, which is feasible only up to rounding) is *rounded* to
     exact feasibility by shrinking it (:func:`_round`) until ``M(P)`` passes a numpy Cholesky test
     with a margin; the best rounded candidate is returned.
+
+    Paper: bounds ``J_i(K_i*)``, the denominators of the metric of Section VI (the SDP is not in the
+    paper).
     """
     import cvxpy as cp
 
@@ -222,7 +225,10 @@ def riccati_lower_bound_details(system: LQRSystem) -> LowerBound:
 
 
 def riccati_lower_bound(system: LQRSystem) -> float:
-    """Certified lower bound on ``J*`` (see :func:`riccati_lower_bound_details`); NaN if none."""
+    """Certified lower bound on ``J*`` (see :func:`riccati_lower_bound_details`); NaN if none.
+
+    Paper: bounds ``J_i(K_i*)`` (Section III-A), the denominators of the metric of Section VI.
+    """
     v = riccati_lower_bound_details(system).value
     return float("nan") if v is None else v
 
@@ -275,7 +281,9 @@ def exact_suboptimality(system: LQRSystem, K: ArrayLike, K_star, P_star) -> floa
 
 
 def audit_policy(systems, K: ArrayLike, *, eta: float, lower_bounds: bool = True) -> PolicyAudit:
-    """Audit ``K`` over ``systems`` with inner step ``eta`` (issue 3).
+    """Audit ``K`` over ``systems`` with inner step ``eta``.
+
+    Paper: the metric of Section VI at ``K`` and after the inner step of eq. (obj).
 
     Parameters
     ----------

@@ -457,6 +457,8 @@ def search_counterexamples(
     :data:`MAX_COST`; others are penalized), so that a reported violation is not a rounding
     artefact of a nearly unstable or degenerate system. Every claim's largest ratio and its
     instance are reported, overall and per size (``by_size``).
+
+    Paper: searches for counterexamples to Lemmas 1, 3 and 4.
     """
     seed = int(rng) if isinstance(rng, (int, np.integer)) else None
     rng = np.random.default_rng(rng)

@@ -236,6 +236,8 @@ def gradient_bound_on_ball(
 
     ``hinf_upper``: a known upper bound ``g`` (e.g. ``StepRadii.hinf_upper`` at the same ``K``);
     default: computed by :func:`~lqr_meta_analysis.certify._radii.hinf_norm`.
+
+    Paper: a certified form of the gradient bound in the perturbation analysis of Lemma 1.
     """
     cl = lqr.evaluate(system, K)
     if hinf_upper is None:

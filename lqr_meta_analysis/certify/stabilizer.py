@@ -113,7 +113,11 @@ class StabilizerCertificate:
 def certified_decay_rate(systems, K: ArrayLike, *, margin: float = 1e-9) -> tuple[float, list, dict] | None:
     """Smallest ``gamma`` on the grid ``max rho + f (1 - max rho)``, ``f`` in ``DECAY_STEPS``,
     certified by scaled Stein solutions and the Cholesky re-check; None if ``max rho >= 1`` or
-    even ``f = 0.5`` fails. Returns ``(gamma, P, verification)``."""
+    even ``f = 0.5`` fails. Returns ``(gamma, P, verification)``.
+
+    Paper: Assumption 1 (a common stabilizer); ``gamma < 1`` certifies every ``rho(A_i - B_i K) <=
+    gamma``.
+    """
     S = as_system_set(systems)
     K = as_gain(K, S.k, S.d)
     A_Ks = [s.A - s.B @ K for s in S]

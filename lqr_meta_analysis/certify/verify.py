@@ -45,6 +45,8 @@ def lyapunov_certificates(
 
     Then ``A_K^T P A_K = gamma^2 (P - I) \\prec gamma^2 P``, the scaled Lyapunov certificate of
     ``rho(A_K) < gamma``.
+
+    Paper: Assumption 1 (a Lyapunov equation of the form of eq. (xgramian) per system).
     """
     out = []
     for F in A_Ks:
@@ -57,7 +59,10 @@ def lyapunov_certificates(
 
 
 def decay_rate_of(A_K: NDArray[np.float64], P: NDArray[np.float64]) -> float:
-    """Smallest ``gamma`` with ``A_K^T P A_K <= gamma^2 P``: ``||P^{1/2} A_K P^{-1/2}||_2``."""
+    """Smallest ``gamma`` with ``A_K^T P A_K <= gamma^2 P``: ``||P^{1/2} A_K P^{-1/2}||_2``.
+
+    Paper: Assumption 1 (the contraction factor a Lyapunov matrix certifies).
+    """
     L = np.linalg.cholesky(0.5 * (P + P.T))  # P = L L^T
     M = np.linalg.solve(L, (A_K.T @ L)).T  # = L^T A_K L^{-T}, similar to P^{1/2} A_K P^{-1/2}
     return float(np.linalg.norm(M, 2))
@@ -72,6 +77,8 @@ def verify_common_stabilizer(
     gamma: float | None = None,
 ) -> dict:
     """Re-check that ``K`` stabilizes every system, with Lyapunov matrices, in numpy only.
+
+    Paper: Assumption 1.1 (a common stabilizer of every system), checked without a solver.
 
     Parameters
     ----------
