@@ -57,11 +57,12 @@ def test_one_point_rollout_mean_matches_smoothed_finite_horizon_gradient() -> No
 
     Variance bound: each sample is ``+- J_hat / r``, so its variance is at most
     ``max_{+-} E[J_hat(K +- r)^2] / r^2``, with ``E[J_hat^2] = Var + mean^2`` computed exactly
-    (``exact_rollout_variance`` of test_simulate). M = 400 000 samples.
+    (``exact_rollout_variance`` of test_simulate). M = 100 000 samples at r = 0.1: the second
+    assertion needs M >= 44 000 there (a wrong factor dk, 2 or r would be caught).
     """
     from test_simulate import exact_rollout_variance
 
-    r, K, l, M = 0.05, 0.3, 20, 400_000
+    r, K, l, M = 0.1, 0.3, 20, 100_000
     est = estimate_gradient(SCALAR, [[K]], num_samples=M, radius=r, horizon=l, rng=2)
     target = central(lambda x: lqr.expected_rollout_cost(SCALAR, [[x]], l), K, r)
     second = max(

@@ -11,7 +11,6 @@ from lqr_meta_analysis import lqr
 from lqr_meta_analysis._kernels import HAVE_NUMBA
 from lqr_meta_analysis.errors import ShapeError
 from lqr_meta_analysis.simulate import (
-    CHUNK_BYTES,
     ergodic_costs,
     expected_costs,
     rollout_costs,
@@ -161,20 +160,28 @@ def test_divergence_is_flagged_per_rollout_without_warnings(backend: str) -> Non
     assert np.all(np.isfinite(ref.costs))
 
 
-def test_memory_is_bounded_by_chunking() -> None:
-    """200 000 rollouts of a 4-state system for 50 steps need 326 MB of noise in one piece;
-    the chunked simulator's peak stays below two noise chunks plus its outputs."""
+def test_memory_is_bounded_by_chunking(monkeypatch: pytest.MonkeyPatch) -> None:
+    """20 000 rollouts of a 4-state system for 50 steps need 33 MB of noise in one piece; with
+    ``CHUNK_BYTES`` set to 1 MiB the chunked simulator's peak stays below two noise chunks plus
+    its outputs (12 times less than one piece), and its costs equal those of one piece."""
+    from lqr_meta_analysis import simulate
+
     s = LQRSystem(0.5 * np.eye(4), np.eye(4)[:, :1])
-    N = 200_000
+    N, horizon = 20_000, 50
     K = np.zeros((N, 1, 4))
-    rollout_costs(s, K[:10], horizon=50, rng=0)  # compile / load the kernels outside the trace
+    whole = rollout_costs(s, K, horizon=horizon, rng=0, chunk_size=N)  # also compiles the kernels
+    chunk_bytes = 2**20
+    monkeypatch.setattr(simulate, "CHUNK_BYTES", chunk_bytes)
+    bound = 2 * chunk_bytes + 4 * N * 8
+    assert N * (horizon + 1) * 4 * 8 > 10 * bound  # one piece would break the bound
     tracemalloc.start()
     try:
-        rollout_costs(s, K, horizon=50, rng=0)
+        chunked = rollout_costs(s, K, horizon=horizon, rng=0)
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert peak < 2 * CHUNK_BYTES + 4 * N * 8
+    assert peak < bound
+    np.testing.assert_array_equal(chunked.costs, whole.costs)
 
 
 def test_expected_and_ergodic_oracles_match_lqr() -> None:
