@@ -1,9 +1,10 @@
 """Every internal link and image of the documentation site resolves, and the site needs no
 network: scripts, style sheets and MathJax come from the build.
 
-The site checked is ``$LQR_META_DOCS_HTML`` when set (CI sets it to the full build, with the
-tutorials executed, and the test fails if it is missing); otherwise the site is built here into a
-temporary folder in quick mode (tutorials not executed), which needs the ``docs`` extra.
+The site checked is ``$LQR_META_DOCS_HTML`` when set (``.ci/run`` sets it to the full build,
+with the tutorials executed; the test fails if the site is missing, and under ``CI`` it fails when
+the variable is not set); otherwise the site is built here into a temporary folder in quick mode
+(tutorials not executed), which needs the ``docs`` extra (without it the test is skipped, saying so).
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
         path = Path(given)
         assert (path / "index.html").is_file(), f"LQR_META_DOCS_HTML={given}: no built site there"
         return path
+    assert not os.environ.get("CI"), "CI builds the docs first and sets LQR_META_DOCS_HTML (.ci/run)"
     pytest.importorskip("sphinx", reason="the docs extra is not installed (pip install '.[docs]')")
     pytest.importorskip("myst_nb", reason="the docs extra is not installed (pip install '.[docs]')")
     out = tmp_path_factory.mktemp("site") / "html"

@@ -178,10 +178,22 @@ def test_bound_tightness_recomputes_from_package(tmp_path):
     assert data["lemma3_violations"].get("bound", 0) == n_viol
 
 
-def test_fig1_curves_are_the_package_cost_ratios(tmp_path):
+#: Time budget (s) of the exact meta-gradient descents inside the quick runs: the tests check
+#: that the plotted numbers are the package's values at the gains found, not how far they got.
+TEST_BUDGET = 0.3
+
+
+def test_fig1_curves_are_the_package_cost_ratios(tmp_path, monkeypatch):
     from lqr_meta_analysis import examples
+    from lqr_meta_analysis.certify import stationary
     from lqr_meta_analysis.maml import average_cost_ratio
 
+    descent = stationary.check_stationary_point
+    monkeypatch.setattr(
+        stationary,
+        "check_stationary_point",
+        lambda *a, time_budget, **kw: descent(*a, time_budget=min(time_budget, TEST_BUDGET), **kw),
+    )
     rec = run("fig1_learning_curves", tmp_path)
     cfg, curves = rec["config"], rec["data"]["curves"]
     assert sorted((c["config"]["systems"], c["config"]["alpha"]) for c in curves.values()) == sorted(
@@ -237,12 +249,13 @@ def test_estimators_exact_methods_reproduce_and_count_no_rollouts(tmp_path):
     assert series["zo2"]["runs"][0]["rollouts"][0] > series["zo"]["runs"][0]["rollouts"][0]
 
 
-def test_heldout_recomputes_adaptation(tmp_path):
+def test_heldout_recomputes_adaptation(tmp_path, monkeypatch):
     from experiments import fig_heldout as mod
     from lqr_meta_analysis.learner import evaluate_adaptation
     from lqr_meta_analysis.maml import meta_gradient
     from lqr_meta_analysis.systems import SystemSet
 
+    monkeypatch.setitem(mod.QUICK, "time_budget", TEST_BUDGET)
     rec = run("fig_heldout", tmp_path)
     cfg, results = rec["config"], rec["data"]["results"]
     for name in cfg["sets"]:

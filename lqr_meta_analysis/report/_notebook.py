@@ -5,9 +5,10 @@ built by the same builders from the same JSON dict as the reports.
 ======================  =====================================================================
 object                  shown
 ======================  =====================================================================
-``CheckResult``         verdict, summary; verdict, per-system, Lemma 1 and step-size tables
+``CheckResult``         verdict, summary; verdict and per-system tables, then the Lemma 1 and
+                        step-size tables (certified) or the evidence (refuted, inconclusive)
 ``PolicyAudit``         headline; summary and per-system audit tables
-``TrainResult``         headline; run summary, learning curve (average cost ratio), history
+``TrainResult``         headline; run summary tables and the learning curve (average cost ratio)
 ``SystemSet``           the table ``lqr-meta show`` prints
 ======================  =====================================================================
 """
@@ -23,7 +24,12 @@ from ._render import to_notebook_html
 
 __all__ = ["notebook_html", "document_of"]
 
-_CHECK_SECTIONS = ("verdict", "witness", "lemma1", "recommended")
+#: Sections whose tables a check result shows: with a witness its radii and step sizes,
+#: without one the evidence (methods tried, the refutation certificate).
+_CHECK_SECTIONS = {
+    True: ("verdict", "witness", "lemma1", "recommended"),
+    False: ("verdict", "witness", "evidence"),
+}
 
 
 def _check(result: Any) -> tuple[Document, dict[str, Any]]:
@@ -31,7 +37,7 @@ def _check(result: Any) -> tuple[Document, dict[str, Any]]:
 
     doc = build_check_document(result.to_dict(provenance=False), systems=result.systems)
     return doc, {
-        "sections": _CHECK_SECTIONS,
+        "sections": _CHECK_SECTIONS[result.witness_gain is not None],
         "more": "Everything (evidence, Lemmas 3/4, figures): `render_check(result.to_dict(), 'check.html')` "
         "from `lqr_meta_analysis.report`, or `lqr-meta check --report`.",
     }
