@@ -65,7 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _fail(code: int, message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
+    from .._escape import terminal_text
+
+    print(f"error: {terminal_text(message)}", file=sys.stderr)  # one line, whatever names it quotes
     return code
 
 

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .._escape import terminal_text
 from ._common import UsageError, command_of, positive_int
 
 
@@ -105,15 +106,18 @@ def run(args: argparse.Namespace) -> int:
     )
     first = result.history[0] if result.history else {}
     ratio = result.final.get("cost_ratio")
-    print(f"{cfg.method}: {result.iterations} iterations, {result.stop_reason}: {result.message}")
+    summary = f"{cfg.method}: {result.iterations} iterations, {result.stop_reason}: {result.message}"
+    print(terminal_text(summary))
     if ratio is not None:
         initial = first.get("cost_ratio")
     was = f" (initial {initial:.6g})" if isinstance(initial, float) else ""
     print(f"final average cost ratio {ratio:.6g}{was}; wrote {out}/")
     if result.stop_reason == "diverged":
         print(
-            f"warning: {result.message}; smaller steps may help: `lqr-meta check {args.systems} --gain "
-            f"{out}/final_gain.json` certifies safe r, eta and alpha at this gain",
+            terminal_text(
+                f"warning: {result.message}; smaller steps may help: `lqr-meta check {args.systems} --gain "
+                f"{out}/final_gain.json` certifies safe r, eta and alpha at this gain"
+            ),
             file=sys.stderr,
         )
     return 0
