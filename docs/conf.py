@@ -80,7 +80,8 @@ def _copy_mathjax(app, exception) -> None:  # noqa: ANN001 (Sphinx callback)
 # --- HTML ------------------------------------------------------------------------------------
 html_theme = "pydata_sphinx_theme"
 html_title = f"lqr_meta_analysis {release}"
-html_static_path: list[str] = []
+html_static_path = ["_static"]
+html_css_files = ["custom.css"]
 html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,

@@ -97,6 +97,8 @@ def test_audit_and_training_results_display() -> None:
     assert "cost-ratio" in doc.figures and len(doc.figures) == 1  # the learning curve
     first, last = res.history[0]["cost_ratio"], res.final["cost_ratio"]
     assert last < first
+    data = {"summary": {"initial": res.history[0], "final": res.final, "iterations": res.iterations}}
+    assert _numbers_agree(html, data) >= 10  # iterations, initial and final exact diagnostics
     assert "TRAINING RUN" in html and repr(res).startswith("TrainResult(stop_reason='max_iterations'")
 
 

@@ -61,7 +61,9 @@ def _train(result: Any) -> tuple[Document, dict[str, Any]]:
         "iterations": result.iterations,
         "message": result.message,
         "initial": {
-            k: first[k] for k in ("cost_ratio", "adapted_cost_ratio", "meta_objective") if k in first
+            k: first[k]
+            for k in ("cost_ratio", "adapted_cost_ratio", "meta_objective", "exact_grad_norm", "max_rho")
+            if k in first
         },
         "final": final,
     }

@@ -112,11 +112,12 @@ def _headline(run: Mapping[str, Any]) -> str:
     h = run["history"]
     first = (s.get("initial") or {}).get("cost_ratio", h[0].get("cost_ratio") if h else None)
     last = (s.get("final") or {}).get("cost_ratio", h[-1].get("cost_ratio") if h else None)
-    method = user(s.get("method") or (run.get("config") or {}).get("method", "?"))
+    method = s.get("method") or (run.get("config") or {}).get("method")
     iters = s.get("iterations", len(h))
     stop = user(s.get("stop_reason", "n/a"))
     return (
-        f"TRAINING RUN ({method}): {iters} iterations, stopped: {stop}; average cost ratio "
+        f"TRAINING RUN{f' ({user(method)})' if method else ''}: {iters} iterations, stopped: {stop}; "
+        "average cost ratio "
         f"{fmt_num(first)} -> {fmt_num(last)}"
     )
 
