@@ -113,13 +113,11 @@ class CheckResult(NotebookDisplay):
     timings: dict = field(default_factory=dict)
 
     def __repr__(self) -> str:
-        S = self.systems
-        rho = None if self.witness_gain is None else _max_rho(self)
+        S, K = self.systems, self.witness_gain
+        rho = "None" if K is None else f"{max(spectral_radius_of(s.A - s.B @ K) for s in S):.6g}"
         return (
             f"CheckResult(verdict={self.verdict!r}, decided_by={self.decided_by!r}, "
-            f"systems={S.name!r} (n={len(S)}, d={S.d}, k={S.k}), max_rho="
-            + ("None" if rho is None else f"{rho:.6g}")
-            + ")"
+            f"systems={S.name!r} (n={len(S)}, d={S.d}, k={S.k}), max_rho={rho})"
         )
 
     @property
