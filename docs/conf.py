@@ -74,7 +74,9 @@ def _copy_mathjax(app, exception) -> None:  # noqa: ANN001 (Sphinx callback)
     (dst / "output" / "chtml").mkdir(parents=True, exist_ok=True)
     with resources.as_file(src) as es5:
         shutil.copy2(es5 / "tex-chtml.js", dst / "tex-chtml.js")
-        shutil.copytree(es5 / "output" / "chtml" / "fonts", dst / "output" / "chtml" / "fonts", dirs_exist_ok=True)
+        shutil.copytree(
+            es5 / "output" / "chtml" / "fonts", dst / "output" / "chtml" / "fonts", dirs_exist_ok=True
+        )
 
 
 # --- HTML ------------------------------------------------------------------------------------
