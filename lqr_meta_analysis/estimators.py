@@ -97,6 +97,8 @@ def sample_sphere(
 
     Normalized Gaussian matrices (rotation invariance gives the uniform law).
 
+    Paper: ``U ~ Unif(S_r)`` of eq. (steinidtty), used by Algorithms 1 and 2.
+
     Examples
     --------
     >>> U = sample_sphere(3, 2, 2, 0.05, rng=0)
@@ -123,6 +125,9 @@ def query_costs(
 
     ``"rollout"`` works on any task; ``"expected"`` and ``"ergodic"`` need its model and raise
     :class:`~lqr_meta_analysis.errors.ValidationError` without one.
+
+    Paper: the cost queries ``J_i(K + U)`` of Algorithms 1 and 2 (rollouts of length ``l``), or their
+    exact means.
     """
     if oracle == "rollout":
         return rollout_costs(system, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound)

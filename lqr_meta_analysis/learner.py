@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._display import NotebookDisplay
 from ._linalg import spectral_radius_of
 from ._validation import as_gain
 from .config import TrainConfig
@@ -139,6 +140,8 @@ def initial_gain(
     With every task's model the check is exact (``rho(A_i - B_i K0) < 1``; without ``K0``
     every ``A_i`` must be stable). For model-free tasks it is :func:`probe_stability` with the
     probe settings of ``config`` and the stream ``SeedSequence(seed, spawn_key=(2**32,))``.
+
+    Paper: the initial ``K_0`` of Algorithm 3, which must lie in the common stable set (Assumption 1).
 
     Raises
     ------
@@ -283,6 +286,9 @@ def probe_stability(
     ``<= Tr(Q_K Sigma_K) / Tr(Q_K Sigma_transient)``, close to 1 once mixed; an unstable one
     with ``rho > 1`` grows like ``rho^horizon``. A barely unstable gain
     (``rho^horizon < growth_factor``) is not detectable from rollouts of this length.
+
+    Paper: keeps the iterates of Algorithm 3 in the common stable set of Assumption 1 (the probe itself
+    is not in the paper).
     """
     rng = np.random.default_rng(rng)
     T = as_task_set(systems)
@@ -310,8 +316,8 @@ def probe_stability(
     return StabilityProbe(not flagged, tuple(flagged), tuple(growth), tuple(ndiv), rollouts * len(T))
 
 
-@dataclass(frozen=True, eq=False)
-class TrainResult:
+@dataclass(frozen=True, eq=False, repr=False)
+class TrainResult(NotebookDisplay):
     """Result of :func:`train`.
 
     Attributes
@@ -336,6 +342,15 @@ class TrainResult:
     message: str
     iterations: int
     final: dict[str, Any] = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        first = self.history[0].get("cost_ratio") if self.history else None
+        last = self.final.get("cost_ratio")
+        ratio = " -> ".join("None" if x is None else f"{x:.6g}" for x in (first, last))
+        return (
+            f"TrainResult(stop_reason={self.stop_reason!r}, iterations={self.iterations}, "
+            f"cost_ratio {ratio}, K shape {tuple(np.shape(self.K))})"
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -684,6 +699,8 @@ def run_summary(
     ``initial`` and ``final`` hold the exact diagnostics at ``K_0`` and at the final ``K``;
     both are empty (``{}``) for model-free tasks (``exact_diagnostics`` is then false). The
     canonical hash of the systems is recorded when every task has a model.
+
+    Not in the paper: the record of a run of Algorithm 3.
     """
     from .provenance import collect, sha256_systems
 
@@ -763,6 +780,8 @@ def evaluate_adaptation(
     "per_system": {name: {"cost": [...], "cost_se": [...], "diverged": [...]}},
     "mean_cost": [...]}`` (``mean_cost`` weighted by ``p``; ``inf`` where a rollout diverged);
     there is no ``J_star`` or ratio without a model.
+
+    Paper: the inner step ``K - eta grad J_i(K)`` of eq. (obj), exact and repeated.
     """
     T = as_task_set(systems)
     K = as_gain(K, T.k, T.d)

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, cast, overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._display import NotebookDisplay
 from ._validation import as_matrix, check_definite, check_symmetric
 from .errors import ShapeError, ValidationError
 
@@ -157,7 +158,7 @@ class LQRSystem:
         return f"LQRSystem(name={self.name!r}, d={self.d}, k={self.k})"
 
 
-class SystemSet(Sequence[LQRSystem]):
+class SystemSet(NotebookDisplay, Sequence[LQRSystem]):
     """An ordered collection of systems sharing ``(d, k)``, with sampling weights ``p``.
 
     Parameters
@@ -261,7 +262,10 @@ class SystemSet(Sequence[LQRSystem]):
 
 
 def as_system_set(systems: SystemSet | LQRSystem | Iterable[LQRSystem]) -> SystemSet:
-    """Accept a :class:`SystemSet`, one :class:`LQRSystem` or an iterable of them."""
+    """Accept a :class:`SystemSet`, one :class:`LQRSystem` or an iterable of them.
+
+    Paper: the set ``S = {(A_i, B_i, Q_i, R_i, Psi_i)}`` of Section III-A.
+    """
     if isinstance(systems, SystemSet):
         return systems
     if isinstance(systems, LQRSystem):

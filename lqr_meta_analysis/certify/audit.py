@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import lqr
+from .._display import NotebookDisplay
 from .._linalg import SteinSolver
 from .._values import fields_jsonable, to_jsonable
 from ..errors import NotStabilizableError, NotStabilizingError
@@ -169,6 +170,9 @@ def riccati_lower_bound_details(system: LQRSystem) -> LowerBound:
     second candidate, the DARE's ``P*``, which is feasible only up to rounding) is *rounded* to
     exact feasibility by shrinking it (:func:`_round`) until ``M(P)`` passes a numpy Cholesky test
     with a margin; the best rounded candidate is returned.
+
+    Paper: bounds ``J_i(K_i*)``, the denominators of the metric of Section VI (the SDP is not in the
+    paper).
     """
     import cvxpy as cp
 
@@ -233,13 +237,16 @@ def riccati_lower_bound_details(system: LQRSystem) -> LowerBound:
 
 
 def riccati_lower_bound(system: LQRSystem) -> float:
-    """Certified lower bound on ``J*`` (see :func:`riccati_lower_bound_details`); NaN if none."""
+    """Certified lower bound on ``J*`` (see :func:`riccati_lower_bound_details`); NaN if none.
+
+    Paper: bounds ``J_i(K_i*)`` (Section III-A), the denominators of the metric of Section VI.
+    """
     v = riccati_lower_bound_details(system).value
     return float("nan") if v is None else v
 
 
-@dataclass(frozen=True)
-class PolicyAudit:
+@dataclass(frozen=True, repr=False)
+class PolicyAudit(NotebookDisplay):
     """Audit of a gain over a set (see module docstring).
 
     Attributes
@@ -305,6 +312,15 @@ class PolicyAudit:
         out["provenance"] = provenance
         return to_jsonable(out)
 
+    def __repr__(self) -> str:
+        def g(x: float | None) -> str:
+            return "None" if x is None else f"{x:.6g}"
+
+        return (
+            f"PolicyAudit(n={len(self.per_system)}, all_stabilizing={self.all_stabilizing}, "
+            f"ratio_before={g(self.ratio_before)}, ratio_after={g(self.ratio_after)}, eta={self.eta:g})"
+        )
+
 
 def exact_suboptimality(system: LQRSystem, K: ArrayLike, K_star, P_star) -> float:
     """``Tr(Sigma_K (K - K*)^T (R + B^T P* B)(K - K*))`` (Fazel et al. 2018, Lemma 12)."""
@@ -314,7 +330,9 @@ def exact_suboptimality(system: LQRSystem, K: ArrayLike, K_star, P_star) -> floa
 
 
 def audit_policy(systems, K: ArrayLike, *, eta: float, lower_bounds: bool = True) -> PolicyAudit:
-    """Audit ``K`` over ``systems`` with inner step ``eta`` (issue 3).
+    """Audit ``K`` over ``systems`` with inner step ``eta``.
+
+    Paper: the metric of Section VI at ``K`` and after the inner step of eq. (obj).
 
     Parameters
     ----------

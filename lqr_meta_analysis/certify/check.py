@@ -40,6 +40,7 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._display import NotebookDisplay
 from .._linalg import spectral_radius_of
 from .._validation import as_gain
 from .._values import fields_jsonable, ratio, to_jsonable
@@ -296,8 +297,8 @@ class GainEvaluation:
         })
 
 
-@dataclass(frozen=True, eq=False)
-class CheckResult:
+@dataclass(frozen=True, eq=False, repr=False)
+class CheckResult(NotebookDisplay):
     """Everything ``lqr-meta check`` reports; :meth:`to_dict` is the ``lqr-meta/check`` JSON.
 
     Attributes
@@ -357,6 +358,14 @@ class CheckResult:
     at_gain: GainEvaluation | None = None
     reasons: Mapping[str, str] = field(default_factory=dict)
     timings: Mapping[str, float] = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        S, K = self.systems, self.witness_gain
+        rho = "None" if K is None else f"{max(spectral_radius_of(s.A - s.B @ K) for s in S):.6g}"
+        return (
+            f"CheckResult(verdict={self.verdict!r}, decided_by={self.decided_by!r}, "
+            f"systems={S.name!r} (n={len(S)}, d={S.d}, k={S.k}), max_rho={rho})"
+        )
 
     @property
     def exit_status(self) -> int:

@@ -12,6 +12,7 @@ import argparse
 import math
 from typing import Any
 
+from .._escape import terminal_table, terminal_text
 from ._common import UsageError, command_of, emit, load_inputs, nonneg_float, positive_int, report_renderer
 
 DESCRIPTION = """Check Assumption 1 of Pan & Zhu for a set of LQR systems (a common stabilizing gain,
@@ -139,12 +140,6 @@ def _g(x: Any, spec: str = ".4g") -> str:
         return str(x)
 
 
-def _table(rows: list[list[str]], header: list[str]) -> list[str]:
-    widths = [max(len(r[j]) for r in [header, *rows]) for j in range(len(header))]
-    fmt = "  ".join(f"{{:<{w}}}" if j == 0 else f"{{:>{w}}}" for j, w in enumerate(widths))
-    return ["  " + fmt.format(*header), *("  " + fmt.format(*r) for r in rows)]
-
-
 def _matrix(M: list[list[float]]) -> list[str]:
     return ["  [" + "  ".join(f"{x: .6g}" for x in row) + "]" for row in M]
 
@@ -215,7 +210,7 @@ def _system_rows(data: dict[str, Any]) -> list[str]:
         ]
         for e in data["systems"]
     ]
-    return ["per system:", *_table(rows, header)]
+    return ["per system:", *terminal_table(header, rows)]
 
 
 def _lemma_table(entries: list[dict[str, Any]]) -> list[str]:
@@ -229,7 +224,7 @@ def _lemma_table(entries: list[dict[str, Any]]) -> list[str]:
             + [_g(l1.get("directional_radius"))]
             + [_g(l3.get(k)) for k in ("exact", "bound", "ratio", "holds")]
         )
-    return _table(rows, header)
+    return terminal_table(header, rows)
 
 
 def _lemma4_line(l4: dict[str, Any]) -> str:
@@ -336,4 +331,4 @@ def format_summary(data: dict[str, Any]) -> str:
     if data.get("witness_gain") is not None:
         lines.extend(_lemma_lines(data))
     lines.extend(_tail_lines(data))
-    return "\n".join(lines)
+    return "\n".join(terminal_text(line) for line in lines)

@@ -20,37 +20,13 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _rows(S: Any) -> list[dict[str, Any]]:
-    import numpy as np
-
-    from ..errors import NotStabilizableError
-    from ..lqr import optimal_gain, spectral_radius
-
-    rows = []
-    for s, w in zip(S, S.weights, strict=True):
-        row: dict[str, Any] = {
-            "name": s.label,
-            "weight": float(w),
-            "open_loop_rho": spectral_radius(s, np.zeros((s.k, s.d))),
-        }
-        try:
-            K, P = optimal_gain(s)
-            row.update(
-                stabilizable=True,
-                optimal_cost=float(np.sum(P * s.Psi)),
-                optimal_gain_norm=float(np.linalg.norm(K)),
-            )
-        except NotStabilizableError:
-            row.update(stabilizable=False, optimal_cost=None, optimal_gain_norm=None)
-        rows.append(row)
-    return rows
-
-
 def run(args: argparse.Namespace) -> int:
+    from .._escape import terminal_table, terminal_text
+    from ..report._systems import system_rows
     from ._common import load_systems_arg
 
     S = load_systems_arg(args.systems)
-    rows = _rows(S)
+    rows = system_rows(S)
     if args.json:
         import json
 
@@ -62,13 +38,19 @@ def run(args: argparse.Namespace) -> int:
     def num(x: float | None) -> str:
         return "-" if x is None or not math.isfinite(x) else f"{x:.6g}"
 
-    print(f"{S.name or args.systems}: {len(S)} systems, d = {S.d}, k = {S.k}")
-    width = max(4, *(len(r["name"]) for r in rows))
-    print(f"  {'name':<{width}}  {'weight':>8}  {'rho(A)':>10}  {'J*':>12}  {'||K*||_F':>10}")
-    for r in rows:
-        note = "" if r["stabilizable"] else "  (not stabilizable: no DARE solution)"
-        print(
-            f"  {r['name']:<{width}}  {r['weight']:>8.4g}  {r['open_loop_rho']:>10.6g}  "
-            f"{num(r['optimal_cost']):>12}  {num(r['optimal_gain_norm']):>10}{note}"
-        )
+    print(terminal_text(f"{S.name or args.systems}: {len(S)} systems, d = {S.d}, k = {S.k}"))
+    header = ["name", "weight", "rho(A)", "J*", "||K*||_F", ""]
+    table = [
+        [
+            r["name"],
+            f"{r['weight']:.4g}",
+            f"{r['open_loop_rho']:.6g}",
+            num(r["optimal_cost"]),
+            num(r["optimal_gain_norm"]),
+            "" if r["stabilizable"] else "(not stabilizable: no DARE solution)",
+        ]
+        for r in rows
+    ]
+    for line in terminal_table(header, table):
+        print(line.rstrip())
     return 0

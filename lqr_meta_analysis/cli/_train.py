@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .._escape import terminal_text
 from ._common import UsageError, command_of, positive_int
 
 
@@ -128,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
     )
     first = result.history[0] if result.history else {}
     ratio = result.final.get("cost_ratio")
-    print(f"{cfg.method}: {result.iterations} iterations, {result.stop_reason}: {result.message}")
+    summary = f"{cfg.method}: {result.iterations} iterations, {result.stop_reason}: {result.message}"
+    print(terminal_text(summary))
     if ratio is not None:
         initial = first.get("cost_ratio")
         was = f" (initial {initial:.6g})" if isinstance(initial, float) else ""
@@ -144,5 +146,5 @@ def run(args: argparse.Namespace) -> int:
             if args.systems is not None
             else "try a smaller alpha or radius"
         )
-        print(f"warning: {result.message}; smaller steps may help: {hint}", file=sys.stderr)
+        print(terminal_text(f"warning: {result.message}; smaller steps may help: {hint}"), file=sys.stderr)
     return 0
