@@ -1,0 +1,390 @@
+"""Least-squares identification of ``[A, B]`` from trajectories, with a high-probability bound.
+
+Data: trajectories ``x_0, ..., x_L`` and inputs ``u_0, ..., u_{L-1}`` of
+``x_{t+1} = A x_t + B u_t + w_t`` (independent rollouts, or one long trajectory as ``N = 1``),
+excited by random inputs (``u_t = -K x_t + s e_t``, ``e_t ~ N(0, I)``; closed-loop data are
+fine). With ``z_t = [x_t; u_t]`` (``n = d + k``), ``Theta = [A, B]`` and the Gram matrix
+``G = sum_t z_t z_t^T`` over all ``T = N L`` transitions, the estimate is ordinary least squares,
+
+.. math:: \\widehat\\Theta = \\Big(\\sum_t x_{t+1} z_t^T\\Big) G^{-1}.
+
+**The bound** (:func:`identification_bound`). Row ``j`` of the error is
+``e_j = G^{-1} S_j`` with ``S_j = sum_t w_{t,j} z_t``, a vector martingale: ``z_t`` is fixed
+before ``w_t`` is drawn, and rollouts are ordered one after the other. The self-normalized
+bound of Abbasi-Yadkori, Pal & Szepesvari (2011, *Improved algorithms for linear stochastic
+bandits*, NeurIPS, Theorem 1) gives, for a fixed ``lambda > 0`` and noise coordinates that are
+conditionally ``R_j``-sub-Gaussian (Gaussian ``w_t ~ N(0, Psi)``: ``R_j^2 = Psi_jj``), with
+probability at least ``1 - delta'``,
+
+.. math:: S_j^T (G + \\lambda I)^{-1} S_j \\le 2 R_j^2
+          \\log\\big(\\det(I + G/\\lambda)^{1/2} / \\delta'\\big).
+
+Since ``G + lambda I <= (1 + lambda / lambda_min(G)) G``,
+``||e_j||_G^2 = S_j^T G^{-1} S_j <= (1 + lambda / lambda_min(G)) S_j^T (G + lambda I)^{-1} S_j``,
+and ``||E||_2 <= ||E G^{1/2}||_F / sqrt(lambda_min(G))``. A union bound over the ``d`` rows and
+over a fixed grid of ``lambda`` (:data:`LAMBDA_GRID`, chosen before the data, the best one
+used), each with ``delta' = delta / (d |grid|)``, gives with probability at least ``1 - delta``
+
+.. math:: \\|[\\widehat A - A, \\widehat B - B]\\|_2 \\le \\varepsilon = \\min_{\\lambda}
+          \\sqrt{\\frac{2 (1 + \\lambda/\\lambda_{\\min}(G)) \\operatorname{tr}\\Psi
+          \\log\\big(\\det(I + G/\\lambda)^{1/2} d |\\mathrm{grid}| / \\delta\\big)}
+          {\\lambda_{\\min}(G)}}.
+
+Dean, Mania, Matni, Recht & Tu (2019/2020, *On the sample complexity of the linear quadratic
+regulator*, FoCM, Prop. 1) bound the same error for independent rollouts from ``x_0 = 0`` that
+keep only their last sample; the self-normalized form used here keeps every sample, allows
+closed-loop data and one long trajectory, and is computed from the data's own ``G``.
+
+**Unknown noise.** If ``Psi`` is not given, ``Psi_jj`` is replaced by the upper confidence
+limit ``RSS_j / chi^2_{T-n}(delta / (2 d))`` (``RSS_j`` the residual sum of squares of row
+``j``; the lower ``delta / (2d)`` quantile of the chi-square law with ``T - n`` degrees of
+freedom), and the bound above is taken at ``delta / 2``. The chi-square law of ``RSS_j`` is
+exact for a fixed design; for dynamic (autoregressive) data it is the usual large-sample
+approximation, so the stated confidence is then approximate. The coverage of both forms is
+tested empirically (tests/test_identify.py).
+
+**Residual diagnostics** (:class:`ResidualDiagnostics`): the bound assumes a linear plant with
+independent noise. Residuals that are autocorrelated (Ljung-Box test on the whitened
+residuals within each rollout), explained by quadratic and cubic monomials of the state
+(F-test), or larger than a given ``Psi`` (chi-square test) flag the task, with a message.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from itertools import combinations_with_replacement
+
+import numpy as np
+import scipy.stats
+from numpy.typing import ArrayLike, NDArray
+
+from ._validation import as_matrix, check_definite, check_symmetric
+from .errors import ShapeError, ValidationError
+
+__all__ = [
+    "LAMBDA_GRID",
+    "WARN_PVALUE",
+    "Identification",
+    "ResidualDiagnostics",
+    "identify",
+    "identification_bound",
+]
+
+#: Values of the analysis parameter ``lambda`` of the self-normalized bound (a union bound is
+#: taken over them; fixed before the data are seen).
+LAMBDA_GRID = tuple(10.0**j for j in range(-8, 9))
+#: A residual test whose p-value is below this flags the task (false-alarm rate per test).
+WARN_PVALUE = 1e-6
+#: Lags of the Ljung-Box whiteness test (at most ``L // 4``).
+WHITENESS_LAGS = 5
+
+
+@dataclass(frozen=True)
+class ResidualDiagnostics:
+    """Tests of the linear-Gaussian assumption on the identification residuals.
+
+    Attributes
+    ----------
+    flagged : bool
+        Some test rejected at :data:`WARN_PVALUE`: the error bound's assumption fails.
+    message : str
+        What was found (empty if nothing).
+    whiteness_pvalue : float
+        Ljung-Box test (lags 1..m pooled over rollouts) on the whitened residuals, smallest
+        over the ``d`` coordinates times ``d`` (Bonferroni); NaN if the rollouts are too short.
+    nonlinearity_pvalue : float
+        F-test of the residuals on the quadratic and cubic monomials of ``x_t``, smallest over
+        the coordinates times ``d``; NaN if there are too few samples.
+    nonlinear_fraction : float
+        Largest fraction of a residual coordinate's variance the monomials explain (``R^2``).
+    noise_ratio : float
+        ``mean_j RSS_j / ((T - n) Psi_jj)`` when ``Psi`` is given (about 1 for a linear plant
+        with that noise), else NaN.
+    noise_pvalue : float
+        Upper-tail chi-square test of the residual variance against the given ``Psi`` (NaN
+        without ``Psi``).
+    """
+
+    flagged: bool
+    message: str
+    whiteness_pvalue: float
+    nonlinearity_pvalue: float
+    nonlinear_fraction: float
+    noise_ratio: float
+    noise_pvalue: float
+
+
+@dataclass(frozen=True, eq=False)
+class Identification:
+    """Least-squares ``[A_hat, B_hat]`` with the bound ``||[A_hat - A, B_hat - B]||_2 <= eps``.
+
+    Attributes
+    ----------
+    A, B : ndarray, shapes (d, d), (d, k)
+        Estimates.
+    eps : float
+        Error bound holding with probability at least ``confidence`` (module docstring).
+    confidence : float
+        ``1 - delta``.
+    samples : int
+        Transitions ``T`` used.
+    noise_cov : ndarray, shape (d, d)
+        Residual covariance ``sum_t r_t r_t^T / (T - n)`` (the noise estimate).
+    noise_known : bool
+        Whether the bound used a given ``Psi`` (else the chi-square upper limits of
+        ``Psi_jj``, an approximate confidence for dynamic data).
+    noise_bound : ndarray, shape (d,)
+        The ``R_j^2`` the bound used (``Psi_jj`` or their upper confidence limits).
+    gram_min_eig : float
+        ``lambda_min(G)``: the excitation.
+    lam : float
+        The grid ``lambda`` that gave the smallest bound.
+    diagnostics : ResidualDiagnostics
+    """
+
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    eps: float
+    confidence: float
+    samples: int
+    noise_cov: NDArray[np.float64]
+    noise_known: bool
+    noise_bound: NDArray[np.float64]
+    gram_min_eig: float
+    lam: float
+    diagnostics: ResidualDiagnostics
+
+    @property
+    def d(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def k(self) -> int:
+        return self.B.shape[1]
+
+
+def _trajectory_arrays(x: ArrayLike, u: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    X = np.asarray(x, dtype=np.float64)
+    U = np.asarray(u, dtype=np.float64)
+    if X.ndim == 2:
+        X = X[None]
+    if U.ndim == 2:
+        U = U[None]
+    if X.ndim != 3 or U.ndim != 3:
+        raise ShapeError(
+            f"trajectories: x must be (N, L+1, d) and u (N, L, k), got shapes {X.shape} and {U.shape}"
+        )
+    N, L1, d = X.shape
+    if U.shape[:2] != (N, L1 - 1) or L1 < 2:
+        raise ShapeError(
+            f"trajectories: x has shape {X.shape} (N, L+1, d), so u must be ({N}, {L1 - 1}, k), "
+            f"got {U.shape}"
+        )
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+        raise ValidationError("trajectories: x or u contains NaN or Inf (a diverged rollout?)")
+    return X, U
+
+
+def identification_bound(
+    G: NDArray[np.float64], noise_diag: NDArray[np.float64], *, delta: float
+) -> tuple[float, float]:
+    """The self-normalized bound ``eps`` (module docstring) and the ``lambda`` attaining it.
+
+    Parameters
+    ----------
+    G : ndarray, shape (n, n)
+        Gram matrix ``sum_t z_t z_t^T`` (positive definite).
+    noise_diag : ndarray, shape (d,)
+        Sub-Gaussian constants ``R_j^2`` of the noise coordinates.
+    delta : float
+        Failure probability.
+    """
+    w = np.linalg.eigvalsh(0.5 * (G + G.T))
+    lmin = float(w[0])
+    if not lmin > 0:
+        return math.inf, math.nan
+    d = noise_diag.size
+    trace = float(np.sum(noise_diag))
+    log_union = math.log(d * len(LAMBDA_GRID) / delta)
+    best, best_lam = math.inf, math.nan
+    for lam in LAMBDA_GRID:
+        log_det = 0.5 * float(np.sum(np.log1p(w / lam)))
+        beta2 = 2.0 * (1.0 + lam / lmin) * trace * (log_det + log_union)
+        eps = math.sqrt(beta2 / lmin)
+        if eps < best:
+            best, best_lam = eps, lam
+    return best, best_lam
+
+
+def _monomials(X: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Quadratic and cubic monomials of the rows of ``X`` (T, d)."""
+    d = X.shape[1]
+    combos = [c for deg in (2, 3) for c in combinations_with_replacement(range(d), deg)]
+    cols = [np.prod(X[:, list(c)], axis=1) for c in combos]
+    return np.stack(cols, axis=1)
+
+
+def _diagnostics(
+    Z: NDArray[np.float64],
+    Res: NDArray[np.float64],
+    N: int,
+    L: int,
+    d: int,
+    Psi: NDArray[np.float64] | None,
+) -> ResidualDiagnostics:
+    T, n = Z.shape
+    messages = []
+    # whiteness: Ljung-Box on residuals standardized per coordinate, lags within rollouts
+    m = min(WHITENESS_LAGS, L // 4)
+    white_p = math.nan
+    if m >= 1 and T - n > 0:
+        R3 = (Res / np.sqrt(np.mean(Res**2, axis=0) + 1e-300)).reshape(N, L, d)
+        pvals = []
+        for j in range(d):
+            r = R3[:, :, j]
+            denom = float(np.sum(r * r))
+            q = 0.0  # Ljung-Box, pooled: rho_lag has variance about N (L - lag) / (N L)^2
+            for lag in range(1, m + 1):
+                rho = float(np.sum(r[:, lag:] * r[:, :-lag])) / denom
+                q += rho**2 * (N * L) ** 2 / (N * (L - lag))
+            pvals.append(float(scipy.stats.chi2.sf(q, m)))
+        white_p = min(1.0, d * min(pvals))
+        if white_p < WARN_PVALUE:
+            messages.append(f"residuals are autocorrelated (Ljung-Box p = {white_p:.2g})")
+    # nonlinearity: F-test of the residuals on state monomials of degree 2 and 3
+    F = _monomials(Z[:, :d])
+    p = F.shape[1]
+    nl_p, nl_frac = math.nan, math.nan
+    if T - n - p > 0:
+        F = F - Z @ np.linalg.lstsq(Z, F, rcond=None)[0]  # orthogonal to the linear regressors
+        coef = np.linalg.lstsq(F, Res, rcond=None)[0]
+        rss0 = np.sum(Res**2, axis=0)
+        rss1 = np.sum((Res - F @ coef) ** 2, axis=0)
+        frac = 1.0 - rss1 / np.maximum(rss0, 1e-300)
+        with np.errstate(divide="ignore"):
+            stat = ((rss0 - rss1) / p) / np.maximum(rss1 / (T - n - p), 1e-300)
+        nl_p = min(1.0, d * float(np.min(scipy.stats.f.sf(stat, p, T - n - p))))
+        nl_frac = float(np.max(frac))
+        if nl_p < WARN_PVALUE:
+            messages.append(
+                f"residuals are explained by quadratic/cubic terms of the state (up to {nl_frac:.0%} "
+                f"of their variance, F-test p = {nl_p:.2g}): the task is nonlinear at this excitation"
+            )
+    ratio, noise_p = math.nan, math.nan
+    if Psi is not None and T - n > 0:
+        rss = np.sum(Res**2, axis=0)
+        ratio = float(np.mean(rss / ((T - n) * np.diag(Psi))))
+        noise_p = min(1.0, d * float(np.min(scipy.stats.chi2.sf(rss / np.diag(Psi), T - n))))
+        if noise_p < WARN_PVALUE:
+            messages.append(
+                f"residuals are {ratio:.3g}x larger than the stated noise Psi (chi-square p = {noise_p:.2g})"
+            )
+    message = "; ".join(messages)
+    if messages:
+        message += "; the error bound assumes a linear plant with independent noise and does not hold"
+    return ResidualDiagnostics(
+        flagged=bool(messages),
+        message=message,
+        whiteness_pvalue=white_p,
+        nonlinearity_pvalue=nl_p,
+        nonlinear_fraction=nl_frac,
+        noise_ratio=ratio,
+        noise_pvalue=noise_p,
+    )
+
+
+def identify(
+    x: ArrayLike,
+    u: ArrayLike,
+    *,
+    confidence: float = 0.95,
+    noise_cov: ArrayLike | None = None,
+    name: str | None = None,
+) -> Identification:
+    """Least-squares ``[A, B]`` from trajectories, with a bound holding w.p. ``confidence``.
+
+    Parameters
+    ----------
+    x : array_like, shape (N, L+1, d) or (L+1, d)
+        States of ``N`` rollouts (or one trajectory).
+    u : array_like, shape (N, L, k) or (L, k)
+        The inputs applied (including the excitation).
+    confidence : float, optional
+        ``1 - delta`` in (0, 1).
+    noise_cov : array_like, shape (d, d), optional
+        The process-noise covariance ``Psi`` if known; else estimated from the residuals
+        (module docstring: the confidence is then approximate).
+    name : str, optional
+        Named in error messages.
+
+    Returns
+    -------
+    Identification
+
+    Raises
+    ------
+    ShapeError, ValidationError
+        Inconsistent shapes, non-finite data, a bad ``confidence`` or ``noise_cov``, too few
+        samples (``T <= d + k``) or inputs that do not excite every direction (singular ``G``).
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> A, B = np.array([[0.9]]), np.array([[1.0]])
+    >>> x = np.zeros((1, 2001, 1)); u = rng.standard_normal((1, 2000, 1))
+    >>> for t in range(2000):
+    ...     x[0, t + 1] = A @ x[0, t] + B @ u[0, t] + 0.1 * rng.standard_normal(1)
+    >>> ident = identify(x, u, noise_cov=[[0.01]])
+    >>> bool(np.linalg.norm(np.hstack([ident.A - A, ident.B - B]), 2) <= ident.eps < 0.05)
+    True
+    """
+    who = f"system {name!r}: " if name is not None else ""
+    if not (isinstance(confidence, int | float) and 0 < confidence < 1):
+        raise ValidationError(f"{who}confidence must be in (0, 1), got {confidence!r}")
+    X, U = _trajectory_arrays(x, u)
+    N, L1, d = X.shape
+    L, k = L1 - 1, U.shape[2]
+    n = d + k
+    Z = np.concatenate([X[:, :-1], U], axis=2).reshape(N * L, n)
+    Y = X[:, 1:].reshape(N * L, d)
+    T = N * L
+    if T <= n:
+        raise ValidationError(f"{who}{T} transitions for {n} unknowns per row; need more than d + k = {n}")
+    G = Z.T @ Z
+    w = np.linalg.eigvalsh(G)
+    if not w[0] > 1e-12 * max(w[-1], 1e-300):
+        raise ValidationError(
+            f"{who}the data do not excite every direction of [x; u] (Gram matrix singular: "
+            f"lambda_min = {w[0]:.3g}, lambda_max = {w[-1]:.3g}); add input noise"
+        )
+    Theta_T = np.linalg.solve(G, Z.T @ Y)  # (n, d)
+    Res = Y - Z @ Theta_T
+    rss = np.sum(Res**2, axis=0)
+    delta = 1.0 - confidence
+    Psi = None
+    if noise_cov is not None:
+        Psi = as_matrix(noise_cov, "noise_cov", system=name, shape=(d, d))
+        check_symmetric(Psi, "noise_cov", system=name)
+        check_definite(Psi, "noise_cov", system=name, strict=False)
+        noise_diag = np.diag(Psi).copy()
+        eps, lam = identification_bound(G, noise_diag, delta=delta)
+    else:
+        dof = T - n
+        noise_diag = rss / scipy.stats.chi2.ppf(delta / (2 * d), dof)
+        eps, lam = identification_bound(G, noise_diag, delta=delta / 2)
+    diag = _diagnostics(Z, Res, N, L, d, Psi)
+    Theta = Theta_T.T
+    return Identification(
+        A=Theta[:, :d].copy(),
+        B=Theta[:, d:].copy(),
+        eps=eps,
+        confidence=float(confidence),
+        samples=T,
+        noise_cov=Res.T @ Res / (T - n),
+        noise_known=Psi is not None,
+        noise_bound=noise_diag,
+        gram_min_eig=float(w[0]),
+        lam=lam,
+        diagnostics=diag,
+    )
