@@ -66,7 +66,10 @@ __all__ = [
     "LAMBDA_GRID",
     "WARN_PVALUE",
     "Identification",
+    "IdentificationRecord",
+    "QuadraticCostFit",
     "ResidualDiagnostics",
+    "fit_quadratic_cost",
     "identify",
     "identification_bound",
 ]
@@ -116,52 +119,78 @@ class ResidualDiagnostics:
 
 
 @dataclass(frozen=True, eq=False)
-class Identification:
-    """Least-squares ``[A_hat, B_hat]`` with the bound ``||[A_hat - A, B_hat - B]||_2 <= eps``.
+class IdentificationRecord:
+    """What a systems file stores beside an identified system (key ``identification``).
 
     Attributes
     ----------
-    A, B : ndarray, shapes (d, d), (d, k)
-        Estimates.
     eps : float
-        Error bound holding with probability at least ``confidence`` (module docstring).
+        Bound on ``||[A_hat - A, B_hat - B]||_2`` holding with probability ``confidence``
+        (module docstring).
     confidence : float
-        ``1 - delta``.
+        ``1 - delta`` for this system alone.
     samples : int
         Transitions ``T`` used.
     noise_cov : ndarray, shape (d, d)
         Residual covariance ``sum_t r_t r_t^T / (T - n)`` (the noise estimate).
     noise_known : bool
         Whether the bound used a given ``Psi`` (else the chi-square upper limits of
-        ``Psi_jj``, an approximate confidence for dynamic data).
-    noise_bound : ndarray, shape (d,)
-        The ``R_j^2`` the bound used (``Psi_jj`` or their upper confidence limits).
+        ``Psi_jj``: an approximate confidence for dynamic data).
     gram_min_eig : float
         ``lambda_min(G)``: the excitation.
-    lam : float
-        The grid ``lambda`` that gave the smallest bound.
     diagnostics : ResidualDiagnostics
     """
 
-    A: NDArray[np.float64]
-    B: NDArray[np.float64]
     eps: float
     confidence: float
     samples: int
     noise_cov: NDArray[np.float64]
     noise_known: bool
-    noise_bound: NDArray[np.float64]
     gram_min_eig: float
-    lam: float
     diagnostics: ResidualDiagnostics
 
-    @property
-    def d(self) -> int:
-        return self.A.shape[0]
+
+@dataclass(frozen=True, eq=False)
+class Identification:
+    """Least-squares ``[A_hat, B_hat]`` with its error bound.
+
+    Attributes
+    ----------
+    A, B : ndarray, shapes (d, d), (d, k)
+        Estimates.
+    record : IdentificationRecord
+        The bound, the noise estimate and the residual diagnostics.
+    noise_bound : ndarray, shape (d,)
+        The ``R_j^2`` the bound used (``Psi_jj`` or their upper confidence limits).
+    lam : float
+        The grid ``lambda`` that gave the smallest bound.
+    """
+
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    record: IdentificationRecord
+    noise_bound: NDArray[np.float64]
+    lam: float
 
     @property
-    def k(self) -> int:
-        return self.B.shape[1]
+    def eps(self) -> float:
+        return self.record.eps
+
+    @property
+    def confidence(self) -> float:
+        return self.record.confidence
+
+    @property
+    def diagnostics(self) -> ResidualDiagnostics:
+        return self.record.diagnostics
+
+    @property
+    def noise_cov(self) -> NDArray[np.float64]:
+        return self.record.noise_cov
+
+    @property
+    def noise_known(self) -> bool:
+        return self.record.noise_known
 
 
 def _trajectory_arrays(x: ArrayLike, u: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -375,16 +404,69 @@ def identify(
         eps, lam = identification_bound(G, noise_diag, delta=delta / 2)
     diag = _diagnostics(Z, Res, N, L, d, Psi)
     Theta = Theta_T.T
-    return Identification(
-        A=Theta[:, :d].copy(),
-        B=Theta[:, d:].copy(),
+    record = IdentificationRecord(
         eps=eps,
         confidence=float(confidence),
         samples=T,
         noise_cov=Res.T @ Res / (T - n),
         noise_known=Psi is not None,
-        noise_bound=noise_diag,
         gram_min_eig=float(w[0]),
-        lam=lam,
         diagnostics=diag,
+    )
+    A, B = Theta[:, :d].copy(), Theta[:, d:].copy()
+    return Identification(A=A, B=B, record=record, noise_bound=noise_diag, lam=lam)
+
+
+@dataclass(frozen=True, eq=False)
+class QuadraticCostFit:
+    """Stage costs fitted as ``g(x, u) = x^T Q x + u^T R u`` (:func:`fit_quadratic_cost`).
+
+    Attributes
+    ----------
+    Q, R : ndarray
+        Symmetric least-squares fits.
+    relative_residual : float
+        ``||g - g_fit|| / ||g||``.
+    cross_norm : float
+        ``||N||_2`` of the fitted cross term ``2 x^T N u`` (0 for a cost of the assumed form).
+    """
+
+    Q: NDArray[np.float64]
+    R: NDArray[np.float64]
+    relative_residual: float
+    cross_norm: float
+
+
+def fit_quadratic_cost(x: ArrayLike, u: ArrayLike, g: ArrayLike) -> QuadraticCostFit:
+    """Least-squares ``Q, R`` (and a cross term ``N``) with ``g_t = z_t^T [[Q, N], [N^T, R]] z_t``.
+
+    Parameters
+    ----------
+    x : array_like, shape (T, d)
+    u : array_like, shape (T, k)
+    g : array_like, shape (T,)
+        The stage cost of ``(x_t, u_t)``.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> x, u = rng.standard_normal((50, 2)), rng.standard_normal((50, 1))
+    >>> fit = fit_quadratic_cost(x, u, x[:, 0] ** 2 + 0.1 * x[:, 1] ** 2 + 1e-3 * u[:, 0] ** 2)
+    >>> np.round(np.diag(fit.Q), 12).tolist(), np.round(fit.R, 12).tolist(), fit.relative_residual < 1e-12
+    ([1.0, 0.1], [[0.001]], True)
+    """
+    X = np.asarray(x, dtype=np.float64)
+    U = np.asarray(u, dtype=np.float64)
+    c = np.asarray(g, dtype=np.float64).reshape(-1)
+    Z = np.concatenate([X, U], axis=1)
+    n, d = Z.shape[1], X.shape[1]
+    pairs = list(combinations_with_replacement(range(n), 2))
+    F = np.stack([Z[:, i] * Z[:, j] * (1.0 if i == j else 2.0) for i, j in pairs], axis=1)
+    coef = np.linalg.lstsq(F, c, rcond=None)[0]
+    M = np.zeros((n, n))
+    for (i, j), v in zip(pairs, coef, strict=True):
+        M[i, j] = M[j, i] = v
+    resid = float(np.linalg.norm(F @ coef - c)) / max(float(np.linalg.norm(c)), 1e-300)
+    return QuadraticCostFit(
+        Q=M[:d, :d], R=M[d:, d:], relative_residual=resid, cross_norm=float(np.linalg.norm(M[:d, d:], 2))
     )

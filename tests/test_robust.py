@@ -1,0 +1,118 @@
+"""Robust common stabilizer from identified models (lqr_meta_analysis.certify.robust)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lqr_meta_analysis import LQRSystem, SystemSet, examples
+from lqr_meta_analysis.certify.robust import certify_robust_stabilizer, robust_margins
+from lqr_meta_analysis.errors import ShapeError, ValidationError
+
+
+def _scalar_set():
+    return SystemSet([LQRSystem([[1.2]], [[1.0]], name="a"), LQRSystem([[1.1]], [[0.9]], name="b")])
+
+
+def test_scalar_closed_form():
+    """d = k = 1: ||[1; -K] / (z - a_K)||_inf = sqrt(1 + K^2) / (1 - |a_K|)."""
+    S = _scalar_set()
+    K = np.array([[1.0]])
+    ms = robust_margins(S, K, [0.05, 0.02], [0.99, 0.99], [False, False])
+    for s, m, e in zip(S, ms, [0.05, 0.02], strict=True):
+        aK = float(s.A[0, 0] - s.B[0, 0] * K[0, 0])
+        h = math.sqrt(2.0) / (1 - abs(aK))
+        assert m.hinf == pytest.approx(h, rel=1e-5) and m.hinf >= h * (1 - 1e-12)
+        assert m.margin == pytest.approx(1 - e * h, rel=1e-5)
+
+
+def test_scalar_test_is_tight():
+    """For d = 1 the small-gain test is exact: just beyond the radius a real Delta destabilizes."""
+    S = _scalar_set()
+    K = np.array([[1.0]])
+    (m,) = robust_margins(S[:1], K, [0.0], [1.0], [False])
+    aK = 1.2 - 1.0
+    # Delta = [da, db] aligned with [1, -K]: a_K + da - K db = a_K + r sqrt(1 + K^2) at ||Delta|| = r
+    assert m.radius == pytest.approx(0.8 / math.sqrt(2), rel=1e-5) and m.radius <= 0.8 / math.sqrt(2)
+    r = m.radius * (1 + 1e-4)
+    da, db = r / math.sqrt(2), -r / math.sqrt(2)
+    assert abs(aK + da - 1.0 * db) > 1.0
+    (beyond,) = robust_margins(S[:1], K, [r], [0.99], [False])
+    assert beyond.margin < 0
+
+
+def test_too_large_error_is_inconclusive():
+    """eps = 0.7: no K has 0.7 sqrt(1 + K^2) < 1 - |1.2 - K| (best K = 1.2 needs eps < 0.64)."""
+    cert = certify_robust_stabilizer(_scalar_set(), [0.7, 0.7], [0.99, 0.99], rng=0)
+    assert cert.status == "inconclusive" and cert.margin < 0 and "shrink" in cert.message
+    assert cert.required_shrink > 1
+
+
+def test_certified_gain_stabilizes_sampled_perturbations():
+    S = examples.load("boeing747-family")
+    eps = [0.02] * len(S)
+    cert = certify_robust_stabilizer(S, eps, [0.99] * len(S), refine=False, rng=0)
+    assert cert.status == "certified" and cert.margin > 0
+    assert cert.confidence == pytest.approx(1 - 0.01 * len(S))
+    rng = np.random.default_rng(0)
+    d, k = S.d, S.k
+    for s in S:
+        for _ in range(200):
+            D = rng.standard_normal((d, d + k))
+            D *= 0.02 / np.linalg.norm(D, 2)
+            F = (s.A + D[:, :d]) - (s.B + D[:, d:]) @ cert.K
+            assert np.max(np.abs(np.linalg.eigvals(F))) < 1
+
+
+def test_refinement_does_not_lose_margin():
+    S = _scalar_set()
+    plain = certify_robust_stabilizer(S, [0.05, 0.05], [0.99, 0.99], gain=[[1.0]], refine=False, rng=0)
+    refined = certify_robust_stabilizer(S, [0.05, 0.05], [0.99, 0.99], gain=[[1.0]], rng=0)
+    assert refined.margin >= plain.margin - 1e-12
+    assert {c["source"] for c in refined.candidates} >= {"given_gain", "nominal_witness", "refined"}
+
+
+def test_refuted_models_only():
+    S = examples.load("paper-scalar-empty")
+    cert = certify_robust_stabilizer(S, [0.01, 0.01], [0.99, 0.99], rng=0)
+    assert cert.status == "refuted" and "identified models only" in cert.message
+
+
+def test_flagged_is_not_certified():
+    S = _scalar_set()
+    cert = certify_robust_stabilizer(S, [0.01, 0.01], [0.99, 0.99], flagged=[False, True], rng=0)
+    assert cert.status == "inconclusive" and cert.margin > 0 and "'b'" in cert.message
+
+
+def test_end_to_end_identified_pair_is_stabilized():
+    """Identify two unstable scalar plants, certify, and check the true plants."""
+    from lqr_meta_analysis.identify import identify
+
+    true = [(1.05, 1.0), (1.1, 0.8)]
+    models, eps, conf = [], [], []
+    rng = np.random.default_rng(7)
+    for i, (a, b) in enumerate(true):
+        x = np.zeros((100, 11, 1))
+        u = rng.standard_normal((100, 10, 1))
+        for t in range(10):
+            x[:, t + 1] = a * x[:, t] + b * u[:, t] + 0.1 * rng.standard_normal((100, 1))
+        ident = identify(x, u, confidence=0.975, noise_cov=[[0.01]])
+        models.append(LQRSystem(ident.A, ident.B, name=f"S{i}"))
+        eps.append(ident.eps)
+        conf.append(ident.confidence)
+    cert = certify_robust_stabilizer(SystemSet(models), eps, conf, rng=0)
+    assert cert.status == "certified" and cert.confidence == pytest.approx(0.95)
+    for a, b in true:
+        assert abs(a - b * cert.K[0, 0]) < 1
+
+
+def test_errors():
+    S = _scalar_set()
+    with pytest.raises(ShapeError, match="2 models but 1 eps"):
+        certify_robust_stabilizer(S, [0.1], [0.9, 0.9])
+    with pytest.raises(ValidationError, match="system 'a': eps"):
+        certify_robust_stabilizer(S, [-1.0, 0.1], [0.9, 0.9])
+    with pytest.raises(ValidationError, match="confidence"):
+        certify_robust_stabilizer(S, [0.1, 0.1], [1.5, 0.9])
