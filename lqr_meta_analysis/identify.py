@@ -54,6 +54,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from itertools import combinations_with_replacement
+from typing import cast
 
 import numpy as np
 import scipy.stats
@@ -131,23 +132,24 @@ class IdentificationRecord:
         ``1 - delta`` for this system alone.
     samples : int
         Transitions ``T`` used.
-    noise_cov : ndarray, shape (d, d)
+    noise_cov : ndarray, shape (d, d), or None
         Residual covariance ``sum_t r_t r_t^T / (T - n)`` (the noise estimate).
     noise_known : bool
         Whether the bound used a given ``Psi`` (else the chi-square upper limits of
         ``Psi_jj``: an approximate confidence for dynamic data).
     gram_min_eig : float
-        ``lambda_min(G)``: the excitation.
-    diagnostics : ResidualDiagnostics
+        ``lambda_min(G)``: the excitation (NaN if not recorded).
+    diagnostics : ResidualDiagnostics or None
+        None if not recorded (a record written by hand).
     """
 
     eps: float
     confidence: float
     samples: int
-    noise_cov: NDArray[np.float64]
-    noise_known: bool
-    gram_min_eig: float
-    diagnostics: ResidualDiagnostics
+    noise_cov: NDArray[np.float64] | None = None
+    noise_known: bool = False
+    gram_min_eig: float = math.nan
+    diagnostics: ResidualDiagnostics | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,11 +184,11 @@ class Identification:
 
     @property
     def diagnostics(self) -> ResidualDiagnostics:
-        return self.record.diagnostics
+        return cast("ResidualDiagnostics", self.record.diagnostics)  # always set by identify()
 
     @property
     def noise_cov(self) -> NDArray[np.float64]:
-        return self.record.noise_cov
+        return cast("NDArray[np.float64]", self.record.noise_cov)  # always set by identify()
 
     @property
     def noise_known(self) -> bool:

@@ -10,10 +10,24 @@ Formats (chosen by the file suffix, ``.json`` / ``.npz`` / ``.mat``):
                   "Sigma0": [[1, 0], [0, 1]], "weight": 0.5}, ...]}
 
 ``format``, ``version`` and ``systems`` are required, ``name`` optional. In each system ``A``
-and ``B`` are required; ``name``, ``Q``, ``R``, ``Psi``, ``Sigma0`` (default identity) and
+and ``B`` are required; ``name``, ``Q``, ``R``, ``Psi``, ``Sigma0`` (default identity),
 ``weight`` (default: equal weights; if given, given for every system; normalized to sum 1)
-are optional (``null`` means the default). Matrices are lists of rows (a 1 x 1 matrix is
-``[[x]]``). No other keys are allowed. Numbers are written as Python's shortest round-trip
+and ``identification`` are optional (``null`` means the default). Matrices are lists of rows
+(a 1 x 1 matrix is ``[[x]]``). No other keys are allowed.
+
+``identification`` (written by ``lqr-meta identify``; read by :func:`load_identified`, ignored
+by the other readers) records how an identified system's ``A, B`` were estimated::
+
+    {"eps": 0.031, "confidence": 0.99, "samples": 2000, "noise_known": false,
+     "noise_cov": [[...]], "gram_min_eig": 812.5,
+     "diagnostics": {"flagged": false, "message": "", "whiteness_pvalue": 0.41,
+                     "nonlinearity_pvalue": 0.62, "nonlinear_fraction": 0.003,
+                     "noise_ratio": null, "noise_pvalue": null}}
+
+``eps`` (>= 0), ``confidence`` (in (0, 1)) and ``samples`` (a positive integer) are required:
+``||[A_hat - A, B_hat - B]||_2 <= eps`` with probability ``confidence``
+(:mod:`lqr_meta_analysis.identify`). The others are optional; numbers in ``diagnostics`` may be
+``null`` (not computed). Unknown keys are errors here too. Numbers are written as Python's shortest round-trip
 ``repr`` (up to 17 significant digits), so a round trip is bit-exact.
 
 **NPZ / MAT systems file** (stacked arrays, systems along the first axis)::
@@ -46,7 +60,7 @@ import json
 import math
 import os
 import zipfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +69,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._atomic import atomic_path, write_text
 from .errors import FileFormatError, NonFiniteError, ShapeError, ValidationError
+from .identify import IdentificationRecord, ResidualDiagnostics
 from .systems import LQRSystem, SystemSet, as_system_set
 
 __all__ = [
@@ -64,6 +79,9 @@ __all__ = [
     "save_systems",
     "systems_to_dict",
     "systems_from_dict",
+    "identified_from_dict",
+    "load_identified",
+    "identification_to_dict",
     "load_gain",
     "save_gain",
     "to_statespace",
@@ -75,7 +93,11 @@ GAIN_FORMAT = "lqr-meta/gain"
 VERSION = 1
 
 _MATRICES = ("A", "B", "Q", "R", "Psi", "Sigma0")
-_SYSTEM_KEYS = frozenset(("name", *_MATRICES, "weight"))
+_SYSTEM_KEYS = frozenset(("name", *_MATRICES, "weight", "identification"))
+_ID_KEYS = frozenset(
+    ("eps", "confidence", "samples", "noise_cov", "noise_known", "gram_min_eig", "diagnostics")
+)
+_DIAG_KEYS = frozenset(ResidualDiagnostics.__dataclass_fields__)
 _TOP_KEYS = frozenset(("format", "version", "name", "systems"))
 _ARRAY_KEYS = frozenset((*_MATRICES, "weights", "names", "format", "version", "name"))
 _GAIN_KEYS = frozenset(("format", "version", "K", "name", "metadata", "provenance"))
@@ -220,6 +242,103 @@ def _build_set(
 # ----------------------------------------------------------------------------- JSON
 
 
+def _json_number(value: Any, where: str, *, nullable: bool = False) -> float:
+    if value is None and nullable:
+        return math.nan
+    if not _is_number(value):
+        expected = "a number or null" if nullable else "a number"
+        raise FileFormatError(f"{where}: expected {expected}, got {type(value).__name__}")
+    try:
+        return float(value)
+    except OverflowError:
+        raise FileFormatError(f"{where}: too large for a float") from None
+
+
+def _json_bool(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise FileFormatError(f"{where}: expected true or false, got {type(value).__name__}")
+    return value
+
+
+def _identification_from_json(value: Any, where: str, d: int) -> IdentificationRecord:
+    if not isinstance(value, dict):
+        raise FileFormatError(f"{where}: expected an object, got {type(value).__name__}")
+    unknown = sorted(set(value) - _ID_KEYS)
+    if unknown:
+        raise FileFormatError(f"{where}: unknown keys {unknown}; allowed: {sorted(_ID_KEYS)}")
+    for key in ("eps", "confidence", "samples"):
+        if key not in value:
+            raise FileFormatError(f"{where}: missing required key {key!r}")
+    eps = _json_number(value["eps"], f"{where}.eps")
+    if not (eps >= 0 and math.isfinite(eps)):
+        raise FileFormatError(f"{where}.eps: must be finite and >= 0, got {eps!r}")
+    conf = _json_number(value["confidence"], f"{where}.confidence")
+    if not 0 < conf < 1:
+        raise FileFormatError(f"{where}.confidence: must be in (0, 1), got {conf!r}")
+    samples = value["samples"]
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise FileFormatError(f"{where}.samples: expected a positive integer, got {samples!r}")
+    noise_cov = None
+    if value.get("noise_cov") is not None:
+        noise_cov = _json_matrix(value["noise_cov"], f"{where}.noise_cov")
+        if noise_cov.shape != (d, d):
+            raise FileFormatError(f"{where}.noise_cov: shape {noise_cov.shape}, expected ({d}, {d})")
+    diagnostics = None
+    diag = value.get("diagnostics")
+    if diag is not None:
+        dw = f"{where}.diagnostics"
+        if not isinstance(diag, dict):
+            raise FileFormatError(f"{dw}: expected an object, got {type(diag).__name__}")
+        unknown = sorted(set(diag) - _DIAG_KEYS)
+        missing = sorted(_DIAG_KEYS - set(diag))
+        if unknown or missing:
+            raise FileFormatError(
+                f"{dw}: unknown keys {unknown}, missing keys {missing}; expected {sorted(_DIAG_KEYS)}"
+            )
+        if not isinstance(diag["message"], str):
+            raise FileFormatError(f"{dw}.message: expected a string, got {type(diag['message']).__name__}")
+        numbers = {
+            key: _json_number(diag[key], f"{dw}.{key}", nullable=True)
+            for key in _DIAG_KEYS - {"flagged", "message"}
+        }
+        diagnostics = ResidualDiagnostics(
+            flagged=_json_bool(diag["flagged"], f"{dw}.flagged"), message=diag["message"], **numbers
+        )
+    return IdentificationRecord(
+        eps=eps,
+        confidence=conf,
+        samples=samples,
+        noise_cov=noise_cov,
+        noise_known=_json_bool(value.get("noise_known", False), f"{where}.noise_known"),
+        gram_min_eig=_json_number(value.get("gram_min_eig"), f"{where}.gram_min_eig", nullable=True),
+        diagnostics=diagnostics,
+    )
+
+
+def identification_to_dict(record: IdentificationRecord) -> dict[str, Any]:
+    """The JSON object of an :class:`~lqr_meta_analysis.identify.IdentificationRecord` (NaN -> null)."""
+
+    def num(x: float) -> float | None:
+        return None if not math.isfinite(x) else float(x)
+
+    out: dict[str, Any] = {
+        "eps": float(record.eps),
+        "confidence": float(record.confidence),
+        "samples": int(record.samples),
+        "noise_known": bool(record.noise_known),
+        "noise_cov": None if record.noise_cov is None else np.asarray(record.noise_cov).tolist(),
+        "gram_min_eig": num(record.gram_min_eig),
+        "diagnostics": None,
+    }
+    dg = record.diagnostics
+    if dg is not None:
+        out["diagnostics"] = {
+            key: (getattr(dg, key) if key in ("flagged", "message") else num(getattr(dg, key)))
+            for key in ResidualDiagnostics.__dataclass_fields__
+        }
+    return out
+
+
 def systems_from_dict(doc: Any, *, source: str = "<dict>") -> SystemSet:
     """Parse a decoded JSON systems document (see the module docstring for the format).
 
@@ -237,6 +356,13 @@ def systems_from_dict(doc: Any, *, source: str = "<dict>") -> SystemSet:
     ValidationError
         Matrices that fail :class:`LQRSystem` validation (message prefixed by ``source``).
     """
+    return identified_from_dict(doc, source=source)[0]
+
+
+def identified_from_dict(
+    doc: Any, *, source: str = "<dict>"
+) -> tuple[SystemSet, tuple[IdentificationRecord | None, ...]]:
+    """:func:`systems_from_dict` and each system's ``identification`` record (None if absent)."""
     path = source
     _check_header(
         doc,
@@ -257,6 +383,7 @@ def systems_from_dict(doc: Any, *, source: str = "<dict>") -> SystemSet:
         raise FileFormatError(f"{path}: systems: empty list; expected at least one system")
     entries: list[dict[str, Any]] = []
     weights: list[float] = []
+    records: list[IdentificationRecord | None] = []
     for i, item in enumerate(items):
         where = f"{path}: systems[{i}]"
         if not isinstance(item, dict):
@@ -286,31 +413,44 @@ def systems_from_dict(doc: Any, *, source: str = "<dict>") -> SystemSet:
             if wf < 0:
                 raise FileFormatError(f"{where}.weight: must be >= 0, got {wf!r}")
             weights.append(wf)
+        ident = item.get("identification")
+        d = fields["A"].shape[0]
+        where_id = f"{where}.identification"
+        records.append(None if ident is None else _identification_from_json(ident, where_id, d))
         entries.append(fields)
     if weights and len(weights) != len(entries):
         raise FileFormatError(
             f"{path}: systems: weight given for {len(weights)} of {len(entries)} systems; "
             "give it for all or none"
         )
-    return _build_set(Path(path), entries, weights or None, name)
+    return _build_set(Path(path), entries, weights or None, name), tuple(records)
 
 
-def systems_to_dict(systems: SystemSet | LQRSystem | Iterable[LQRSystem]) -> dict[str, Any]:
-    """The JSON document (a dict of lists and floats) for a system set; all fields explicit."""
+def _records(S: SystemSet, identification: Sequence[IdentificationRecord | None] | None):
+    if identification is None:
+        return [None] * len(S)
+    recs = list(identification)
+    if len(recs) != len(S):
+        raise ShapeError(f"{len(recs)} identification records for {len(S)} systems")
+    return recs
+
+
+def systems_to_dict(
+    systems: SystemSet | LQRSystem | Iterable[LQRSystem],
+    *,
+    identification: Sequence[IdentificationRecord | None] | None = None,
+) -> dict[str, Any]:
+    """The JSON document (a dict of lists and floats) for a system set; all fields explicit,
+    plus each system's ``identification`` record where one is given."""
     S = as_system_set(systems)
-    return {
-        "format": SYSTEMS_FORMAT,
-        "version": VERSION,
-        "name": S.name,
-        "systems": [
-            {
-                "name": s.name,
-                **{key: getattr(s, key).tolist() for key in _MATRICES},
-                "weight": float(w),
-            }
-            for s, w in zip(S, S.weights, strict=True)
-        ],
-    }
+    items = []
+    for s, w, rec in zip(S, S.weights, _records(S, identification), strict=True):
+        item: dict[str, Any] = {"name": s.name, **{key: getattr(s, key).tolist() for key in _MATRICES}}
+        item["weight"] = float(w)
+        if rec is not None:
+            item["identification"] = identification_to_dict(rec)
+        items.append(item)
+    return {"format": SYSTEMS_FORMAT, "version": VERSION, "name": S.name, "systems": items}
 
 
 def _format_json(doc: dict[str, Any]) -> str:
@@ -331,6 +471,9 @@ def _format_json(doc: dict[str, Any]) -> str:
         for key in _MATRICES:
             parts.append(f'      "{key}": {matrix(item[key], "      ")}')
         parts.append(f'      "weight": {json.dumps(item["weight"], allow_nan=False)}')
+        if "identification" in item:
+            ident = json.dumps(item["identification"], allow_nan=False, indent=2).replace("\n", "\n      ")
+            parts.append(f'      "identification": {ident}')
         blocks.append("    {\n" + ",\n".join(parts) + "\n    }")
     lines.append(",\n".join(blocks))
     lines.append("  ]")
@@ -338,9 +481,13 @@ def _format_json(doc: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def dumps_systems(systems: SystemSet | LQRSystem | Iterable[LQRSystem]) -> str:
+def dumps_systems(
+    systems: SystemSet | LQRSystem | Iterable[LQRSystem],
+    *,
+    identification: Sequence[IdentificationRecord | None] | None = None,
+) -> str:
     """The JSON text :func:`save_systems` writes for a ``.json`` path."""
-    return _format_json(systems_to_dict(systems))
+    return _format_json(systems_to_dict(systems, identification=identification))
 
 
 # ----------------------------------------------------------------------------- arrays
@@ -506,14 +653,36 @@ def load_systems(path: PathLike) -> SystemSet:
     return _systems_from_arrays(path, _load_mat(path), matlab=True)
 
 
-def save_systems(systems: SystemSet | LQRSystem | Iterable[LQRSystem], path: PathLike) -> None:
-    """Write a system set to ``path`` atomically; the format is chosen by the suffix."""
+def load_identified(path: PathLike) -> tuple[SystemSet, tuple[IdentificationRecord | None, ...]]:
+    """:func:`load_systems` and each system's ``identification`` record (JSON files only; the
+    records of an NPZ / MAT file are all None)."""
+    path = Path(path)
+    _require_file(path)
+    if _suffix(path, _SUFFIXES, "systems") == ".json":
+        return identified_from_dict(_read_json(path), source=str(path))
+    S = load_systems(path)
+    return S, (None,) * len(S)
+
+
+def save_systems(
+    systems: SystemSet | LQRSystem | Iterable[LQRSystem],
+    path: PathLike,
+    *,
+    identification: Sequence[IdentificationRecord | None] | None = None,
+) -> None:
+    """Write a system set to ``path`` atomically; the format is chosen by the suffix.
+
+    ``identification`` records (one per system, or None) are stored in JSON files only.
+    """
     path = Path(path)
     suffix = _suffix(path, _SUFFIXES, "systems")
     S = as_system_set(systems)
+    recs = _records(S, identification)
     if suffix == ".json":
-        write_text(path, dumps_systems(S))
+        write_text(path, dumps_systems(S, identification=recs))
         return
+    if any(r is not None for r in recs):
+        raise FileFormatError(f"{path}: identification records are stored in JSON systems files only")
     arrays = _arrays_of(S)
     with atomic_path(path) as tmp:
         if suffix == ".npz":
