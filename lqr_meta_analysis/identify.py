@@ -387,7 +387,8 @@ def identify(
     if not w[0] > 1e-12 * max(w[-1], 1e-300):
         raise ValidationError(
             f"{who}the data do not excite every direction of [x; u] (Gram matrix singular: "
-            f"lambda_min = {w[0]:.3g}, lambda_max = {w[-1]:.3g}); add input noise"
+            f"lambda_min = {w[0]:.3g}, lambda_max = {w[-1]:.3g}); add input noise, or, if the rollouts "
+            "grow, shorten them or excite with a stabilizing gain"
         )
     Theta_T = np.linalg.solve(G, Z.T @ Y)  # (n, d)
     Res = Y - Z @ Theta_T

@@ -472,8 +472,14 @@ def _format_json(doc: dict[str, Any]) -> str:
             parts.append(f'      "{key}": {matrix(item[key], "      ")}')
         parts.append(f'      "weight": {json.dumps(item["weight"], allow_nan=False)}')
         if "identification" in item:
-            ident = json.dumps(item["identification"], allow_nan=False, indent=2).replace("\n", "\n      ")
-            parts.append(f'      "identification": {ident}')
+            fields = []
+            for key, value in item["identification"].items():
+                if key == "noise_cov" and value is not None:
+                    text = matrix(value, "        ")
+                else:
+                    text = json.dumps(value, allow_nan=False)
+                fields.append(f'        "{key}": {text}')
+            parts.append('      "identification": {\n' + ",\n".join(fields) + "\n      }")
         blocks.append("    {\n" + ",\n".join(parts) + "\n    }")
     lines.append(",\n".join(blocks))
     lines.append("  ]")

@@ -7,7 +7,7 @@ Exit status (documented in the README and in ``lqr-meta --help``):
 1     ``check``: refuted (with a certificate)
 2     ``check``: inconclusive
 64    bad usage (unknown option, missing argument, invalid value)
-65    bad data (a system, gain or config that fails validation)
+65    bad data (a system, gain or config that fails validation; a task that raises)
 66    missing or unreadable input file
 70    internal error (a bug: please report it; ``--debug`` shows the traceback)
 130   interrupted (Ctrl-C); no partial output file is left behind
@@ -25,12 +25,13 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from ..errors import TaskError
 from ._common import EXIT_DATA, EXIT_FILE, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_USAGE, UsageError
 
 __all__ = ["main"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = ("examples", "generate", "show", "check", "audit", "train", "report")
+COMMANDS = ("examples", "generate", "show", "identify", "check", "audit", "train", "report")
 
 EPILOG = """exit status: 0 success / certified, 1 refuted, 2 inconclusive,
 64 bad usage, 65 bad data, 66 missing or unreadable file, 70 internal error, 130 interrupted"""
@@ -108,6 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         name = exc.filename if exc.filename is not None else ""
         return _fail(EXIT_FILE, f"cannot read {name!s}: {exc.strerror or exc}")
+    except TaskError as exc:  # user code (an entry point or a task) failed: bad data, not our bug
+        return _fail(EXIT_DATA, str(exc).splitlines()[0])
     except ValueError as exc:  # every validation error of the package subclasses ValueError
         return _fail(EXIT_DATA, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     except OSError as exc:

@@ -14,7 +14,19 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ._common import UsageError, command_of, nonneg_float, positive_int
+from ._common import (
+    EXIT_INCONCLUSIVE,
+    EXIT_OK,
+    EXIT_REFUTED,
+    UsageError,
+    add_identification_args,
+    command_of,
+    identification_table,
+    identify_from_args,
+    load_tasks_arg,
+    nonneg_float,
+    positive_int,
+)
 
 DESCRIPTION = """Check Assumption 1 of Pan & Zhu for a set of LQR systems (a common stabilizing gain,
 certified with Lyapunov matrices re-checked in numpy, or refuted with a certificate), then
@@ -36,11 +48,21 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "systems",
         nargs="?",
-        default="paper-2x2",
+        default=None,
         metavar="SYSTEMS",
         help="systems file or bundled example name (default: paper-2x2)",
     )
-    p.add_argument("--gain", metavar="FILE", help="candidate common stabilizer K (k x d), checked first")
+    p.add_argument(
+        "--tasks",
+        metavar="MODULE:FUNCTION",
+        help="black-box tasks instead of SYSTEMS: identify them from rollouts, then certify a common "
+        "stabilizer robust to the identification error (with its confidence)",
+    )
+    p.add_argument(
+        "--gain",
+        metavar="FILE",
+        help="candidate common stabilizer K (k x d), checked first; with --tasks also the excitation policy",
+    )
     p.add_argument("--json", metavar="OUT", help="write the full result (schema lqr-meta/check v1) here")
     p.add_argument("--report", metavar="OUT", help="render a report (.html or .md) from the result")
     p.add_argument("--eta", type=nonneg_float, default=1e-5, help="inner step eta (default 1e-5)")
@@ -54,6 +76,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--search-starts", type=positive_int, default=None, help="local search starts (default 8, quick 2)"
     )
+    add_identification_args(p.add_argument_group("identification (with --tasks)"), seed=False)
     p.set_defaults(func=run)
 
 
@@ -131,10 +154,78 @@ def load_inputs(spec: str, gain_file: str | None) -> tuple[Any, dict[str, Any], 
 
 
 
+def run_tasks(args: argparse.Namespace) -> int:
+    """``check --tasks``: identify, then certify a common stabilizer robust to the error."""
+    from ..certify.robust import certify_robust_stabilizer
+    from ..io import identification_to_dict, load_gain
+    from ..provenance import collect
+
+    if args.systems is not None:
+        raise UsageError("give SYSTEMS or --tasks, not both")
+    for opt in ("report", "methods"):
+        if getattr(args, opt):
+            raise UsageError(f"--{opt} is not available with --tasks")
+    K = None
+    if args.gain is not None:
+        tasks = load_tasks_arg(args.tasks)
+        K = load_gain(args.gain, tasks.k, tasks.d)
+    _, ident = identify_from_args(args, args.gain)
+    recs = ident.records
+    cert = certify_robust_stabilizer(
+        ident.models,
+        [r.eps for r in recs],
+        [r.confidence for r in recs],
+        flagged=[r.diagnostics is not None and r.diagnostics.flagged for r in recs],
+        gain=K,
+        rng=args.seed,
+    )
+    data = {
+        "format": "lqr-meta/robust-check",
+        "version": 1,
+        "tasks": args.tasks,
+        "identification": {
+            **{k: v for k, v in ident.config.items() if k != "gain"},
+            "excitation_gain": ident.config["gain"].tolist(),
+            "seed": args.seed,
+            "confidence": ident.confidence,
+            "warnings": list(ident.warnings),
+            "systems": [
+                {"name": s.label, "A": s.A.tolist(), "B": s.B.tolist(), **identification_to_dict(r)}
+                for s, r in zip(ident.models, recs, strict=True)
+            ],
+        },
+        "result": cert.to_dict(),
+        "provenance": collect(command=command_of(args)),
+    }
+    lines = [
+        f"{cert.status.upper()} (robust small gain on identified models): "
+        "common stabilizer of the true systems",
+        cert.message,
+        f"identification: {len(recs)} tasks of {args.tasks}, {ident.config['rollouts']} rollouts x "
+        f"{ident.config['horizon']} steps each; all bounds hold together with probability >= "
+        f"{ident.confidence:g}",
+        *identification_table(ident),
+    ]
+    if cert.K is not None:
+        lines.append(f"gain K ({cert.K.shape[0]} x {cert.K.shape[1]}), u = -K x:")
+        lines.extend(_matrix(cert.K.tolist()))
+        header = ["system", "eps", "rho(Ah-BhK)", "||H||inf", "radius", "margin"]
+        rows = [
+            [m.system, _g(m.eps), _g(m.rho), _g(m.hinf), _g(m.radius), _g(m.margin)] for m in cert.margins
+        ]
+        lines.extend(["small-gain test eps_i ||[I; -K](zI - Ah_K)^-1||_inf < 1:", *_table(rows, header)])
+    emit(data, "\n".join(lines), json_path=args.json, renderer=None, systems=None)
+    return {"certified": EXIT_OK, "refuted": EXIT_REFUTED}.get(cert.status, EXIT_INCONCLUSIVE)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..certify.check import check_meta_learnability
     from ..provenance import collect
 
+    if args.tasks is not None:
+        return run_tasks(args)
+    if args.systems is None:
+        args.systems = "paper-2x2"
     renderer = report_renderer("check", args.report)
     methods = None
     if args.methods:

@@ -60,3 +60,121 @@ def command_of(args: argparse.Namespace) -> str:
     from ..provenance import command_line
 
     return command_line(args.argv, prog="lqr-meta")
+
+
+def load_tasks_arg(spec: str):  # type: ignore[no-untyped-def]
+    """The tasks of ``--tasks module:function``: import ``module`` (the current folder first on
+    ``sys.path``, as ``uvicorn module:app`` does), call ``function()`` (an attribute that is not
+    callable is used as is) and accept what :func:`lqr_meta_analysis.tasks.as_task_set` accepts.
+
+    Raises
+    ------
+    UsageError
+        A malformed spec, a module that does not exist or a missing attribute (exit 64).
+    TaskError
+        Importing the module or calling the function raised, or it returned no tasks (exit 65).
+    """
+    import importlib
+    import os
+    import sys
+
+    from ..errors import TaskError
+    from ..tasks import as_task_set
+
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise UsageError(f"--tasks {spec!r}: expected module:function, e.g. my_plants:tasks")
+    cwd = os.getcwd()
+    if cwd not in sys.path:
+        sys.path.insert(0, cwd)
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name is not None and module_name.startswith(exc.name):
+            raise UsageError(
+                f"--tasks {spec!r}: no module named {exc.name!r} (run from the folder that holds it, "
+                "or install it)"
+            ) from None
+        raise TaskError(f"--tasks {spec!r}: importing {module_name!r} raised {exc!r}") from exc
+    except Exception as exc:  # noqa: BLE001 - user code: one line naming it
+        why = f"{type(exc).__name__}: {exc}"
+        raise TaskError(f"--tasks {spec!r}: importing {module_name!r} raised {why}") from exc
+    obj = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise UsageError(f"--tasks {spec!r}: module {module_name!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if callable(obj):
+        try:
+            obj = obj()
+        except Exception as exc:  # noqa: BLE001 - user code: one line naming it
+            raise TaskError(f"--tasks {spec!r}: {attr}() raised {type(exc).__name__}: {exc}") from exc
+    try:
+        return as_task_set(obj)
+    except (TypeError, ValueError) as exc:
+        raise TaskError(f"--tasks {spec!r}: {attr} did not give tasks: {exc}") from None
+
+
+def probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text}")
+    return value
+
+
+def add_identification_args(p: argparse.ArgumentParser, *, seed: bool = True) -> None:
+    """The options of identification from data (``identify``, ``check --tasks``)."""
+    p.add_argument(
+        "--samples", type=positive_int, default=100, metavar="N", help="rollouts per task (default 100)"
+    )
+    p.add_argument(
+        "--horizon", type=positive_int, default=20, metavar="L", help="steps per rollout (default 20)"
+    )
+    p.add_argument(
+        "--input-noise", type=nonneg_float, default=1.0, metavar="S",
+        help="standard deviation of the exciting input noise (default 1)",
+    )
+    p.add_argument(
+        "--confidence", type=probability, default=0.95,
+        help="joint confidence of all the error bounds (default 0.95)",
+    )
+    if seed:
+        p.add_argument("--seed", type=int, default=0, help="seed of the excitation and rollouts (default 0)")
+
+
+def identify_from_args(args: argparse.Namespace, gain_file: str | None):  # type: ignore[no-untyped-def]
+    """Resolve ``--tasks``, load the excitation gain and identify; warnings go to stderr."""
+    import sys
+
+    from ..io import load_gain
+    from ..sysid import identify_tasks
+
+    tasks = load_tasks_arg(args.tasks)
+    K = None if gain_file is None else load_gain(gain_file, tasks.k, tasks.d)
+    if args.input_noise <= 0:
+        raise UsageError("--input-noise must be > 0: identification needs an exciting input")
+    ident = identify_tasks(
+        tasks, rollouts=args.samples, horizon=args.horizon, input_noise=args.input_noise,
+        confidence=args.confidence, gain=K, rng=args.seed,
+    )
+    for w in ident.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    return tasks, ident
+
+
+def identification_table(ident) -> list[str]:  # type: ignore[no-untyped-def]
+    """Per task: samples, eps, confidence, noise estimate, diagnostics (for the summaries)."""
+    import numpy as np
+
+    rows = []
+    for s, r in zip(ident.models, ident.records, strict=True):
+        dg = r.diagnostics
+        rows.append(
+            f"  {s.label:<14} {r.samples:>8d} {r.eps:>10.4g} {r.confidence:>10.4g} "
+            f"{float(np.trace(r.noise_cov)):>10.4g} {'FLAGGED' if dg.flagged else 'ok':>8}"
+        )
+    head = f"  {'task':<14} {'samples':>8} {'eps':>10} {'conf.':>10} {'tr Psi^':>10} {'resid.':>8}"
+    return [head, *rows]
