@@ -33,8 +33,9 @@ from .tasks import SupportsTrajectories, as_task_set
 
 __all__ = ["COST_FIT_RTOL", "IdentifiedSet", "identify_tasks"]
 
-#: A quadratic cost fit whose relative residual exceeds this is rejected (Q = I, R = I used).
-COST_FIT_RTOL = 1e-6
+#: A quadratic cost fit whose relative residual exceeds this is rejected (Q = I, R = I used);
+#: above rounding, e.g. of float32 observations (relative ~1e-7).
+COST_FIT_RTOL = 1e-4
 #: Relative jitter added to a singular residual covariance (a noiseless task).
 COV_JITTER = 1e-9
 
