@@ -11,9 +11,10 @@ probability at least ``confidence`` (union bound).
 The identified model of a task is an :class:`~lqr_meta_analysis.systems.LQRSystem` with
 ``A, B`` the estimates, ``Psi`` the residual covariance, ``Sigma0`` the sample covariance of
 the initial states, and ``Q, R`` fitted to the recorded stage costs
-(:func:`~lqr_meta_analysis.identify.fit_quadratic_cost`). Where a fit fails (the costs are
-not ``x^T Q x + u^T R u`` with ``Q >= 0``, ``R > 0``), or a covariance is singular, a
-documented default is used and a warning says so; a task whose residual diagnostics flag it
+(:func:`~lqr_meta_analysis.identify.fit_quadratic_cost`). Where the fit is not exact (e.g.
+the environment clips the inputs it charges), a warning gives its residual; where it fails
+(no ``Q >= 0``, ``R > 0``) or a covariance is singular, a documented default is used and a
+warning says so; a task whose residual diagnostics flag it
 (e.g. strongly nonlinear at this excitation) gets a warning too.
 """
 
@@ -33,8 +34,8 @@ from .tasks import SupportsTrajectories, as_task_set
 
 __all__ = ["COST_FIT_RTOL", "IdentifiedSet", "identify_tasks"]
 
-#: A quadratic cost fit whose relative residual exceeds this is rejected (Q = I, R = I used);
-#: above rounding, e.g. of float32 observations (relative ~1e-7).
+#: A quadratic cost fit whose relative residual exceeds this gets a warning (above rounding,
+#: e.g. of float32 observations, relative ~1e-7).
 COST_FIT_RTOL = 1e-4
 #: Relative jitter added to a singular residual covariance (a noiseless task).
 COV_JITTER = 1e-9
@@ -170,20 +171,22 @@ def identify_tasks(
         fit = fit_quadratic_cost(x[:, :-1].reshape(-1, task.d), u.reshape(-1, task.k), g.reshape(-1))
         Q, R = fit.Q, fit.R
         scale = max(float(np.linalg.norm(fit.Q, 2)), float(np.linalg.norm(fit.R, 2)), 1e-300)
-        ok = (
-            fit.relative_residual <= COST_FIT_RTOL
-            and fit.cross_norm <= COST_FIT_RTOL * scale
-            and np.linalg.eigvalsh(Q)[0] >= -COST_FIT_RTOL * scale
-            and np.linalg.eigvalsh(R)[0] > COST_FIT_RTOL * scale
-        )
-        if not ok:
+        q_min, r_min = float(np.linalg.eigvalsh(Q)[0]), float(np.linalg.eigvalsh(R)[0])
+        definite = q_min >= -COST_FIT_RTOL * scale and r_min > COST_FIT_RTOL * scale
+        if not definite:
             notes.append(
                 f"the stage costs are not x'Qx + u'Ru with Q >= 0, R > 0 (fit residual "
-                f"{fit.relative_residual:.2g}, cross term {fit.cross_norm:.2g}); Q = I and R = I are used"
+                f"{fit.relative_residual:.2g}); Q = I and R = I are used"
             )
             Q, R = np.eye(task.d), np.eye(task.k)
         else:
-            Q = 0.5 * (Q + Q.T) + max(0.0, -float(np.linalg.eigvalsh(Q)[0])) * np.eye(task.d)
+            if fit.relative_residual > COST_FIT_RTOL or fit.cross_norm > COST_FIT_RTOL * scale:
+                notes.append(
+                    f"the stage costs fit x'Qx + u'Ru only to a relative residual of "
+                    f"{fit.relative_residual:.2g} (cross term {fit.cross_norm:.2g}; e.g. clipped inputs): "
+                    "the fitted Q, R are used"
+                )
+            Q = 0.5 * (Q + Q.T) + max(0.0, -q_min) * np.eye(task.d)
         Psi = _spd_or_default(ident.noise_cov, np.eye(task.d), "the residual covariance (Psi)", notes)
         x0 = x[:, 0]
         S0 = np.cov(x0, rowvar=False).reshape(task.d, task.d) if x0.shape[0] > task.d else np.eye(task.d)
