@@ -156,7 +156,10 @@ def identify_tasks(
     K = np.zeros((T.k, T.d)) if gain is None else as_gain(gain, T.k, T.d)
     per_task = 1.0 - (1.0 - confidence) / len(T)
     streams = np.random.default_rng(rng).spawn(len(T))
-    models, records, fits, warnings = [], [], [], []
+    models: list[LQRSystem] = []
+    records: list[IdentificationRecord] = []
+    fits: list[QuadraticCostFit] = []
+    warnings: list[str] = []
     for task, stream in zip(T, streams, strict=True):
         x, u, g = _trajectories(
             task, K, rollouts=int(rollouts), horizon=int(horizon), input_noise=float(input_noise), rng=stream

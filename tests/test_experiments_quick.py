@@ -258,3 +258,29 @@ def test_heldout_recomputes_adaptation(tmp_path):
         g = np.linalg.norm(meta_gradient(S, K, r["eta"]))
         assert r["meta"]["grad_norm"] == pytest.approx(g, rel=1e-6)
         assert r["eta"] <= r["eta_one_over_L"] * (1 + RTOL)
+
+
+def test_pendulum_recomputes_linearized_checks(tmp_path):
+    """The plotted linearized ratios, closed-loop radii and small-gain margins, recomputed."""
+    pytest.importorskip("gymnasium")
+    from lqr_meta_analysis import lqr
+    from lqr_meta_analysis.examples import pendulum as pd, pendulum_study as st
+
+    rec = run("fig_pendulum", tmp_path)
+    data = rec["data"]
+    Ks = [np.array(K) for K in data["iterates"]]
+    held = [pd.PendulumParams(**p) for p in data["heldout_params"]]
+    train = [pd.PendulumParams(**p) for p in data["train_params"]]
+    assert held == pd.HELDOUT[: len(held)] and train == pd.TRAIN[: len(train)]
+    R = st.linearized_ratios(held, Ks)
+    plotted = np.array([[np.inf if v is None else v for v in row] for row in data["curves"]["heldout"]])
+    np.testing.assert_allclose(plotted, R, rtol=RTOL)
+    K = np.array(data["K_meta"])
+    np.testing.assert_array_equal(K, Ks[-1])
+    for h, p in zip(data["heldout"], held, strict=True):
+        s = pd.linearized(p)
+        assert h["rho_lin"]["meta"] == pytest.approx(lqr.spectral_radius(s, K), rel=RTOL)
+        np.testing.assert_allclose(h["K_lqr"], lqr.optimal_gain(s)[0], rtol=RTOL)
+        idn = h["identification"]
+        if idn["hinf"] is not None:
+            assert idn["margin"] == pytest.approx(1 - idn["eps"] * idn["hinf"], rel=RTOL)

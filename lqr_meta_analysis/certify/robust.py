@@ -207,7 +207,11 @@ def _refine(models: SystemSet, K0: NDArray[np.float64], eps: Sequence[float]) ->
         lambda v: _rank_value(models, v.reshape(shape), eps),
         K0.ravel(),
         method="Nelder-Mead",
-        options={"maxiter": min(REFINE_ITERS_PER_ENTRY * K0.size, REFINE_ITERS_MAX), "xatol": 1e-8, "fatol": 1e-10},
+        options={
+            "maxiter": min(REFINE_ITERS_PER_ENTRY * K0.size, REFINE_ITERS_MAX),
+            "xatol": 1e-8,
+            "fatol": 1e-10,
+        },
     )
     return np.asarray(res.x, dtype=np.float64).reshape(shape)
 

@@ -137,14 +137,14 @@ def _wrapper_class() -> Any:
 
         def reset(self, *, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
             _, info = self.env.reset(seed=seed, options=options)
-            env = self.env.unwrapped
+            env: Any = self.env.unwrapped
             z = env.np_random.standard_normal(2)
             env.state = np.array([THETA0_STD * z[0], OMEGA0_STD * z[1]])
             return env._get_obs(), info
 
         def step(self, action: Any):  # type: ignore[override]
             _, reward, terminated, truncated, info = self.env.step(action)
-            env = self.env.unwrapped
+            env: Any = self.env.unwrapped
             env.state = env.state + np.asarray(NOISE_STD) * env.np_random.standard_normal(2)
             return env._get_obs(), reward, terminated, truncated, info
 
@@ -156,8 +156,9 @@ def NearUpright(p: PendulumParams) -> Any:
     import gymnasium
 
     env = gymnasium.make("Pendulum-v1", g=p.g, max_episode_steps=MAX_EPISODE_STEPS)
-    env.unwrapped.m = p.m
-    env.unwrapped.l = p.l
+    pendulum: Any = env.unwrapped
+    pendulum.m = p.m
+    pendulum.l = p.l
     return _wrapper_class()(env)
 
 
