@@ -23,7 +23,6 @@ from ._common import (
     command_of,
     identification_table,
     identify_from_args,
-    load_tasks_arg,
     nonneg_float,
     positive_int,
 )
@@ -157,7 +156,7 @@ def load_inputs(spec: str, gain_file: str | None) -> tuple[Any, dict[str, Any], 
 def run_tasks(args: argparse.Namespace) -> int:
     """``check --tasks``: identify, then certify a common stabilizer robust to the error."""
     from ..certify.robust import certify_robust_stabilizer
-    from ..io import identification_to_dict, load_gain
+    from ..io import identification_to_dict
     from ..provenance import collect
 
     if args.systems is not None:
@@ -165,11 +164,8 @@ def run_tasks(args: argparse.Namespace) -> int:
     for opt in ("report", "methods"):
         if getattr(args, opt):
             raise UsageError(f"--{opt} is not available with --tasks")
-    K = None
-    if args.gain is not None:
-        tasks = load_tasks_arg(args.tasks)
-        K = load_gain(args.gain, tasks.k, tasks.d)
     _, ident = identify_from_args(args, args.gain)
+    K = ident.config["gain"] if args.gain is not None else None  # the excitation gain is the candidate
     recs = ident.records
     cert = certify_robust_stabilizer(
         ident.models,
