@@ -138,7 +138,7 @@ def add_identification_args(p: argparse.ArgumentParser, *, seed: bool = True) ->
         help="standard deviation of the exciting input noise (default 1)",
     )
     p.add_argument(
-        "--confidence", type=probability, default=0.95,
+        "--confidence", type=probability, default=0.95, metavar="C",
         help="joint confidence of all the error bounds (default 0.95)",
     )
     if seed:
