@@ -62,7 +62,11 @@ def register(subparsers: Any) -> None:
         metavar="FILE",
         help="candidate common stabilizer K (k x d), checked first; with --tasks also the excitation policy",
     )
-    p.add_argument("--json", metavar="OUT", help="write the full result (schema lqr-meta/check v1; with --tasks lqr-meta/robust-check v1) here")
+    p.add_argument(
+        "--json",
+        metavar="OUT",
+        help="write the full result (schema lqr-meta/check v1; with --tasks lqr-meta/robust-check v1) here",
+    )
     p.add_argument("--report", metavar="OUT", help="render a report (.html or .md) from the result")
     p.add_argument("--eta", type=nonneg_float, default=1e-5, help="inner step eta (default 1e-5)")
     p.add_argument("--seed", type=int, default=0, help="seed of the searches (default 0)")
