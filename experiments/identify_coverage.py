@@ -47,7 +47,8 @@ def coverage(cfg: dict[str, Any], seed: int) -> list[dict[str, Any]]:
         data = []
         for child in ss.spawn(cfg["seeds"]):
             gains = np.repeat(np.array(K)[None], N, axis=0)
-            tr = task.rollout_trajectories(gains, horizon=L, rng=np.random.default_rng(child), input_noise=1.0)
+            rng = np.random.default_rng(child)
+            tr = task.rollout_trajectories(gains, horizon=L, rng=rng, input_noise=1.0)
             data.append((tr.x, tr.u))
         for known in (True, False):
             for conf in cfg["confidences"]:

@@ -284,3 +284,12 @@ def test_pendulum_recomputes_linearized_checks(tmp_path):
         idn = h["identification"]
         if idn["hinf"] is not None:
             assert idn["margin"] == pytest.approx(1 - idn["eps"] * idn["hinf"], rel=RTOL)
+
+
+def test_identify_coverage_counts(tmp_path):
+    """Exceedances within the binomial allowance, and the looseness plotted is eps / error >= 1."""
+    rec = run("identify_coverage", tmp_path)
+    rows = rec["data"]["rows"]
+    assert len(rows) == 2 * 2 * len(rec["config"]["designs"])
+    for r in rows:
+        assert r["exceedances"] <= r["allowance"] and r["median_looseness"] >= 1
