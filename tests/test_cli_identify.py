@@ -91,12 +91,12 @@ def test_check_tasks_refuted_models(plants, capsys):
 @pytest.mark.parametrize(
     ("argv", "code", "message"),
     [
-        (["identify", "--tasks", "cli_plants", "-o", "x.json"], 64, "expected module:function"),
+        (["identify", "--tasks", "cli_plants", "-o", "x.json"], 64, "expected MODULE:FUNCTION"),
         (["identify", "--tasks", "nowhere:tasks", "-o", "x.json"], 64, "no module named 'nowhere'"),
         (["identify", "--tasks", "cli_plants:nope", "-o", "x.json"], 64, "no attribute 'nope'"),
-        (["identify", "--tasks", "cli_plants:broken", "-o", "x.json"], 65, "broken() raised RuntimeError"),
-        (["identify", "--tasks", "cli_plants:not_tasks", "-o", "x.json"], 65, "did not give tasks"),
-        (["identify", "--tasks", "cli_plants:costs_only", "-o", "x.json"], 65, "no rollout_trajectories"),
+        (["identify", "--tasks", "cli_plants:broken", "-o", "x.json"], 69, "broken() raised RuntimeError"),
+        (["identify", "--tasks", "cli_plants:not_tasks", "-o", "x.json"], 64, "is not callable"),
+        (["identify", "--tasks", "cli_plants:costs_only", "-o", "x.json"], 69, "no rollout_trajectories"),
         (["identify", "--tasks", "cli_plants:tasks", "-o", "x.npz"], 64, "need a .json"),
         (["identify", "--tasks", "cli_plants:tasks", "-o", "x.json", "--input-noise", "0"], 64, "> 0"),
         (["check", "paper-1x1", "--tasks", "cli_plants:tasks"], 64, "not both"),
