@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import lqr
-from ..learner import TrainConfig, TrainState, initial_gain, meta_step
+from ..learner import TrainConfig, TrainState, initial_gain, iteration_rng, meta_step
 from ..tasks import TaskSet, as_task_set
 from . import pendulum as pd
 
@@ -116,15 +116,14 @@ def train_iterates(
 ) -> tuple[list[NDArray[np.float64]], list[dict[str, Any]], str]:
     """Algorithm 3 on ``tasks`` keeping every iterate: ``(K_0..K_n, history rows, stop reason)``.
 
-    The loop of :func:`lqr_meta_analysis.learner.train` without the run folder: iteration ``n``
-    uses ``SeedSequence(config.seed, spawn_key=(n,))``, so the iterates are those of ``train``.
+    The loop of :func:`lqr_meta_analysis.learner.train` without the run folder, with its
+    seeding (:func:`~lqr_meta_analysis.learner.iteration_rng`), so the iterates are ``train``'s.
     """
     T: TaskSet = as_task_set(tasks)
     state = TrainState(K=initial_gain(T, K0, config=config))
     Ks, rows = [state.K], []
     while state.stop_reason is None and state.iteration < config.iterations:
-        rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(state.iteration,)))
-        state, row = meta_step(T, state, config, rng)
+        state, row = meta_step(T, state, config, iteration_rng(config.seed, state.iteration))
         rows.append(row)
         if state.stop_reason is None:
             Ks.append(state.K)
