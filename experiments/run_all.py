@@ -28,6 +28,8 @@ EXPERIMENTS = (
     "fig_phase_diagram",
     "fig_bound_tightness",
     "fig_heldout",
+    "fig_pendulum",
+    "identify_coverage",
 )
 
 
