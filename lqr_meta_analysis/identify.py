@@ -45,8 +45,10 @@ tested empirically (tests/test_identify.py).
 
 **Residual diagnostics** (:class:`ResidualDiagnostics`): the bound assumes a linear plant with
 independent noise. Residuals that are autocorrelated (Ljung-Box test on the whitened
-residuals within each rollout), explained by quadratic and cubic monomials of the state
-(F-test), or larger than a given ``Psi`` (chi-square test) flag the task, with a message.
+residuals within each rollout), explained by quadratic and cubic monomials of ``[x; u]``
+(F-test), or larger than a given ``Psi`` (chi-square test) flag the task, with a message,
+when the test rejects *and* the effect is large (:data:`WARN_PVALUE` and the thresholds
+beside it).
 """
 
 from __future__ import annotations
@@ -78,8 +80,18 @@ __all__ = [
 #: Values of the analysis parameter ``lambda`` of the self-normalized bound (a union bound is
 #: taken over them; fixed before the data are seen).
 LAMBDA_GRID = tuple(10.0**j for j in range(-8, 9))
-#: A residual test whose p-value is below this flags the task (false-alarm rate per test).
+#: A residual test flags the task when its p-value is below WARN_PVALUE (the false-alarm rate
+#: per test) *and* the effect is large: a lag autocorrelation above WARN_AUTOCORRELATION, a
+#: fraction of residual variance above WARN_FRACTION explained by the monomials, residuals
+#: above WARN_NOISE_RATIO times a given Psi. (With very many samples a negligible nonlinearity
+#: is significant; it does not matter for the bound unless it is also large.)
 WARN_PVALUE = 1e-6
+WARN_AUTOCORRELATION = 0.05
+WARN_FRACTION = 0.01
+WARN_NOISE_RATIO = 1.1
+#: Up to this many regressors z = [x; u], the F-test uses every monomial of degree 2 and 3;
+#: above it, the squares and cubes of each coordinate.
+MONOMIALS_FULL_MAX = 4
 #: Lags of the Ljung-Box whiteness test (at most ``L // 4``).
 WHITENESS_LAGS = 5
 
@@ -91,15 +103,19 @@ class ResidualDiagnostics:
     Attributes
     ----------
     flagged : bool
-        Some test rejected at :data:`WARN_PVALUE`: the error bound's assumption fails.
+        Some test rejected at :data:`WARN_PVALUE` with a large effect (module constants): the
+        error bound's assumption fails.
     message : str
         What was found (empty if nothing).
     whiteness_pvalue : float
         Ljung-Box test (lags 1..m pooled over rollouts) on the whitened residuals, smallest
         over the ``d`` coordinates times ``d`` (Bonferroni); NaN if the rollouts are too short.
+    max_autocorrelation : float
+        Largest ``|rho_lag|`` of those residuals (the effect size of the whiteness test).
     nonlinearity_pvalue : float
-        F-test of the residuals on the quadratic and cubic monomials of ``x_t``, smallest over
-        the coordinates times ``d``; NaN if there are too few samples.
+        F-test of the residuals on the quadratic and cubic monomials of ``z_t = [x_t; u_t]``
+        (module constants), smallest over the coordinates times ``d``; NaN if there are too
+        few samples.
     nonlinear_fraction : float
         Largest fraction of a residual coordinate's variance the monomials explain (``R^2``).
     noise_ratio : float
@@ -113,6 +129,7 @@ class ResidualDiagnostics:
     flagged: bool
     message: str
     whiteness_pvalue: float
+    max_autocorrelation: float
     nonlinearity_pvalue: float
     nonlinear_fraction: float
     noise_ratio: float
@@ -249,9 +266,12 @@ def identification_bound(
 
 
 def _monomials(X: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Quadratic and cubic monomials of the rows of ``X`` (T, d)."""
-    d = X.shape[1]
-    combos = [c for deg in (2, 3) for c in combinations_with_replacement(range(d), deg)]
+    """Quadratic and cubic monomials of the rows of ``X`` (T, n): all of them up to
+    :data:`MONOMIALS_FULL_MAX` columns, else each column's square and cube."""
+    n = X.shape[1]
+    if n > MONOMIALS_FULL_MAX:
+        return np.concatenate([X**2, X**3], axis=1)
+    combos = [c for deg in (2, 3) for c in combinations_with_replacement(range(n), deg)]
     cols = [np.prod(X[:, list(c)], axis=1) for c in combos]
     return np.stack(cols, axis=1)
 
@@ -268,23 +288,27 @@ def _diagnostics(
     messages = []
     # whiteness: Ljung-Box on residuals standardized per coordinate, lags within rollouts
     m = min(WHITENESS_LAGS, L // 4)
-    white_p = math.nan
+    white_p, max_rho = math.nan, math.nan
     if m >= 1 and T - n > 0:
         R3 = (Res / np.sqrt(np.mean(Res**2, axis=0) + 1e-300)).reshape(N, L, d)
-        pvals = []
+        pvals, rhos = [], []
         for j in range(d):
             r = R3[:, :, j]
             denom = float(np.sum(r * r))
             q = 0.0  # Ljung-Box, pooled: rho_lag has variance about N (L - lag) / (N L)^2
             for lag in range(1, m + 1):
                 rho = float(np.sum(r[:, lag:] * r[:, :-lag])) / denom
+                rhos.append(abs(rho))
                 q += rho**2 * (N * L) ** 2 / (N * (L - lag))
             pvals.append(float(scipy.stats.chi2.sf(q, m)))
-        white_p = min(1.0, d * min(pvals))
-        if white_p < WARN_PVALUE:
-            messages.append(f"residuals are autocorrelated (Ljung-Box p = {white_p:.2g})")
-    # nonlinearity: F-test of the residuals on state monomials of degree 2 and 3
-    F = _monomials(Z[:, :d])
+        white_p, max_rho = min(1.0, d * min(pvals)), max(rhos)
+        if white_p < WARN_PVALUE and max_rho > WARN_AUTOCORRELATION:
+            messages.append(
+                f"residuals are autocorrelated (lag correlation up to {max_rho:.2g}, "
+                f"Ljung-Box p = {white_p:.2g})"
+            )
+    # nonlinearity: F-test of the residuals on monomials of degree 2 and 3 of z = [x; u]
+    F = _monomials(Z)
     p = F.shape[1]
     nl_p, nl_frac = math.nan, math.nan
     if T - n - p > 0:
@@ -297,9 +321,9 @@ def _diagnostics(
             stat = ((rss0 - rss1) / p) / np.maximum(rss1 / (T - n - p), 1e-300)
         nl_p = min(1.0, d * float(np.min(scipy.stats.f.sf(stat, p, T - n - p))))
         nl_frac = float(np.max(frac))
-        if nl_p < WARN_PVALUE:
+        if nl_p < WARN_PVALUE and nl_frac > WARN_FRACTION:
             messages.append(
-                f"residuals are explained by quadratic/cubic terms of the state (up to {nl_frac:.0%} "
+                f"residuals are explained by quadratic/cubic terms of [x; u] (up to {nl_frac:.0%} "
                 f"of their variance, F-test p = {nl_p:.2g}): the task is nonlinear at this excitation"
             )
     ratio, noise_p = math.nan, math.nan
@@ -307,7 +331,7 @@ def _diagnostics(
         rss = np.sum(Res**2, axis=0)
         ratio = float(np.mean(rss / ((T - n) * np.diag(Psi))))
         noise_p = min(1.0, d * float(np.min(scipy.stats.chi2.sf(rss / np.diag(Psi), T - n))))
-        if noise_p < WARN_PVALUE:
+        if noise_p < WARN_PVALUE and ratio > WARN_NOISE_RATIO:
             messages.append(
                 f"residuals are {ratio:.3g}x larger than the stated noise Psi (chi-square p = {noise_p:.2g})"
             )
@@ -318,6 +342,7 @@ def _diagnostics(
         flagged=bool(messages),
         message=message,
         whiteness_pvalue=white_p,
+        max_autocorrelation=max_rho,
         nonlinearity_pvalue=nl_p,
         nonlinear_fraction=nl_frac,
         noise_ratio=ratio,

@@ -21,7 +21,8 @@ by the other readers) records how an identified system's ``A, B`` were estimated
     {"eps": 0.031, "confidence": 0.99, "samples": 2000, "noise_known": false,
      "noise_cov": [[...]], "gram_min_eig": 812.5,
      "diagnostics": {"flagged": false, "message": "", "whiteness_pvalue": 0.41,
-                     "nonlinearity_pvalue": 0.62, "nonlinear_fraction": 0.003,
+                     "max_autocorrelation": 0.02, "nonlinearity_pvalue": 0.62,
+                     "nonlinear_fraction": 0.003,
                      "noise_ratio": null, "noise_pvalue": null}}
 
 ``eps`` (>= 0), ``confidence`` (in (0, 1)) and ``samples`` (a positive integer) are required:
