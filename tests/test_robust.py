@@ -116,3 +116,30 @@ def test_errors():
         certify_robust_stabilizer(S, [-1.0, 0.1], [0.9, 0.9])
     with pytest.raises(ValidationError, match="confidence"):
         certify_robust_stabilizer(S, [0.1, 0.1], [1.5, 0.9])
+
+
+def test_destabilizing_gain_is_refuted_with_confidence():
+    """d = 1: a_K = a - b K with |a_K| > 1; sigma_min(z - a_K) on |z| = 1 is |a_K| - 1, so the
+    gain is refuted iff |a_K| - 1 > eps sqrt(1 + K^2) (up to the grid's pi / 4096)."""
+    S = _scalar_set()  # a = 1.2, b = 1 and a = 1.1, b = 0.9
+    K = np.array([[3.0]])  # a_K = -1.8 and -1.6
+    eps = [0.1, 0.5]
+    ms = robust_margins(S, K, eps, [0.99, 0.98], [False, False])
+    for m, aK, e in zip(ms, (-1.8, -1.6), eps, strict=True):
+        assert m.circle_distance == pytest.approx(abs(aK) - 1, abs=1e-3) and m.circle_distance <= abs(aK) - 1
+        assert m.refuted == (abs(aK) - 1 > e * math.sqrt(10))
+    cert = certify_robust_stabilizer(S, eps, [0.99, 0.98], gain=K, refine=False, rng=0)
+    assert cert.given["status"] == "refuted" and cert.given["refuted_systems"] == ["a"]
+    assert cert.given["confidence"] == 0.99
+    # refuted means: every system in the ball is unstable (sampled check on the boundary)
+    rng = np.random.default_rng(1)
+    for _ in range(500):
+        da, db = 0.1 * rng.uniform(-1, 1, 2) / math.sqrt(2)
+        assert abs(1.2 + da - (1.0 + db) * 3.0) > 1
+
+
+def test_given_gain_certified():
+    S = _scalar_set()
+    cert = certify_robust_stabilizer(S, [0.02, 0.02], [0.99, 0.99], gain=[[1.0]], refine=False, rng=0)
+    assert cert.given["status"] == "certified" and cert.given["confidence"] == pytest.approx(0.98)
+    assert cert.to_dict()["given"]["margins"][0]["system"] == "a"

@@ -18,6 +18,14 @@ is proved by the bounded-real-lemma LMI checked by Cholesky in numpy; without th
 margin is not claimed. ``eps_i ||H_i||_inf`` is no larger than the cruder
 ``eps_i ||M||_2 ||(zI - A_hat_Ki)^{-1}||_inf``.
 
+**Refuting a gain.** If ``rho(A_hat_Ki) > 1`` and
+``sigma_min(zI - A_hat_Ki) > eps_i ||M||_2`` on the whole unit circle, no perturbation
+``E = Delta_i M`` (``||E||_2 <= eps_i ||M||_2``) moves an eigenvalue across the circle
+(the eigenvalues of ``A_hat_Ki + t E`` lie where ``sigma_min(zI - A_hat_Ki) <= t ||E||``), so by
+continuity in ``t`` every system of the ball keeps an eigenvalue outside: ``K`` destabilizes
+the true system ``i`` with probability at least ``c_i`` (:func:`circle_distance_lower_bound`
+proves the circle minimum from a grid and the 1-Lipschitz ``z -> sigma_min``).
+
 Verdicts (:class:`RobustCertificate`):
 
 ``certified``
@@ -59,6 +67,8 @@ __all__ = ["RobustMargin", "RobustCertificate", "robust_margins", "certify_robus
 
 #: Frequencies of the grid estimate used only to rank candidates in the refinement.
 RANK_GRID = 64
+#: Points on the unit circle of the refutation test (its lower bound loses pi / CIRCLE_GRID).
+CIRCLE_GRID = 4096
 #: Nelder-Mead iterations per entry of K in the refinement, and at most this many in all.
 REFINE_ITERS_PER_ENTRY = 150
 REFINE_ITERS_MAX = 1500
@@ -88,6 +98,13 @@ class RobustMargin:
         ``1 - eps * hinf`` (> 0: robustly stabilized).
     flagged : bool
         The residual diagnostics rejected the assumption behind ``eps``.
+    circle_distance : float
+        Where ``rho >= 1``: a proved lower bound on ``min_{|z| = 1} sigma_min(zI - A_hat_K)``
+        (:func:`circle_distance_lower_bound`); NaN otherwise.
+    refuted : bool
+        ``rho > 1`` and ``circle_distance > eps ||[I; -K]||_2``: every system within ``eps`` of
+        the model is destabilized by ``K`` (module docstring), so ``K`` destabilizes the true
+        system with probability at least ``confidence``.
     """
 
     system: str
@@ -99,6 +116,8 @@ class RobustMargin:
     radius: float
     margin: float
     flagged: bool
+    circle_distance: float = math.nan
+    refuted: bool = False
 
     def to_dict(self) -> dict:
         return {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
@@ -127,6 +146,11 @@ class RobustCertificate:
         :func:`certify_common_stabilizer` on the identified models.
     candidates : tuple of dict
         Each candidate's ``source`` and margin.
+    given : dict or None
+        The verdict on the user's gain alone: ``status`` (``"certified"`` with the joint
+        confidence; ``"refuted"`` with the largest ``c_i`` of a system it provably
+        destabilizes; else ``"inconclusive"``), ``message``, ``confidence``, ``margin``,
+        ``refuted_systems`` and its ``margins``.
     """
 
     status: str
@@ -138,6 +162,7 @@ class RobustCertificate:
     margins: tuple[RobustMargin, ...]
     nominal: StabilizerCertificate
     candidates: tuple[dict, ...]
+    given: dict | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -150,6 +175,10 @@ class RobustCertificate:
             "margins": [m.to_dict() for m in self.margins],
             "nominal": self.nominal.to_dict(),
             "candidates": to_jsonable(list(self.candidates)),
+            "given": None
+            if self.given is None
+            else {**to_jsonable({k: v for k, v in self.given.items() if k != "margins"}),
+                  "margins": [m.to_dict() for m in self.given["margins"]]},
         }
 
 
@@ -177,13 +206,32 @@ def robust_margins(
             h = hn.certified_upper if hn.certified_upper is not None else math.inf
             lo = hn.lower
         margin = 1.0 - e * h if math.isfinite(h) else -math.inf
+        dist, refuted = math.nan, False
+        if not rho < 1:
+            dist = circle_distance_lower_bound(F)
+            refuted = bool(rho > 1 and dist > e * float(np.linalg.norm(_M(K), 2)) and not f)
         out.append(
             RobustMargin(
                 system=s.label, eps=float(e), confidence=float(c), rho=rho, hinf=h, hinf_lower=lo,
                 radius=1.0 / h if h > 0 else math.inf, margin=margin, flagged=bool(f),
+                circle_distance=dist, refuted=refuted,
             )
         )
     return tuple(out)
+
+
+def circle_distance_lower_bound(F: NDArray[np.float64], *, grid: int = CIRCLE_GRID) -> float:
+    """A proved lower bound on ``min_{|z| = 1} sigma_min(zI - F)``.
+
+    ``z -> sigma_min(zI - F)`` is 1-Lipschitz (Weyl), and every point of the unit circle lies
+    within ``2 sin(pi / (2 grid)) <= pi / grid`` of one of ``grid`` equally spaced points, so the
+    grid minimum minus ``pi / grid`` (and a rounding allowance) is a lower bound.
+    """
+    z = np.exp(2j * math.pi * np.arange(grid) / grid)[:, None, None]
+    n = F.shape[0]
+    s = np.linalg.svd(z * np.eye(n) - F, compute_uv=False)[:, -1]
+    rounding = 64 * np.finfo(float).eps * (1.0 + float(np.linalg.norm(F, 2)))
+    return float(np.min(s)) - math.pi / grid - rounding
 
 
 def _rank_value(models: SystemSet, K: NDArray[np.float64], eps: Sequence[float]) -> float:
@@ -214,6 +262,44 @@ def _refine(models: SystemSet, K0: NDArray[np.float64], eps: Sequence[float]) ->
         },
     )
     return np.asarray(res.x, dtype=np.float64).reshape(shape)
+
+
+def _given_verdict(margins: tuple[RobustMargin, ...], joint: float) -> dict:
+    """The verdict on one gain from its per-system tests (see :class:`RobustCertificate`)."""
+    margin = min(m.margin for m in margins)
+    refuted = [m for m in margins if m.refuted]
+    flagged = [m.system for m in margins if m.flagged]
+    if refuted:
+        best = max(refuted, key=lambda m: m.confidence)
+        status = "refuted"
+        confidence = best.confidence
+        message = (
+            f"the gain destabilizes every system within eps of the identified model of {best.system!r} "
+            f"(rho(Ah - Bh K) = {best.rho:.4g}, circle distance {best.circle_distance:.3g} > "
+            f"eps ||[I; -K]|| ): with probability at least {confidence:.4g} it destabilizes the true system"
+        )
+    elif margin > 0 and not flagged:
+        status, confidence = "certified", joint
+        message = (
+            f"small-gain margin {margin:.3g}: with probability at least {joint:.4g} it stabilizes "
+            "every true system"
+        )
+    else:
+        status, confidence = "inconclusive", math.nan
+        why = (
+            f"residual diagnostics rejected the bound's assumption for {flagged}"
+            if flagged and margin > 0
+            else f"small-gain margin {margin:.3g} <= 0 and no system provably destabilized"
+        )
+        message = f"neither certified nor refuted: {why}"
+    return {
+        "status": status,
+        "message": message,
+        "confidence": confidence,
+        "margin": margin,
+        "refuted_systems": [m.system for m in refuted],
+        "margins": margins,
+    }
 
 
 def certify_robust_stabilizer(
@@ -280,6 +366,9 @@ def certify_robust_stabilizer(
         cands.append(("given_gain", K_user))
     if nominal.K is not None:
         cands.append(("nominal_witness", np.asarray(nominal.K)))
+    given = None
+    if K_user is not None:
+        given = _given_verdict(robust_margins(S, K_user, eps, confidence, flags), joint)
     if nominal.status == "refuted":
         return RobustCertificate(
             status="refuted",
@@ -288,7 +377,7 @@ def certify_robust_stabilizer(
                 "this refutes the identified models only, not the true systems within eps of them"
             ),
             K=None, confidence=joint, margin=math.nan, required_shrink=math.nan, margins=(),
-            nominal=nominal, candidates=(),
+            nominal=nominal, candidates=(), given=given,
         )
     if refine and cands:
         best = min(cands, key=lambda c: _rank_value(S, c[1], eps))
@@ -303,7 +392,7 @@ def certify_robust_stabilizer(
             status="inconclusive",
             message=f"no stabilizer of the identified models was found ({nominal.message})",
             K=None, confidence=joint, margin=math.nan, required_shrink=math.nan, margins=(),
-            nominal=nominal, candidates=summary,
+            nominal=nominal, candidates=summary, given=given,
         )
     src, K, ms = max(results, key=lambda r: min(m.margin for m in r[2]))
     margin = min(m.margin for m in ms)
@@ -335,5 +424,5 @@ def certify_robust_stabilizer(
         message = f"no candidate stabilizes every identified model ({nominal.message})"
     return RobustCertificate(
         status=status, message=message, K=K, confidence=joint, margin=margin, required_shrink=shrink,
-        margins=ms, nominal=nominal, candidates=summary,
+        margins=ms, nominal=nominal, candidates=summary, given=given,
     )
