@@ -20,6 +20,10 @@ Panels: (a) linearized cost ratio of the iterates, training and held-out; (b) si
 the held-out pendulums for K0, the meta-gain and per-task LQR; (c) sample angle trajectories
 under the meta-gain; (d) identification error bound vs the small-gain radius of the meta-gain.
 
+A full run caches its training stage (``K0`` search and iterates) in
+``<out>/sweeps/fig_pendulum-seed<seed>/train.json``; a re-run with the same training
+configuration reuses it and recomputes only the checks.
+
 Run: ``nice -n 10 python experiments/fig_pendulum.py [--quick] [--seed 0] [--out paper_figs]``.
 """
 
@@ -68,20 +72,27 @@ QUICK: dict[str, Any] = {
 }
 
 
-def compute(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
-    """Everything the figure shows (package calls only)."""
+TRAIN_KEYS = ("n_train", "num_envs", "k0", "train")
+
+
+def training_stage(cfg: dict[str, Any], train_t: list[Any], rng_k0: Any, rng_train: Any, cache: Path | None):
+    """``K0`` (grid search) and the iterates of Algorithm 3, from ``cache`` if it holds this
+    configuration's training stage (a full run writes it, so re-running the checks is cheap)."""
+    import json
+
     import numpy as np
 
-    from lqr_meta_analysis import lqr
-    from lqr_meta_analysis.certify.robust import certify_robust_stabilizer, robust_margins
-    from lqr_meta_analysis.examples import pendulum as pd, pendulum_study as st
+    from lqr_meta_analysis._atomic import write_json
+    from lqr_meta_analysis.examples import pendulum_study as st
     from lqr_meta_analysis.learner import TrainConfig
-    from lqr_meta_analysis.sysid import identify_tasks
+    from lqr_meta_analysis.sweep import to_jsonable
 
-    rng_k0, rng_train, rng_sim, rng_id, rng_cert = np.random.SeedSequence(seed).spawn(5)
-    train_p, held_p = pd.TRAIN[: cfg["n_train"]], pd.HELDOUT[: cfg["n_heldout"]]
-    train_t = [pd.make_task(p, num_envs=cfg["num_envs"]) for p in train_p]
-    held_t = [pd.make_task(p, num_envs=cfg["num_envs"]) for p in held_p]
+    key = {k: cfg[k] for k in TRAIN_KEYS}
+    if cache is not None and cache.exists():
+        rec = json.loads(cache.read_text())
+        if rec["config"] == to_jsonable(key):
+            Ks = [np.array(K) for K in rec["iterates"]]
+            return np.array(rec["K0"]), rec["K0_grid"], Ks, rec["history"], rec["stop_reason"]
     grid = tuple(tuple(g) for g in cfg["k0"]["grid"])
     K0, tried = st.initial_gain_from_rollouts(
         train_t, grid=grid, rollouts=cfg["k0"]["rollouts"], horizon=cfg["k0"]["horizon"],
@@ -89,6 +100,27 @@ def compute(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
     )
     tc = TrainConfig(**cfg["train"], seed=int(rng_train.generate_state(1)[0]))
     Ks, rows, stop = st.train_iterates(train_t, tc, K0)
+    if cache is not None:
+        write_json(cache, to_jsonable({
+            "config": key, "K0": K0, "K0_grid": tried, "iterates": Ks, "history": rows, "stop_reason": stop,
+        }))
+    return K0, tried, Ks, rows, stop
+
+
+def compute(cfg: dict[str, Any], seed: int, cache: Path | None = None) -> dict[str, Any]:
+    """Everything the figure shows (package calls only)."""
+    import numpy as np
+
+    from lqr_meta_analysis import lqr
+    from lqr_meta_analysis.certify.robust import certify_robust_stabilizer, robust_margins
+    from lqr_meta_analysis.examples import pendulum as pd, pendulum_study as st
+    from lqr_meta_analysis.sysid import identify_tasks
+
+    rng_k0, rng_train, rng_sim, rng_id, rng_cert = np.random.SeedSequence(seed).spawn(5)
+    train_p, held_p = pd.TRAIN[: cfg["n_train"]], pd.HELDOUT[: cfg["n_heldout"]]
+    train_t = [pd.make_task(p, num_envs=cfg["num_envs"]) for p in train_p]
+    held_t = [pd.make_task(p, num_envs=cfg["num_envs"]) for p in held_p]
+    K0, tried, Ks, rows, stop = training_stage(cfg, train_t, rng_k0, rng_train, cache)
     K = Ks[-1]
     curves = {"train": st.linearized_ratios(train_p, Ks), "heldout": st.linearized_ratios(held_p, Ks)}
     sim_rngs = np.random.default_rng(rng_sim).spawn(len(held_p))
@@ -122,20 +154,23 @@ def compute(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
     cert = certify_robust_stabilizer(
         ident.models, eps, conf, flagged=flags, gain=K, rng=np.random.default_rng(rng_cert)
     )
-    meta_certified = all(m.margin > 0 for m in margins) and not any(flags)
+    given = cert.given or {}
     for row, model, rec, m, p in zip(per, ident.models, ident.records, margins, held_p, strict=True):
         s = pd.linearized(p)
         row["identification"] = {
             "eps": rec.eps, "confidence": rec.confidence, "samples": rec.samples,
             "error_vs_jacobian": float(np.linalg.norm(np.hstack([model.A - s.A, model.B - s.B]), 2)),
             "flagged": bool(rec.diagnostics is not None and rec.diagnostics.flagged),
-            "radius": m.radius, "margin": m.margin, "hinf": m.hinf,
+            "radius": m.radius, "margin": m.margin, "hinf": m.hinf, "rho_identified": m.rho,
+            "circle_distance": m.circle_distance, "refuted": m.refuted,
         }
     return {
         "K0": K0, "K0_grid": tried, "K_meta": K, "iterates": Ks, "history": rows, "stop_reason": stop,
         "curves": curves, "heldout": per, "identification_warnings": list(ident.warnings),
         "joint_confidence": ident.confidence,
-        "meta_gain_verdict": "certified" if meta_certified else "inconclusive",
+        "meta_gain_verdict": given.get("status"),
+        "meta_gain_confidence": given.get("confidence"),
+        "meta_gain_message": given.get("message"),
         "robust_check": cert.to_dict(),
         "train_params": [vars(p) for p in train_p], "heldout_params": [vars(p) for p in held_p],
     }
@@ -186,9 +221,13 @@ def plot(data: dict[str, Any]) -> Any:
     ax.bar(x + 0.2, rad, 0.4, label="small-gain radius 1/||H_i||", color=C.SERIES[2]["color"], hatch="//",
            edgecolor="white")
     ax.set_xticks(x, [h["name"] for h in held])
+    conf = data["meta_gain_confidence"]
     ax.set(ylabel="||[dA, dB]||_2",
-           title=f"(d) from data: meta-gain {data['meta_gain_verdict']} "
-           f"(confidence {data['joint_confidence']:.2g})")
+           title=f"(d) from data: meta-gain {data['meta_gain_verdict']}"
+           + (f" (confidence {conf:.4g})" if conf is not None else ""))
+    for i, h in enumerate(held):
+        if h["identification"]["refuted"]:
+            ax.annotate("refuted:\nunstable", (i, eps[i]), ha="center", va="bottom", fontsize=7)
     C.log_axis(ax)
     ax.legend()
     fig.tight_layout()
@@ -197,7 +236,8 @@ def plot(data: dict[str, Any]) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args, timer, cfg = C.start(__doc__, argv, __file__, FULL, QUICK)
-    data = compute(cfg, int(args.seed))
+    cache = None if args.quick else Path(args.out) / "sweeps" / f"{NAME}-seed{args.seed}" / "train.json"
+    data = compute(cfg, int(args.seed), cache)
     fig = plot(data)
     png, js = C.save(fig, args, NAME, config=cfg, data=data, seconds=timer.seconds)
     print(f"wrote {png} and {js} ({timer.seconds:.1f} s)")
@@ -208,8 +248,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"sim {h['sim']['meta']['mean_cost']:.3g} vs LQR {h['sim']['lqr']['mean_cost']:.3g}, "
             f"balanced {h['sim']['meta']['balanced']}, eps {idn['eps']:.3g} radius {idn['radius']:.3g}"
         )
-    verdict, message = data["meta_gain_verdict"], data["robust_check"]["message"]
-    print(f"meta-gain from data: {verdict}; robust check: {message}")
+    print(f"meta-gain from data: {data['meta_gain_verdict']}: {data['meta_gain_message']}")
+    print(f"best candidate: {data['robust_check']['status']}: {data['robust_check']['message']}")
     return 0
 
 

@@ -91,6 +91,17 @@ def test_train_iterates_match_train():
     assert len(rows) == len(res.history)
 
 
+def test_chattering_limit_cycle_is_not_balanced():
+    """The shortest held-out pendulum under a high gain: linearized loop unstable (an eigenvalue
+    near -1.15), the torque saturates every other step, the angle stays small: not balanced."""
+    p = pd.HELDOUT[2]
+    K = np.array([[20.5, 5.8]])
+    assert lm.spectral_radius(pd.linearized(p), K) > 1.1
+    out = st.simulate_policy(pd.make_task(p, num_envs=8), K, rollouts=8, horizon=200, rng=0)
+    assert out["never_fell"] and not out["settled"] and not out["balanced"]
+    assert out["clipped_fraction_last_quarter"] > 0.3
+
+
 def test_simulation_tells_falling_from_balanced():
     task = pd.make_task(P, num_envs=8)
     good = st.simulate_policy(task, K_GOOD, rollouts=8, horizon=100, rng=0)

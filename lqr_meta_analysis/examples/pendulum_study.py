@@ -14,7 +14,9 @@ the family of :mod:`lqr_meta_analysis.examples.pendulum`:
    pendulums: the check "by the linearized models" (Schur stability and cost).
 4. :func:`simulate_policy`: the check "by simulation": long rollouts of ``u = -K x`` on the
    Gymnasium pendulum (no excitation), a pendulum counting as balanced when every rollout
-   keeps ``|theta| < FALL_ANGLE`` throughout; with the mean cost, the largest angle and the
+   keeps ``|theta| < FALL_ANGLE`` throughout *and* it settles (:data:`SETTLE_RMS`,
+   :data:`SETTLE_CLIP`: a gain whose linearized loop is unstable can keep the angle small in a
+   chattering limit cycle at the torque limit); with the mean cost, the largest angle and the
    fraction of steps where the torque ``|K x|`` exceeds the limit (clipped).
 """
 
@@ -43,6 +45,11 @@ __all__ = [
 
 #: A rollout whose |theta| reaches this (rad) has fallen.
 FALL_ANGLE = 0.5
+#: A pendulum has settled when, over the last quarter of the rollouts, the RMS angle is below
+#: SETTLE_RMS (rad; the noise alone keeps it near 0.01 under LQR) and at most SETTLE_CLIP of the
+#: steps saturate the torque (a chattering limit cycle at the torque limit is not balance).
+SETTLE_RMS = 0.05
+SETTLE_CLIP = 0.01
 #: Candidate initial gains [K_theta, K_thetadot].
 INITIAL_GRID = tuple((a, b) for a in (2.5, 5.0, 10.0, 20.0) for b in (0.5, 1.0, 2.0, 4.0))
 
@@ -57,13 +64,20 @@ def simulate_policy(
     theta = np.abs(tr.x[:, :, 0])
     finite = np.all(np.isfinite(tr.x), axis=(1, 2))
     max_theta = np.where(finite, np.max(np.where(np.isfinite(theta), theta, np.inf), axis=1), np.inf)
-    balanced = finite & (max_theta < FALL_ANGLE)
+    upright = finite & (max_theta < FALL_ANGLE)
+    tail = max(1, horizon // 4)
+    rms_tail = float(np.sqrt(np.nanmean(tr.x[:, -tail:, 0] ** 2)))
+    clip_tail = float(np.mean(np.abs(tr.u[:, -tail:]) > pd.MAX_TORQUE))
+    settled = rms_tail <= SETTLE_RMS and clip_tail <= SETTLE_CLIP
     per_rollout = tr.costs.mean(axis=1)
     return {
-        "balanced": bool(np.all(balanced)),
-        "balanced_fraction": float(np.mean(balanced)),
+        "balanced": bool(np.all(upright) and settled),
+        "never_fell": bool(np.all(upright)),
+        "settled": bool(settled),
+        "upright_fraction": float(np.mean(upright)),
         "max_abs_theta": float(np.max(max_theta)),
-        "rms_theta_last_quarter": float(np.sqrt(np.nanmean(tr.x[:, -(horizon // 4) :, 0] ** 2))),
+        "rms_theta_last_quarter": rms_tail,
+        "clipped_fraction_last_quarter": clip_tail,
         "mean_cost": float(np.mean(per_rollout)),
         "cost_se": float(np.std(per_rollout, ddof=1) / math.sqrt(rollouts)) if rollouts > 1 else math.nan,
         "clipped_fraction": float(np.mean(np.abs(tr.u) > pd.MAX_TORQUE)),
