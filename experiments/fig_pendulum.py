@@ -13,8 +13,10 @@ package calls (``lqr_meta_analysis.examples.pendulum_study``):
      ratio ``J_i(K) / J_i^*`` against per-task LQR on the linearized, discretized model;
    * by simulation: long rollouts of ``u = -K x`` on the Gymnasium pendulums (balanced = every
      rollout keeps ``|theta| < 0.5 rad``), mean cost against per-task LQR's, clipped steps;
-   * from data: ``sysid.identify_tasks`` (excited closed-loop rollouts around the meta-gain),
-     then the small-gain test of ``certify.robust`` at the meta-gain, with its joint confidence.
+   * from data: ``sysid.identify_tasks`` (closed-loop rollouts around ``K0`` with exciting
+     input noise: ``K0`` keeps the data in the linear regime, which a gain under test need not),
+     then ``certify.robust`` at the meta-gain: certified (small gain) or refuted (no system
+     within the error bound is stabilized), each with its confidence, or inconclusive.
 
 Panels: (a) linearized cost ratio of the iterates, training and held-out; (b) simulated cost on
 the held-out pendulums for K0, the meta-gain and per-task LQR; (c) sample angle trajectories
@@ -145,7 +147,7 @@ def compute(cfg: dict[str, Any], seed: int, cache: Path | None = None) -> dict[s
     idc = cfg["identify"]
     ident = identify_tasks(
         held_t, rollouts=idc["rollouts"], horizon=idc["horizon"], input_noise=idc["input_noise"],
-        confidence=idc["confidence"], gain=K, rng=np.random.default_rng(rng_id),
+        confidence=idc["confidence"], gain=K0, rng=np.random.default_rng(rng_id),
     )
     eps = [r.eps for r in ident.records]
     conf = [r.confidence for r in ident.records]

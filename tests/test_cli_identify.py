@@ -110,6 +110,21 @@ def test_errors(plants, capsys, argv, code, message):
     assert not (plants / "x.json").exists()
 
 
+def test_check_tasks_given_gain_verdict(plants, capsys):
+    """A destabilizing gain for paper-1x1 is refuted with the confidence of one system's bound."""
+    save_gain(np.array([[40.0]]), plants / "K.json")
+    argv = ["check", "--tasks", "cli_plants:tasks", "--gain", str(plants / "K.json"), "--samples", "50"]
+    code = main([*argv, "--json", str(plants / "rc.json")])
+    out = capsys.readouterr().out
+    given = json.loads((plants / "rc.json").read_text())["result"]["given"]
+    assert code in (0, 2) and "given gain: REFUTED" in out
+    assert given["status"] == "refuted" and given["confidence"] == pytest.approx(0.99)
+    true = {s.label: s for s in examples.load("paper-1x1")}
+    for name in given["refuted_systems"]:
+        s = true[name]
+        assert abs(s.A[0, 0] - s.B[0, 0] * 40.0) > 1
+
+
 def test_gain_file_shape_error(plants, capsys):
     save_gain(np.zeros((2, 2)), plants / "K.json")
     assert main(["check", "--tasks", "cli_plants:tasks", "--gain", str(plants / "K.json")]) == 65

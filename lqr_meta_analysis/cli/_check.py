@@ -60,7 +60,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--gain",
         metavar="FILE",
-        help="candidate common stabilizer K (k x d), checked first; with --tasks also the excitation policy",
+        help="candidate common stabilizer K (k x d), checked first",
     )
     p.add_argument(
         "--json",
@@ -168,8 +168,7 @@ def run_tasks(args: argparse.Namespace) -> int:
     for opt in ("report", "methods"):
         if getattr(args, opt):
             raise UsageError(f"--{opt} is not available with --tasks")
-    _, ident = identify_from_args(args, args.gain)
-    K = ident.config["gain"] if args.gain is not None else None  # the excitation gain is the candidate
+    _, ident, K = identify_from_args(args, args.gain)
     recs = ident.records
     cert = certify_robust_stabilizer(
         ident.models,
@@ -206,6 +205,8 @@ def run_tasks(args: argparse.Namespace) -> int:
         f"{ident.confidence:g}",
         *identification_table(ident),
     ]
+    if cert.given is not None:
+        lines.insert(2, f"given gain: {cert.given['status'].upper()}: {cert.given['message']}")
     if cert.K is not None:
         lines.append(f"gain K ({cert.K.shape[0]} x {cert.K.shape[1]}), u = -K x:")
         lines.extend(_matrix(cert.K.tolist()))

@@ -151,19 +151,25 @@ def add_identification_args(p: argparse.ArgumentParser, *, seed: bool = True) ->
         "--confidence", type=probability, default=0.95, metavar="C",
         help="joint confidence of all the error bounds (default 0.95)",
     )
+    p.add_argument(
+        "--excite-gain", metavar="FILE",
+        help="excitation policy K (k x d) of the identification rollouts, u = -K x + S e (default 0)",
+    )
     if seed:
         p.add_argument("--seed", type=int, default=0, help="seed of the excitation and rollouts (default 0)")
 
 
-def identify_from_args(args: argparse.Namespace, gain_file: str | None):  # type: ignore[no-untyped-def]
-    """Resolve ``--tasks``, load the excitation gain and identify; warnings go to stderr."""
+def identify_from_args(args: argparse.Namespace, candidate_file: str | None = None):  # type: ignore[no-untyped-def]
+    """Resolve ``--tasks``, load the excitation gain (and a candidate gain) and identify;
+    warnings go to stderr. Returns ``(tasks, identified set, candidate K or None)``."""
     import sys
 
     from ..io import load_gain
     from ..sysid import identify_tasks
 
     tasks = load_tasks_arg(args.tasks)
-    K = None if gain_file is None else load_gain(gain_file, tasks.k, tasks.d)
+    K = None if args.excite_gain is None else load_gain(args.excite_gain, tasks.k, tasks.d)
+    candidate = None if candidate_file is None else load_gain(candidate_file, tasks.k, tasks.d)
     if args.input_noise <= 0:
         raise UsageError("--input-noise must be > 0: identification needs an exciting input")
     ident = identify_tasks(
@@ -172,7 +178,7 @@ def identify_from_args(args: argparse.Namespace, gain_file: str | None):  # type
     )
     for w in ident.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    return tasks, ident
+    return tasks, ident, candidate
 
 
 def identification_table(ident) -> list[str]:  # type: ignore[no-untyped-def]

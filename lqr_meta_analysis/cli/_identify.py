@@ -14,7 +14,7 @@ from typing import Any
 from ._common import add_identification_args, identification_table, identify_from_args
 
 DESCRIPTION = """Excite each task of --tasks module:function with random inputs
-(u = -K x + S e, e ~ N(0, I); K from --gain, default 0), identify (A_i, B_i) by least squares
+(u = -K x + S e, e ~ N(0, I); K from --excite-gain, default 0), identify (A_i, B_i) by least squares
 with a high-probability error bound (self-normalized martingale bound, Abbasi-Yadkori et al.
 2011; noise covariance estimated from the residuals), fit Q, R to the stage costs, and write
 the identified set. Tasks whose residuals look nonlinear or coloured get a warning."""
@@ -29,7 +29,6 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--tasks", required=True, metavar="MODULE:FUNCTION", help="a callable returning the tasks")
     p.add_argument("-o", "--out", required=True, metavar="FILE", help="systems file to write (.json)")
-    p.add_argument("--gain", metavar="FILE", help="excitation gain K (k x d), default 0")
     add_identification_args(p)
     p.set_defaults(func=run)
 
@@ -42,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
     if Path(args.out).suffix.lower() != ".json":
         raise UsageError(f"-o {args.out!r}: the identification records need a .json systems file")
-    _, ident = identify_from_args(args, args.gain)
+    _, ident, _ = identify_from_args(args)
     cfg = ident.config
     print(
         f"identified {len(ident.models)} tasks of {args.tasks} ({cfg['rollouts']} rollouts x "
