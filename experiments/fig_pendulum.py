@@ -185,16 +185,25 @@ def plot(data: dict[str, Any]) -> Any:
     C.set_style()
     fig, axes = plt.subplots(2, 2, figsize=(10, 7.2))
     ax = axes[0, 0]
-    for i, key in enumerate(("train", "heldout")):
-        R = np.asarray(data["curves"][key], dtype=float)
-        n = np.arange(R.shape[0])
-        ax.plot(n, R.mean(axis=1), label=f"{key}: mean", **C.style(i, markers=False))
-        ax.fill_between(n, R.min(axis=1), R.max(axis=1), color=C.SERIES[i]["color"], alpha=0.15)
+    R = C.as_float_array([v for row in data["curves"]["train"] for v in row]).reshape(
+        len(data["curves"]["train"]), -1
+    )
+    n = np.arange(R.shape[0])
+    ax.plot(n, R.mean(axis=1), label="training: mean", **C.style(0, markers=False))
+    ax.fill_between(n, R.min(axis=1), R.max(axis=1), color=C.SERIES[0]["color"], alpha=0.15)
+    H = C.as_float_array([v for row in data["curves"]["heldout"] for v in row]).reshape(R.shape[0], -1)
+    top = 3.0
+    for i, name in enumerate(h["name"] for h in data["heldout"]):
+        col = H[:, i]
+        ok = np.isfinite(col)
+        st = C.style(i + 1, markers=False)
+        ax.plot(n, np.where(ok, np.minimum(col, top), np.nan), lw=0.9, label=f"held-out {name}", **st)
+        if (~ok).any():
+            ax.plot(n[~ok], np.full((~ok).sum(), top), "x", color=st["color"], ms=4)
     ax.axhline(1.0, color="0.5", lw=0.8)
-    ax.set(xlabel="meta-iteration n", ylabel="J_i(K_n) / J_i* (linearized)",
-           title="(a) cost of the iterates on the linearized models (band: min-max)")
-    C.log_axis(ax)
-    ax.legend()
+    ax.set(xlabel="meta-iteration n", ylabel="J_i(K_n) / J_i* (linearized)", ylim=(0.95, top * 1.05),
+           title="(a) iterates on the linearized models (x at top: unstable)")
+    ax.legend(fontsize=7, ncol=2)
 
     ax = axes[0, 1]
     held = data["heldout"]
@@ -228,8 +237,13 @@ def plot(data: dict[str, Any]) -> Any:
            title=f"(d) from data: meta-gain {data['meta_gain_verdict']}"
            + (f" (confidence {conf:.4g})" if conf is not None else ""))
     for i, h in enumerate(held):
-        if h["identification"]["refuted"]:
-            ax.annotate("refuted:\nunstable", (i, eps[i]), ha="center", va="bottom", fontsize=7)
+        idn = h["identification"]
+        notes = [f"rho(Ah-BhK) = {idn['rho_identified']:.3g}"] if idn["radius"] == 0 else []
+        notes += ["refuted"] if idn["refuted"] else []
+        notes += ["residuals flagged"] if idn["flagged"] else []
+        if notes:
+            ax.annotate("\n".join(notes), (i, eps[i]), xytext=(0, 4), textcoords="offset points",
+                        ha="center", va="bottom", fontsize=7)
     C.log_axis(ax)
     ax.legend()
     fig.tight_layout()
