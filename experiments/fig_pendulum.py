@@ -57,7 +57,7 @@ FULL: dict[str, Any] = {
         "probe_rollouts": 50, "probe_horizon": 100,
     },
     "simulate": {"rollouts": 100, "horizon": 400, "theta_samples": 3},
-    "identify": {"rollouts": 4000, "horizon": 400, "input_noise": 0.5, "confidence": 0.95},
+    "identify": {"rollouts": 8000, "horizon": 400, "input_noise": 0.3, "confidence": 0.95},
 }
 QUICK: dict[str, Any] = {
     "n_train": 2,
@@ -164,7 +164,7 @@ def compute(cfg: dict[str, Any], seed: int, cache: Path | None = None) -> dict[s
             "error_vs_jacobian": float(np.linalg.norm(np.hstack([model.A - s.A, model.B - s.B]), 2)),
             "flagged": bool(rec.diagnostics is not None and rec.diagnostics.flagged),
             "radius": m.radius, "margin": m.margin, "hinf": m.hinf, "rho_identified": m.rho,
-            "circle_distance": m.circle_distance, "refuted": m.refuted,
+            "circle_gain": m.circle_gain, "refuted": m.refuted,
         }
     return {
         "K0": K0, "K0_grid": tried, "K_meta": K, "iterates": Ks, "history": rows, "stop_reason": stop,

@@ -119,23 +119,40 @@ def test_errors():
 
 
 def test_destabilizing_gain_is_refuted_with_confidence():
-    """d = 1: a_K = a - b K with |a_K| > 1; sigma_min(z - a_K) on |z| = 1 is |a_K| - 1, so the
-    gain is refuted iff |a_K| - 1 > eps sqrt(1 + K^2) (up to the grid's pi / 4096)."""
+    """d = 1: a_K = a - b K with |a_K| > 1; sup_{|z|=1} |[1; -K] / (z - a_K)| = sqrt(1 + K^2) /
+    (|a_K| - 1), so the gain is refuted iff eps sqrt(1 + K^2) < |a_K| - 1 (the exact condition:
+    the worst Delta moves a_K by eps sqrt(1 + K^2) toward the circle)."""
     S = _scalar_set()  # a = 1.2, b = 1 and a = 1.1, b = 0.9
     K = np.array([[3.0]])  # a_K = -1.8 and -1.6
     eps = [0.1, 0.5]
     ms = robust_margins(S, K, eps, [0.99, 0.98], [False, False])
     for m, aK, e in zip(ms, (-1.8, -1.6), eps, strict=True):
-        assert m.circle_distance == pytest.approx(abs(aK) - 1, abs=1e-3) and m.circle_distance <= abs(aK) - 1
-        assert m.refuted == (abs(aK) - 1 > e * math.sqrt(10))
+        exact = math.sqrt(10.0) / (abs(aK) - 1)
+        assert m.circle_gain == pytest.approx(exact, rel=3e-3) and m.circle_gain >= exact  # grid slack
+        assert m.refuted == (e * math.sqrt(10) < abs(aK) - 1)
     cert = certify_robust_stabilizer(S, eps, [0.99, 0.98], gain=K, refine=False, rng=0)
     assert cert.given["status"] == "refuted" and cert.given["refuted_systems"] == ["a"]
     assert cert.given["confidence"] == 0.99
-    # refuted means: every system in the ball is unstable (sampled check on the boundary)
+    # refuted means: every system in the ball is unstable (sampled check inside the ball)
     rng = np.random.default_rng(1)
     for _ in range(500):
         da, db = 0.1 * rng.uniform(-1, 1, 2) / math.sqrt(2)
         assert abs(1.2 + da - (1.0 + db) * 3.0) > 1
+
+
+def test_refutation_is_tighter_than_the_unstructured_bound():
+    """d = 2: the structured circle gain beats ||M|| / min sigma_min(zI - F)."""
+    from lqr_meta_analysis.certify.robust import circle_gain_upper_bound
+
+    F = np.array([[1.2, 0.5], [0.0, 0.3]])
+    K = np.array([[2.0, 7.0]])
+    M = np.vstack([np.eye(2), -K])
+    z = np.exp(1j * np.linspace(0, 2 * np.pi, 20001))[:, None, None]
+    dense = np.max(np.linalg.norm(M @ np.linalg.inv(z * np.eye(2) - F), 2, axis=(1, 2)))
+    bound = circle_gain_upper_bound(F, M)
+    smin = np.min(np.linalg.svd(z * np.eye(2) - F, compute_uv=False)[:, -1])
+    assert dense * (1 - 1e-9) <= bound <= dense * 1.01
+    assert bound < np.linalg.norm(M, 2) / smin
 
 
 def test_given_gain_certified():

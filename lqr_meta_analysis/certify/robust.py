@@ -19,12 +19,12 @@ margin is not claimed. ``eps_i ||H_i||_inf`` is no larger than the cruder
 ``eps_i ||M||_2 ||(zI - A_hat_Ki)^{-1}||_inf``.
 
 **Refuting a gain.** If ``rho(A_hat_Ki) > 1`` and
-``sigma_min(zI - A_hat_Ki) > eps_i ||M||_2`` on the whole unit circle, no perturbation
-``E = Delta_i M`` (``||E||_2 <= eps_i ||M||_2``) moves an eigenvalue across the circle
-(the eigenvalues of ``A_hat_Ki + t E`` lie where ``sigma_min(zI - A_hat_Ki) <= t ||E||``), so by
-continuity in ``t`` every system of the ball keeps an eigenvalue outside: ``K`` destabilizes
-the true system ``i`` with probability at least ``c_i`` (:func:`circle_distance_lower_bound`
-proves the circle minimum from a grid and the 1-Lipschitz ``z -> sigma_min``).
+``eps_i sup_{|z| = 1} ||M (zI - A_hat_Ki)^{-1}||_2 < 1``, no ``A_hat_Ki + t Delta_i M``
+(``t in [0, 1]``, ``||Delta_i|| <= eps_i``) has an eigenvalue on the unit circle (``z`` on the
+circle is one iff ``det(I - t Delta_i M (zI - A_hat_Ki)^{-1}) = 0``), so by continuity in ``t``
+every system of the ball keeps an eigenvalue outside: ``K`` destabilizes the true system ``i``
+with probability at least ``c_i`` (:func:`circle_gain_upper_bound` proves the supremum from a
+grid). It is the small-gain quantity evaluated on the circle for an unstable loop.
 
 Verdicts (:class:`RobustCertificate`):
 
@@ -98,13 +98,13 @@ class RobustMargin:
         ``1 - eps * hinf`` (> 0: robustly stabilized).
     flagged : bool
         The residual diagnostics rejected the assumption behind ``eps``.
-    circle_distance : float
-        Where ``rho >= 1``: a proved lower bound on ``min_{|z| = 1} sigma_min(zI - A_hat_K)``
-        (:func:`circle_distance_lower_bound`); NaN otherwise.
+    circle_gain : float
+        Where ``rho >= 1``: a proved upper bound on ``sup_{|z| = 1} ||[I; -K](zI - A_hat_K)^{-1}||``
+        (:func:`circle_gain_upper_bound`); NaN otherwise.
     refuted : bool
-        ``rho > 1`` and ``circle_distance > eps ||[I; -K]||_2``: every system within ``eps`` of
-        the model is destabilized by ``K`` (module docstring), so ``K`` destabilizes the true
-        system with probability at least ``confidence``.
+        ``rho > 1`` and ``eps * circle_gain < 1`` (and not flagged): every system within ``eps``
+        of the model is destabilized by ``K`` (module docstring), so ``K`` destabilizes the
+        true system with probability at least ``confidence``.
     """
 
     system: str
@@ -116,7 +116,7 @@ class RobustMargin:
     radius: float
     margin: float
     flagged: bool
-    circle_distance: float = math.nan
+    circle_gain: float = math.nan
     refuted: bool = False
 
     def to_dict(self) -> dict:
@@ -206,32 +206,39 @@ def robust_margins(
             h = hn.certified_upper if hn.certified_upper is not None else math.inf
             lo = hn.lower
         margin = 1.0 - e * h if math.isfinite(h) else -math.inf
-        dist, refuted = math.nan, False
+        circle, refuted = math.nan, False
         if not rho < 1:
-            dist = circle_distance_lower_bound(F)
-            refuted = bool(rho > 1 and dist > e * float(np.linalg.norm(_M(K), 2)) and not f)
+            circle = circle_gain_upper_bound(F, _M(K))
+            refuted = bool(rho > 1 and e * circle < 1 and not f)
         out.append(
             RobustMargin(
                 system=s.label, eps=float(e), confidence=float(c), rho=rho, hinf=h, hinf_lower=lo,
                 radius=1.0 / h if h > 0 else math.inf, margin=margin, flagged=bool(f),
-                circle_distance=dist, refuted=refuted,
+                circle_gain=circle, refuted=refuted,
             )
         )
     return tuple(out)
 
 
-def circle_distance_lower_bound(F: NDArray[np.float64], *, grid: int = CIRCLE_GRID) -> float:
-    """A proved lower bound on ``min_{|z| = 1} sigma_min(zI - F)``.
+def circle_gain_upper_bound(
+    F: NDArray[np.float64], M: NDArray[np.float64], *, grid: int = CIRCLE_GRID
+) -> float:
+    """A proved upper bound on ``sup_{|z| = 1} ||M (zI - F)^{-1}||_2`` (``inf`` if ``F`` has an
+    eigenvalue too close to the circle for the grid).
 
-    ``z -> sigma_min(zI - F)`` is 1-Lipschitz (Weyl), and every point of the unit circle lies
-    within ``2 sin(pi / (2 grid)) <= pi / grid`` of one of ``grid`` equally spaced points, so the
-    grid minimum minus ``pi / grid`` (and a rounding allowance) is a lower bound.
+    With ``G(z) = M (zI - F)^{-1}``, ``G(z) - G(z_j) = G(z) (z_j - z) (z_j I - F)^{-1}``, so
+    ``||G(z)|| <= ||G(z_j)|| / (1 - |z - z_j| / sigma_min(z_j I - F))``; every point of the circle
+    lies within ``pi / grid`` of one of ``grid`` equally spaced points ``z_j``.
     """
     z = np.exp(2j * math.pi * np.arange(grid) / grid)[:, None, None]
     n = F.shape[0]
-    s = np.linalg.svd(z * np.eye(n) - F, compute_uv=False)[:, -1]
-    rounding = 64 * np.finfo(float).eps * (1.0 + float(np.linalg.norm(F, 2)))
-    return float(np.min(s)) - math.pi / grid - rounding
+    Zf = z * np.eye(n) - F
+    sig = np.linalg.svd(Zf, compute_uv=False)[:, -1]
+    h = math.pi / grid + 64 * np.finfo(float).eps * (1.0 + float(np.linalg.norm(F, 2)))
+    if not np.all(sig > h):
+        return math.inf
+    G = np.linalg.norm(M @ np.linalg.inv(Zf), 2, axis=(-2, -1))
+    return float(np.max(G / (1.0 - h / sig)) * (1 + 1e-12))
 
 
 def _rank_value(models: SystemSet, K: NDArray[np.float64], eps: Sequence[float]) -> float:
@@ -275,8 +282,9 @@ def _given_verdict(margins: tuple[RobustMargin, ...], joint: float) -> dict:
         confidence = best.confidence
         message = (
             f"the gain destabilizes every system within eps of the identified model of {best.system!r} "
-            f"(rho(Ah - Bh K) = {best.rho:.4g}, circle distance {best.circle_distance:.3g} > "
-            f"eps ||[I; -K]|| ): with probability at least {confidence:.4g} it destabilizes the true system"
+            f"(rho(Ah - Bh K) = {best.rho:.4g}, eps x sup_circle ||[I; -K](zI - Ah_K)^-1|| = "
+            f"{best.eps * best.circle_gain:.3g} < 1): with probability at least {confidence:.4g} it "
+            "destabilizes the true system"
         )
     elif margin > 0 and not flagged:
         status, confidence = "certified", joint
