@@ -79,6 +79,8 @@ def _trajectories(task: Any, K: NDArray[np.float64], *, rollouts: int, horizon: 
     gains = np.broadcast_to(K, (rollouts, *K.shape)).copy()
     try:
         tr = task.rollout_trajectories(gains, horizon=horizon, rng=rng, input_noise=input_noise)
+    except ValidationError:  # an adapter's own bad-data error (exit 65), as in tasks.rollout_costs
+        raise
     except Exception as exc:  # noqa: BLE001 - a failure of user code is reported as the task's
         raise TaskError(
             f"task {task.name!r}: rollout_trajectories raised {type(exc).__name__}: {exc}", task=task.name
