@@ -42,7 +42,7 @@ from ._common import (
 __all__ = ["main"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = ("examples", "generate", "show", "check", "verify", "audit", "train", "report")
+COMMANDS = ("examples", "generate", "show", "identify", "check", "verify", "audit", "train", "report")
 
 EPILOG = """exit status: 0 success / certified / proved, 1 refuted / not proved, 2 inconclusive,
 64 bad usage, 65 bad data, 66 missing or unreadable file, 69 a user task raised,

@@ -210,3 +210,74 @@ def load_tasks_arg(spec: str):  # type: ignore[no-untyped-def]
         return as_task_set(result)
     except (TypeError, ValueError) as exc:
         raise ValidationError(f"--tasks {spec!r}: {attr}() returned {type(result).__name__}: {exc}") from None
+
+
+def probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text}")
+    return value
+
+
+def add_identification_args(p: argparse.ArgumentParser, *, seed: bool = True) -> None:
+    """The options of identification from data (``identify``, ``check --tasks``)."""
+    p.add_argument(
+        "--samples", type=positive_int, default=100, metavar="N", help="rollouts per task (default 100)"
+    )
+    p.add_argument(
+        "--horizon", type=positive_int, default=20, metavar="L", help="steps per rollout (default 20)"
+    )
+    p.add_argument(
+        "--input-noise", type=nonneg_float, default=1.0, metavar="S",
+        help="standard deviation of the exciting input noise (default 1)",
+    )
+    p.add_argument(
+        "--confidence", type=probability, default=0.95, metavar="C",
+        help="joint confidence of all the error bounds (default 0.95)",
+    )
+    p.add_argument(
+        "--excite-gain", metavar="FILE",
+        help="excitation policy K (k x d) of the identification rollouts, u = -K x + S e (default 0)",
+    )
+    if seed:
+        p.add_argument("--seed", type=int, default=0, help="seed of the excitation and rollouts (default 0)")
+
+
+def identify_from_args(args: argparse.Namespace, candidate_file: str | None = None):  # type: ignore[no-untyped-def]
+    """Resolve ``--tasks``, load the excitation gain (and a candidate gain) and identify;
+    warnings go to stderr. Returns ``(tasks, identified set, candidate K or None)``."""
+    import sys
+
+    from ..io import load_gain
+    from ..sysid import identify_tasks
+
+    tasks = load_tasks_arg(args.tasks)
+    K = None if args.excite_gain is None else load_gain(args.excite_gain, tasks.k, tasks.d)
+    candidate = None if candidate_file is None else load_gain(candidate_file, tasks.k, tasks.d)
+    if args.input_noise <= 0:
+        raise UsageError("--input-noise must be > 0: identification needs an exciting input")
+    ident = identify_tasks(
+        tasks, rollouts=args.samples, horizon=args.horizon, input_noise=args.input_noise,
+        confidence=args.confidence, gain=K, rng=args.seed,
+    )
+    for w in ident.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    return tasks, ident, candidate
+
+
+def identification_table(ident) -> list[str]:  # type: ignore[no-untyped-def]
+    """Per task: samples, eps, confidence, noise estimate, diagnostics (for the summaries)."""
+    import numpy as np
+
+    rows = []
+    for s, r in zip(ident.models, ident.records, strict=True):
+        dg = r.diagnostics
+        rows.append(
+            f"  {s.label:<14} {r.samples:>8d} {r.eps:>10.4g} {r.confidence:>10.4g} "
+            f"{float(np.trace(r.noise_cov)):>10.4g} {'FLAGGED' if dg.flagged else 'ok':>8}"
+        )
+    head = f"  {'task':<14} {'samples':>8} {'eps':>10} {'conf.':>10} {'tr Psi^':>10} {'resid.':>8}"
+    return [head, *rows]
