@@ -3,8 +3,9 @@
 The kernel simulates many closed loops of one system in *whitened* coordinates
 ``y = L^{-1} x`` with ``Psi = L L^T``: ``y_{t+1} = F_m y_t + z_t`` with ``z_t ~ N(0, I)`` drawn
 outside (numpy, reproducible) and ``F_m = L^{-1}(A - B K_m) L``; the stage cost is
-``g_t = y_t^T G_m y_t`` with ``G_m = L^T (Q + K_m^T R K_m) L``. Each rollout keeps its own
-``[F_m; G_m]`` (``2d x d`` doubles, in L1 cache) and advances ``l`` steps with one fused
+``g_t = y_t^T G_m y_t`` with ``G_m = L^T (Q + K_m^T R K_m) L``. Rollout ``m`` reads its noise
+from row ``idx[m]`` of ``Z`` (common random numbers: several rollouts may share a row). Each
+rollout keeps its own ``[F_m; G_m]`` (``2d x d`` doubles, in L1 cache) and advances ``l`` steps with one fused
 matrix-vector product per step, written column-wise (``h += H[:, j] y_j``) so that LLVM
 vectorizes it without reassociating sums (``fastmath`` stays off; results do not depend on
 the number of threads). Rollouts run in parallel (``prange``) in blocks of ``_BLOCK``.
@@ -43,7 +44,7 @@ _BLOCK = 64  # rollouts per parallel task (scratch arrays allocated once per tas
 _LANES = 16  # rollouts advanced together by the lane kernel
 
 
-def _rollout_kernel_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, diverged):  # pragma: no cover
+def _rollout_kernel_py(AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged):  # pragma: no cover
     N, k, d = K.shape
     l = Z.shape[1] - 1
     half = l // 2
@@ -56,7 +57,7 @@ def _rollout_kernel_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, diverge
         h = np.empty(2 * d)
         for n in range(blk * _BLOCK, min(N, (blk + 1) * _BLOCK)):
             _one_rollout(
-                AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
+                AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
             )
 
 
@@ -92,14 +93,15 @@ def _setup_py(AtT, BtT, Qt, R, L, K, n, Kt, H, RK):  # pragma: no cover
 
 
 def _one_rollout_py(
-    AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
+    AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
 ):  # pragma: no cover
     k, d = Kt.shape
+    z = idx[n]  # the noise path of rollout n
     _setup(AtT, BtT, Qt, R, L, K, n, Kt, H, RK)
     for i in range(d):
         s = 0.0
         for j in range(d):
-            s += M0[i, j] * Z[n, 0, j]
+            s += M0[i, j] * Z[z, 0, j]
         y[i] = s
     # x_1 = F x_0 + w_0
     for i in range(d):
@@ -109,7 +111,7 @@ def _one_rollout_py(
         for i in range(d):
             h[i] += H[j, i] * yj
     for i in range(d):
-        y[i] = h[i] + Z[n, 1, i]
+        y[i] = h[i] + Z[z, 1, i]
     total = 0.0
     second = 0.0
     bad = False
@@ -131,7 +133,7 @@ def _one_rollout_py(
             second += g
         if t < l:
             for i in range(d):
-                y[i] = h[i] + Z[n, t + 1, i]
+                y[i] = h[i] + Z[z, t + 1, i]
     diverged[n] = bad
     if bad:
         costs[n] = np.inf
@@ -141,7 +143,9 @@ def _one_rollout_py(
         late[n] = second / (l - half)
 
 
-def _rollout_kernel_lanes_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, diverged):  # pragma: no cover
+def _rollout_kernel_lanes_py(  # pragma: no cover
+    AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged
+):
     """Same arithmetic as :func:`_rollout_kernel_py`, with ``_LANES`` rollouts advanced together
     so that the innermost loops run over rollouts (SIMD across rollouts: fast for small ``d``).
     Each rollout sees exactly the same sequence of floating-point operations, so the results are
@@ -172,7 +176,7 @@ def _rollout_kernel_lanes_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, d
             for i in range(d):
                 s = 0.0
                 for j in range(d):
-                    s += M0[i, j] * Z[n0 + b, 0, j]
+                    s += M0[i, j] * Z[idx[n0 + b], 0, j]
                 Y[i, b] = s
         # x_1 = F x_0 + w_0
         for i in range(d):
@@ -184,7 +188,7 @@ def _rollout_kernel_lanes_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, d
                     h[i, b] += HL[j, i, b] * Y[j, b]
         for i in range(d):
             for b in range(nb):
-                Y[i, b] = h[i, b] + Z[n0 + b, 1, i]
+                Y[i, b] = h[i, b] + Z[idx[n0 + b], 1, i]
         for t in range(1, l + 1):
             for i in range(2 * d):
                 for b in range(B):
@@ -212,7 +216,7 @@ def _rollout_kernel_lanes_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, d
             if t < l:
                 for i in range(d):
                     for b in range(nb):
-                        Y[i, b] = h[i, b] + Z[n0 + b, t + 1, i]
+                        Y[i, b] = h[i, b] + Z[idx[n0 + b], t + 1, i]
                 for b in range(nb):
                     if bad[b]:
                         for i in range(d):

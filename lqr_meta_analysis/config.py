@@ -18,6 +18,7 @@ __all__ = ["METHODS", "ON_DIVERGENCE", "TrainConfig"]
 METHODS = ("zo", "zo2", "maml", "fomaml", "baseline")
 ON_DIVERGENCE = ("backtrack", "stop")
 _ORACLES = ("rollout", "expected", "ergodic")
+_DIRECTIONS = ("iid", "orthogonal", "antithetic")
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,15 @@ class TrainConfig:
         weighted by ``p``); an integer: that many systems drawn with replacement from ``p``.
     oracle : str
         ``"rollout"`` (model-free, default), ``"expected"`` or ``"ergodic"``.
+    baseline : bool
+        ZO methods: baseline-subtracted one-point estimates ``(J(K + U) - J(K)) U`` at both
+        levels (default False; not with ``zo2``). See :mod:`lqr_meta_analysis.estimators`.
+    directions : str
+        ZO methods: ``"iid"`` (default, the paper), ``"orthogonal"`` or ``"antithetic"``
+        direction sets (``antithetic`` not with ``zo2``).
+    common_noise : int
+        ZO methods: common random numbers with this many noise paths per estimate (0, the
+        default: independent noise per rollout, the paper).
     tolerance : float
         ``epsilon``: stop once the (estimated) meta-gradient norm is ``<= tolerance``
         (default 1e-6; the paper gives no value).
@@ -82,6 +92,9 @@ class TrainConfig:
     horizon: int = 50
     batch_size: int | None = None
     oracle: str = "rollout"
+    baseline: bool = False
+    directions: str = "iid"
+    common_noise: int = 0
     tolerance: float = 1e-6
     seed: int = 0
     on_divergence: str = "backtrack"
@@ -109,9 +122,10 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise bad(name, "a positive integer")
-        v = self.max_backtracks
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise bad("max_backtracks", "an integer >= 0")
+        for name in ("max_backtracks", "common_noise"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise bad(name, "an integer >= 0")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise bad("seed", "an integer >= 0")
         if self.batch_size is not None and (
@@ -136,11 +150,22 @@ class TrainConfig:
             ):
                 raise bad(name, "a finite number > 0" if lo_open else "a finite number >= 0")
             object.__setattr__(self, name, float(v))
-        for name, allowed in (("method", METHODS), ("on_divergence", ON_DIVERGENCE), ("oracle", _ORACLES)):
+        for name, allowed in (
+            ("method", METHODS),
+            ("on_divergence", ON_DIVERGENCE),
+            ("oracle", _ORACLES),
+            ("directions", _DIRECTIONS),
+        ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")
-        if not isinstance(self.record_exact, bool):
-            raise bad("record_exact", "true or false")
+        for name in ("record_exact", "baseline"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, "true or false")
+        if self.method == "zo2" and (self.baseline or self.directions == "antithetic"):
+            raise ValidationError(
+                "config: method 'zo2' (two-point) takes neither baseline = true nor directions = "
+                "'antithetic' (use method 'zo' with them)"
+            )
 
     # ------------------------------------------------------------------ I/O
     @classmethod

@@ -27,11 +27,44 @@ estimate:
 
 ``"expected"`` and ``"ergodic"`` need a task with a model (:func:`~.tasks.task_model`).
 
-Diverged queries (a rollout whose stage cost exceeded the divergence bound, or an unstable
-gain under ``ergodic``) are *excluded* from the averages (the mean is over the surviving
-samples; for the two-point estimator a pair is excluded if either side diverged) and counted
-in the result, so a caller (the trainer) can react; they never poison the estimate with
-``inf`` or NaN.
+Variance reduction (options of both estimators; each keeps the mean ``grad J_r``):
+
+``baseline=True`` (one-point only)
+    ``(dk / r^2) (J(K + U) - J(K)) U`` with one extra query at the centre ``K``. Unbiased
+    because the centre's cost is independent of ``U`` and ``E U = 0``. With ``J`` smooth,
+    ``J(K + U) - J(K) = <grad J, U> + O(r^2)``, so the term's second moment falls from
+    ``(dk / r)^2 E J^2`` to about ``dk ||grad J||^2``: by the factor ``(J / (r ||grad J||))^2 dk``
+    (the one-point noise of Fig. 1 is the ``J`` level multiplying a random direction).
+``directions="antithetic"``
+    the ``M`` directions come in pairs ``U, -U`` (each one still uniform on ``S_r``, so the
+    mean is unchanged). For the one-point estimator a pair gives ``(dk / r^2) (J(K + U) -
+    J(K - U)) U``: the two-point estimator at the same query budget (``M / 2`` pairs).
+    Not combined with ``two_point`` (where ``U`` and ``-U`` give the same term).
+``directions="orthogonal"``
+    blocks of ``min(M, dk)`` orthonormal directions (the columns of the QR factor of a Gaussian
+    ``dk x m`` matrix with the signs of ``diag R`` fixed: a Haar-random orthonormal frame,
+    each column uniform on the sphere, so the mean is unchanged), scaled to radius ``r``. Over a
+    full block ``sum_m U_m U_m^T = r^2 I``, so the linear part of ``J`` is recovered *exactly*
+    by the two-point and baseline estimators, ``(dk / r^2) sum_m <g, U_m> U_m / dk = g``: only
+    the curvature term and the noise of ``J_hat`` remain.
+``common_noise=G`` (common random numbers, ``G >= 1`` paths; ``rollout`` oracle on a task
+    that :class:`~lqr_meta_analysis.tasks.SupportsCommonNoise`, e.g. an ``LQRSystem``)
+    the queries of one estimate share ``G`` noise paths (``x_0, w_0, w_1, ...``): direction
+    ``m`` and everything differenced with it (its antithetic side ``K - U_m``, the centre's
+    query of path ``m mod G``) use path ``m mod G``. In Algorithm 2 each outer sample's inner
+    estimate has its own ``G`` paths (shared by both sides of an outer pair), and the outer
+    queries ``G`` more, independent of the inner ones. Unbiased: for a fixed path ``w`` the
+    rollout cost ``J_w`` is a function of ``K`` and Stein's identity holds for it,
+    ``E_U[(dk / r^2) J_w(K + U) U] = grad (J_w)_r(K)``, and a centre query is independent of
+    the ``U`` it is differenced with; averaging over ``w`` gives ``grad J_r`` (the inner paths
+    being independent of the outer ones, the outer terms' means are those of the
+    independent-noise estimator). In a difference the rollout noise cancels up to
+    ``O(r ||grad_K J_w||)``; what remains is the spread of the path gradients ``grad J_w``,
+    averaged over the ``G`` paths only (so ``G = 1`` is cheapest, a larger ``G`` averages that
+    spread; ``G = M`` with ``two_point`` pairs each ``U_m, -U_m`` on its own path). Only
+    ``G (D + 2)`` noise paths are drawn per system instead of ``D M + D`` (the noise is most of
+    the cost of a rollout). Without a difference (plain one-point, i.i.d. directions) it does
+    not reduce the variance. ``0`` (default): independent noise per query.
 """
 
 from __future__ import annotations
@@ -47,19 +80,23 @@ from ._validation import as_gain
 from .errors import ValidationError
 from .simulate import DIVERGENCE_BOUND, RolloutCosts, ergodic_costs, expected_costs
 from .systems import LQRSystem, SystemSet
-from .tasks import Task, TaskSet, as_task, as_task_set, rollout_costs, task_model
+from .tasks import SupportsCommonNoise, Task, TaskSet, as_task, as_task_set, rollout_costs, task_model
 
 __all__ = [
     "ORACLES",
+    "DIRECTIONS",
     "GradientEstimate",
     "MetaGradientEstimate",
     "sample_sphere",
+    "sample_directions",
     "query_costs",
     "estimate_gradient",
     "estimate_meta_gradient",
 ]
 
 ORACLES = ("rollout", "expected", "ergodic")
+#: Direction sets (module docstring).
+DIRECTIONS = ("iid", "orthogonal", "antithetic")
 #: Upper bound on the number of doubles in one chunk of inner perturbations.
 _INNER_CHUNK_DOUBLES = 2**21
 
@@ -110,6 +147,44 @@ def sample_sphere(
     return G * (float(radius) / norms)[:, None, None]
 
 
+def sample_directions(
+    n_sets: int,
+    M: int,
+    k: int,
+    d: int,
+    radius: float,
+    rng: np.random.Generator | int | None = None,
+    directions: str = "iid",
+) -> NDArray[np.float64]:
+    """``n_sets`` sets of ``M`` directions on the Frobenius sphere of radius ``radius``, shape
+    ``(n_sets, M, k, d)``: i.i.d. uniform, orthogonal blocks, or antithetic pairs (module
+    docstring). Every direction is marginally uniform on the sphere.
+
+    Examples
+    --------
+    >>> U = sample_directions(1, 4, 2, 2, 0.1, rng=0, directions="orthogonal")[0].reshape(4, 4)
+    >>> np.allclose(U @ U.T, 0.01 * np.eye(4))
+    True
+    """
+    if directions not in DIRECTIONS:
+        raise ValueError(f"directions must be one of {', '.join(map(repr, DIRECTIONS))}, got {directions!r}")
+    rng = np.random.default_rng(rng)
+    n = k * d
+    if directions == "iid":
+        return sample_sphere(n_sets * M, k, d, radius, rng).reshape(n_sets, M, k, d)
+    if directions == "antithetic":
+        half = sample_sphere(n_sets * ((M + 1) // 2), k, d, radius, rng).reshape(n_sets, -1, k, d)
+        return np.concatenate([half, -half], axis=1)[:, :M]
+    blocks = []
+    for lo in range(0, M, n):
+        m = min(n, M - lo)
+        Qf, Rf = np.linalg.qr(rng.standard_normal((n_sets, n, m)))
+        signs = np.sign(np.diagonal(Rf, axis1=-2, axis2=-1))
+        signs[signs == 0] = 1.0
+        blocks.append(np.swapaxes(Qf * signs[:, None, :], 1, 2))  # (n_sets, m, n), orthonormal rows
+    return radius * np.concatenate(blocks, axis=1).reshape(n_sets, M, k, d)
+
+
 def query_costs(
     system: Task | LQRSystem,
     K: NDArray[np.float64],
@@ -118,14 +193,19 @@ def query_costs(
     horizon: int,
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
+    paths: NDArray[np.int64] | None = None,
 ) -> RolloutCosts:
     """Cost of each gain in ``K`` (shape ``(N, k, d)``) from the chosen oracle.
 
     ``"rollout"`` works on any task; ``"expected"`` and ``"ergodic"`` need its model and raise
-    :class:`~lqr_meta_analysis.errors.ValidationError` without one.
+    :class:`~lqr_meta_analysis.errors.ValidationError` without one. ``paths``: common random
+    numbers for the rollout oracle (:func:`~.tasks.rollout_costs`); the exact oracles have no
+    noise and ignore it.
     """
     if oracle == "rollout":
-        return rollout_costs(system, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound)
+        return rollout_costs(
+            system, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound, paths=paths
+        )
     _check_oracle(oracle, [as_task(system)])
     model = cast("LQRSystem", task_model(system))
     if oracle == "expected":
@@ -150,15 +230,19 @@ def _zo_average(
     ok: NDArray[np.bool_],
     J_minus: NDArray[np.float64] | None = None,
     ok_minus: NDArray[np.bool_] | None = None,
+    *,
+    half: bool = True,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """The ZO average over the surviving samples: one-point ``c J U``, or two-point
-    ``(c / 2) (J - J_minus) U`` (a pair survives if both sides do). Returns (mean, count)."""
+    """The ZO average over the surviving samples: one-point ``c J U``, two-point
+    ``(c / 2) (J - J_minus) U`` or, with ``half=False``, baseline ``c (J - J_minus) U``
+    (``J_minus`` broadcast: the centre's cost). A difference survives if both sides do.
+    Returns (mean, count)."""
     if J_minus is None:
         return _weighted_mean(c * np.where(ok, J, 0.0), ok, U)
-    assert ok_minus is not None, "two-point average: J_minus and ok_minus are given together"
+    assert ok_minus is not None, "difference average: J_minus and ok_minus are given together"
     ok = ok & ok_minus
     diff = np.where(ok, J, 0.0) - np.where(ok, J_minus, 0.0)  # no inf - inf for diverged pairs
-    return _weighted_mean(0.5 * c * diff, ok, U)
+    return _weighted_mean((0.5 if half else 1.0) * c * diff, ok, U)
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,28 +272,88 @@ def _inner_gradients(
     oracle: str,
     horizon: int,
     two_point: bool,
+    baseline: bool,
+    paths: tuple[NDArray[np.int64], int] | None,
     rng: np.random.Generator,
     divergence_bound: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], int, int]:
     """Algorithm 1 at every row of ``Kh`` (shape (D, k, d)) with perturbations ``V`` (D, M, k, d).
 
-    All ``D * M`` (``2 D M`` two-point) queries go to the oracle in one batched call.
+    All ``D * M`` (``2 D M`` two-point, ``D (M + G)`` baseline) queries go to the oracle in one
+    batched call. ``paths = (base, G)``: common noise, query ``m`` of row ``i`` (and the
+    centre differenced with it) uses path ``base[i] G + m mod G``; the baseline has one centre
+    query per path (``G = 1`` centre without common noise).
     Returns (gradients (D, k, d), surviving counts (D,), rollouts, diverged).
     """
     Dn, M, k, d = V.shape
     c = d * k / radius**2
+    G = 1 if paths is None else paths[1]
+    parts = [Kh[:, None] + V]
     if two_point:
-        gains = np.concatenate([Kh[:, None] + V, Kh[:, None] - V], axis=1).reshape(-1, k, d)
-    else:
-        gains = (Kh[:, None] + V).reshape(-1, k, d)
+        parts.append(Kh[:, None] - V)
+    if baseline:
+        parts.append(np.repeat(Kh[:, None], G, axis=1))
+    per_row = np.concatenate(parts, axis=1)
+    q = per_row.shape[1]
+    gains = per_row.reshape(-1, k, d)
+    query_paths = None
+    if paths is not None:
+        of_dir = np.arange(M) % G
+        local = np.concatenate([of_dir] * (2 if two_point else 1) + ([np.arange(G)] if baseline else []))
+        query_paths = (paths[0][:, None] * G + local[None]).reshape(-1)
     out = query_costs(
-        system, gains, oracle=oracle, horizon=horizon, rng=rng, divergence_bound=divergence_bound
+        system,
+        gains,
+        oracle=oracle,
+        horizon=horizon,
+        rng=rng,
+        divergence_bound=divergence_bound,
+        paths=query_paths,
     )
-    sides = 2 if two_point else 1
-    J = out.costs.reshape(Dn, sides, M)
-    ok = ~out.diverged.reshape(Dn, sides, M)
-    g, count = _zo_average(c, V, J[:, 0], ok[:, 0], *((J[:, 1], ok[:, 1]) if two_point else ()))
+    J = out.costs.reshape(Dn, q)
+    ok = ~out.diverged.reshape(Dn, q)
+    if two_point:
+        g, count = _zo_average(c, V, J[:, :M], ok[:, :M], J[:, M:], ok[:, M:])
+    elif baseline:
+        centre = np.arange(M) % G + M
+        g, count = _zo_average(c, V, J[:, :M], ok[:, :M], J[:, centre], ok[:, centre], half=False)
+    else:
+        g, count = _zo_average(c, V, J, ok)
     return g, count, gains.shape[0], out.n_diverged
+
+
+def _check_options(
+    task_list: Sequence[Task],
+    two_point: bool,
+    baseline: bool,
+    directions: str,
+    common_noise: int,
+    oracle: str,
+) -> int:
+    """Validate the variance-reduction options; returns the number of common noise paths."""
+    if isinstance(common_noise, bool):
+        common_noise = int(common_noise)
+    if not isinstance(common_noise, int | np.integer) or common_noise < 0:
+        raise ValueError(f"common_noise must be an integer >= 0 (noise paths), got {common_noise!r}")
+    if two_point and baseline:
+        raise ValueError(
+            "baseline=True is an option of the one-point estimator; it cannot be combined with two_point"
+        )
+    if directions not in DIRECTIONS:
+        raise ValueError(f"directions must be one of {', '.join(map(repr, DIRECTIONS))}, got {directions!r}")
+    if two_point and directions == "antithetic":
+        raise ValueError(
+            "directions='antithetic' with two_point=True repeats every pair (U and -U give the same "
+            "two-point term); use directions='iid' or 'orthogonal'"
+        )
+    if common_noise and oracle == "rollout":
+        for t in task_list:
+            if not isinstance(t, LQRSystem) and not isinstance(t, SupportsCommonNoise):
+                raise ValidationError(
+                    f"task {t.name!r} cannot replay its noise (no common_noise_costs): common random "
+                    "numbers need a simulator; use common_noise=0"
+                )
+    return int(common_noise)
 
 
 def estimate_gradient(
@@ -221,6 +365,9 @@ def estimate_gradient(
     horizon: int = 50,
     oracle: str = "rollout",
     two_point: bool = False,
+    baseline: bool = False,
+    directions: str = "iid",
+    common_noise: int = 0,
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
 ) -> GradientEstimate:
@@ -242,6 +389,13 @@ def estimate_gradient(
     two_point : bool
         Antithetic estimator ``(dk / (2 r^2)) (1/M) sum_m (J(K+U_m) - J(K-U_m)) U_m``
         (``2 M`` queries).
+    baseline : bool
+        ``(dk / r^2) (1/M) sum_m (J(K+U_m) - J(K)) U_m`` (``M + 1`` queries; module docstring).
+    directions : {"iid", "orthogonal", "antithetic"}
+        How the ``M`` directions are drawn (module docstring).
+    common_noise : int
+        ``G``: the queries of the estimate share ``G`` noise paths (module docstring); 0 (default)
+        is independent noise per query.
     rng : Generator, int or None
 
     Returns
@@ -260,8 +414,9 @@ def estimate_gradient(
     M = _positive_int(num_samples, "num_samples")
     r = _positive_float(radius, "radius")
     _check_oracle(oracle, [system])
+    G = _check_options([system], two_point, baseline, directions, common_noise, oracle)
     rng_u, rng_j = rng.spawn(2)
-    V = sample_sphere(M, system.k, system.d, r, rng_u)[None]
+    V = sample_directions(1, M, system.k, system.d, r, rng_u, directions)
     g, _, n, nd = _inner_gradients(
         system,
         K[None],
@@ -270,6 +425,8 @@ def estimate_gradient(
         oracle=oracle,
         horizon=horizon,
         two_point=two_point,
+        baseline=baseline,
+        paths=(np.zeros(1, dtype=np.int64), G) if G else None,
         rng=rng_j,
         divergence_bound=divergence_bound,
     )
@@ -291,7 +448,8 @@ class MetaGradientEstimate:
     batch_weights : ndarray, shape (b,)
         The weights of the batch average.
     rollouts : int
-        Total cost queries (``b (D M + D)`` one-point, ``b (4 D M + 2 D)`` two-point).
+        Total cost queries (``b (D M + D)`` one-point, ``b (4 D M + 2 D)`` two-point,
+        ``b ((D + 1) (M + G) + D + G)`` baseline, ``G = max(common_noise, 1)``).
     diverged : int
         Diverged queries (inner plus outer), excluded from the averages.
     inner_diverged, outer_diverged : int
@@ -322,15 +480,24 @@ def _meta_one(
     horizon: int,
     oracle: str,
     two_point: bool,
+    baseline: bool,
+    directions: str,
+    common_noise: int,
     rng: np.random.Generator,
     divergence_bound: float,
 ) -> tuple[NDArray[np.float64], int, int, int, int]:
     k, d = system.k, system.d
     c = d * k / r**2
     rng_u, rng_out, rng_chunks = rng.spawn(3)
-    U = sample_sphere(D, k, d, r, rng_u)
-    Kh = np.concatenate([K + U, K - U]) if two_point else K + U  # the perturbed policies K_d
+    U = sample_directions(1, D, k, d, r, rng_u, directions)[0]
+    # the perturbed policies K_d (then K - U_d for two-point, the centre K for the baseline)
+    rows = [K + U] + ([K - U] if two_point else []) + ([K[None]] if baseline else [])
+    Kh = np.concatenate(rows)
     Dh = Kh.shape[0]
+    # common noise: G inner paths per outer sample (shared by both sides of a pair) and the
+    # centre's own, all drawn from one stream whatever the chunking
+    G = common_noise
+    row_paths = np.arange(Dh, dtype=np.int64) % D if two_point else np.arange(Dh, dtype=np.int64)
     # chunks of meta-samples of a size fixed by (M, k, d, two_point) only: reproducible
     per = M * k * d * (2 if two_point else 1)
     step = max(1, _INNER_CHUNK_DOUBLES // per)
@@ -341,8 +508,10 @@ def _meta_one(
     for ci, lo in enumerate(range(0, Dh, step)):
         crng = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(ci,)))
         rng_v, rng_j = crng.spawn(2)
+        if common_noise:
+            rng_j = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(2**32,)))
         Kc = Kh[lo : lo + step]
-        V = sample_sphere(Kc.shape[0] * M, k, d, r, rng_v).reshape(Kc.shape[0], M, k, d)
+        V = sample_directions(Kc.shape[0], M, k, d, r, rng_v, directions)
         g, count, n, nd = _inner_gradients(
             system,
             Kc,
@@ -351,6 +520,8 @@ def _meta_one(
             oracle=oracle,
             horizon=horizon,
             two_point=two_point,
+            baseline=baseline,
+            paths=(row_paths[lo : lo + step], G) if G else None,
             rng=rng_j,
             divergence_bound=divergence_bound,
         )
@@ -358,16 +529,40 @@ def _meta_one(
         inner_ok[lo : lo + step] = count > 0
         rollouts += n
         inner_div += nd
-    out = query_costs(
-        system, adapted, oracle=oracle, horizon=horizon, rng=rng_out, divergence_bound=divergence_bound
+    # outer queries: the adapted gains, the baseline's adapted centre once per outer path
+    n_centre = max(G, 1) if baseline else 0
+    queries = (
+        np.concatenate([adapted[: Dh - 1], np.repeat(adapted[-1:], n_centre, axis=0)])
+        if baseline
+        else adapted
     )
-    rollouts += Dh
-    ok = inner_ok & ~out.diverged
+    outer_paths = None
+    if G:
+        outer_paths = np.concatenate(
+            [np.arange(Dh - (1 if baseline else 0)) % D % G] + ([np.arange(G)] if baseline else [])
+        )
+    out = query_costs(
+        system,
+        queries,
+        oracle=oracle,
+        horizon=horizon,
+        rng=rng_out,
+        divergence_bound=divergence_bound,
+        paths=outer_paths,
+    )
+    rollouts += queries.shape[0]
+    ok = ~out.diverged
+    ok[: Dh - 1 if baseline else Dh] &= inner_ok[: Dh - 1 if baseline else Dh]
+    if baseline:
+        ok[D:] &= inner_ok[-1]
     if two_point:
-        G, used = _zo_average(c, U, out.costs[:D], ok[:D], out.costs[D:], ok[D:])
+        grad, used = _zo_average(c, U, out.costs[:D], ok[:D], out.costs[D:], ok[D:])
+    elif baseline:
+        centre = np.arange(D) % max(G, 1) + D
+        grad, used = _zo_average(c, U, out.costs[:D], ok[:D], out.costs[centre], ok[centre], half=False)
     else:
-        G, used = _zo_average(c, U, out.costs, ok)
-    return G, rollouts, inner_div, out.n_diverged, int(used)
+        grad, used = _zo_average(c, U, out.costs, ok)
+    return grad, rollouts, inner_div, out.n_diverged, int(used)
 
 
 def estimate_meta_gradient(
@@ -382,6 +577,9 @@ def estimate_meta_gradient(
     batch_size: int | None = None,
     oracle: str = "rollout",
     two_point: bool = False,
+    baseline: bool = False,
+    directions: str = "iid",
+    common_noise: int = 0,
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
 ) -> MetaGradientEstimate:
@@ -420,6 +618,18 @@ def estimate_meta_gradient(
     two_point : bool
         Antithetic variant at both levels: the inner estimates are two-point, and the outer
         average is ``(dk / (2 r^2)) (J_i((K+U_d)^i) - J_i((K-U_d)^i)) U_d``.
+    baseline : bool
+        Baseline at both levels: the inner estimates are ``(dk / r^2) (J(K_d + V) - J(K_d)) V``
+        and the outer average is ``(dk / r^2) (J_i(K_d^i) - J_i(K^i)) U_d`` with ``K^i`` the
+        centre ``K`` adapted by its own, independent inner estimate (an extra outer sample with
+        ``U = 0``); unbiased since ``K^i`` is independent of ``U_d``. If the centre's query
+        diverged no sample is used (``used = 0``).
+    directions : {"iid", "orthogonal", "antithetic"}
+        How the outer ``U_d`` and each outer sample's inner ``V`` are drawn (module docstring).
+    common_noise : int
+        ``G``, common random numbers (module docstring): ``G`` noise paths for the inner queries
+        of each outer sample (and of its antithetic partner), ``G`` for the outer queries; only
+        ``G (D + 2)`` paths are drawn per system. 0 (default): independent noise.
     rng : Generator, int or None
         Each batch member gets an independent child stream (``rng.spawn``).
     divergence_bound : float
@@ -449,6 +659,7 @@ def estimate_meta_gradient(
     M = _positive_int(num_inner_samples, "num_inner_samples")
     r = _positive_float(radius, "radius")
     _check_oracle(oracle, S)
+    n_paths = _check_options(S, two_point, baseline, directions, common_noise, oracle)
     if batch_size is None:
         members = list(range(len(S)))
         weights = np.asarray(S.weights, dtype=np.float64)
@@ -470,6 +681,9 @@ def estimate_meta_gradient(
             horizon=horizon,
             oracle=oracle,
             two_point=two_point,
+            baseline=baseline,
+            directions=directions,
+            common_noise=n_paths,
             rng=child,
             divergence_bound=divergence_bound,
         )

@@ -292,6 +292,9 @@ def _direction(
             batch_size=cfg.batch_size,
             oracle=cfg.oracle,
             two_point=cfg.method == "zo2",
+            baseline=cfg.baseline,
+            directions=cfg.directions,
+            common_noise=cfg.common_noise,
             rng=rng,
             divergence_bound=cfg.divergence_bound,
         )

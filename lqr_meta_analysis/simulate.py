@@ -14,6 +14,10 @@ stream is ``SeedSequence(entropy, spawn_key=(b,))``, where ``entropy`` is drawn 
 ``rng`` and the block size depends only on ``(horizon, d)``. The numbers therefore do not
 depend on ``chunk_size``, the backend's thread count or the machine's core count.
 
+Common random numbers: with ``paths`` (one integer per rollout), rollouts with the same index
+see the same ``x_0`` and ``w_t`` (the noise of path ``p`` is that of rollout ``p`` without
+``paths``), and only the ``max(paths) + 1`` distinct paths are drawn.
+
 Memory: rollouts are processed in chunks whose noise buffer is at most ``CHUNK_BYTES``, so
 the peak is bounded whatever the number of rollouts (besides the ``(N,)`` outputs and the
 caller's ``(N, k, d)`` gains).
@@ -116,6 +120,16 @@ def _horizon(horizon: int) -> int:
     return int(horizon)
 
 
+def _paths(paths: ArrayLike, N: int) -> NDArray[np.int64]:
+    index = np.asarray(paths)
+    if index.shape != (N,) or (index.size and (index.dtype.kind not in "iu" or index.min() < 0)):
+        raise ValueError(
+            f"paths must be {N} nonnegative integers (one noise path per rollout), got an array of "
+            f"shape {index.shape} and dtype {index.dtype}"
+        )
+    return np.ascontiguousarray(index, dtype=np.int64)
+
+
 def noise_block_size(horizon: int, d: int) -> int:
     """Rollouts per noise stream (a power of two depending only on ``(horizon, d)``)."""
     per = (horizon + 1) * d
@@ -206,6 +220,7 @@ def rollout_costs(
     divergence_bound: float = DIVERGENCE_BOUND,
     chunk_size: int | None = None,
     backend: str = "auto",
+    paths: ArrayLike | None = None,
 ) -> RolloutCosts:
     """Simulate one rollout per gain and return Algorithm 1's empirical costs.
 
@@ -225,6 +240,9 @@ def rollout_costs(
         change the results.
     backend : {"auto", "numba", "numpy"}
         ``auto`` uses the compiled kernel when numba is installed.
+    paths : array_like of int, shape (N,), optional
+        Common random numbers: rollout ``n`` uses noise path ``paths[n]`` (module docstring);
+        the ``(max(paths) + 1, horizon + 1, d)`` noise of all paths is held at once.
 
     Returns
     -------
@@ -267,11 +285,21 @@ def rollout_costs(
     costs = np.empty(N)
     late = np.empty(N)
     diverged = np.empty(N, dtype=bool)
-    Zbuf = np.empty((min(chunk, N), l + 1, d))
+    if paths is None:
+        Zbuf = np.empty((min(chunk, N), l + 1, d))
+        index = np.arange(min(chunk, N), dtype=np.int64)
+    else:
+        index = _paths(paths, N)
+        Zbuf = np.empty((int(index.max(initial=-1)) + 1, l + 1, d))
+        _fill_noise(Zbuf, 0, block, entropy)
     for lo in range(0, N, chunk):
         hi = min(lo + chunk, N)
-        Z = Zbuf[: hi - lo]
-        _fill_noise(Z, lo, block, entropy)
+        if paths is None:
+            Z = Zbuf[: hi - lo]
+            _fill_noise(Z, lo, block, entropy)
+            idx = index[: hi - lo]
+        else:
+            Z, idx = Zbuf, index[lo:hi]
         if backend == "numba":
             parallel = (hi - lo) * l * d * (d + k) >= _PARALLEL_WORK
             name = "lanes" if d <= _LANES_MAX_D else "rollout"  # lanes: SIMD across rollouts
@@ -285,13 +313,14 @@ def rollout_costs(
                 np.ascontiguousarray(K[lo:hi]),
                 w.M0,
                 Z,
+                idx,
                 bound,
                 costs[lo:hi],
                 late[lo:hi],
                 diverged[lo:hi],
             )
         else:
-            _simulate_numpy(w, K[lo:hi] @ w.L, Z, bound, costs[lo:hi], late[lo:hi], diverged[lo:hi])
+            _simulate_numpy(w, K[lo:hi] @ w.L, Z[idx], bound, costs[lo:hi], late[lo:hi], diverged[lo:hi])
     return RolloutCosts(costs, diverged, late, l)
 
 

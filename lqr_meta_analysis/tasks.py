@@ -22,6 +22,10 @@ Optional capabilities, checked with ``isinstance``:
 - :class:`SupportsTrajectories`: ``rollout_trajectories(K, *, horizon, rng, input_noise=0.0)``
   returns the states, inputs and stage costs (:class:`Trajectories`), with
   ``u_t = -K x_t + input_noise * e_t``, ``e_t ~ N(0, I)`` (excitation for identification).
+- :class:`SupportsCommonNoise`: ``common_noise_costs(K, *, paths, horizon, rng,
+  divergence_bound)`` is ``rollout_costs`` where rollouts with the same ``paths[n]`` see the same
+  initial state and disturbance sequence (common random numbers, used by the estimators'
+  ``common_noise`` option). A simulator can replay its noise; a physical plant cannot.
 - a *model*: :func:`task_model` returns the :class:`~lqr_meta_analysis.systems.LQRSystem` of a
   task that has one (an ``LQRSystem`` itself, or any task with an ``LQRSystem`` attribute
   ``model``), which the exact oracles (``expected``, ``ergodic``) and the trainer's exact
@@ -54,6 +58,7 @@ __all__ = [
     "RolloutCosts",
     "Task",
     "SupportsTrajectories",
+    "SupportsCommonNoise",
     "Trajectories",
     "LQRTask",
     "TaskSet",
@@ -132,6 +137,23 @@ class SupportsTrajectories(Task, Protocol):
         input_noise: float = 0.0,
     ) -> Trajectories:
         """Rollouts with ``u_t = -K[n] x_t + input_noise * e_t``, ``e_t ~ N(0, I_k)``."""
+        ...
+
+
+@runtime_checkable
+class SupportsCommonNoise(Task, Protocol):
+    """A task that can replay its noise: common random numbers across rollouts."""
+
+    def common_noise_costs(
+        self,
+        K: NDArray[np.float64],
+        *,
+        paths: NDArray[np.int64],
+        horizon: int,
+        rng: RngLike,
+        divergence_bound: float = DIVERGENCE_BOUND,
+    ) -> RolloutCosts:
+        """``rollout_costs`` where rollouts ``n`` with equal ``paths[n]`` share ``x_0, w_0, w_1, ...``."""
         ...
 
 
@@ -342,6 +364,20 @@ class LQRTask:
             self.model, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound
         )
 
+    def common_noise_costs(
+        self,
+        K: NDArray[np.float64],
+        *,
+        paths: NDArray[np.int64],
+        horizon: int,
+        rng: RngLike = None,
+        divergence_bound: float = DIVERGENCE_BOUND,
+    ) -> RolloutCosts:
+        """Common random numbers on the compiled kernel (``paths`` of :func:`.simulate.rollout_costs`)."""
+        return simulate.rollout_costs(
+            self.model, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound, paths=paths
+        )
+
     def rollout_trajectories(
         self,
         K: NDArray[np.float64],
@@ -426,24 +462,40 @@ def rollout_costs(
     horizon: int,
     rng: RngLike = None,
     divergence_bound: float = DIVERGENCE_BOUND,
+    paths: NDArray[np.int64] | None = None,
 ) -> RolloutCosts:
     """``task.rollout_costs`` with the contract enforced; what the estimators call.
 
+    With ``paths`` (common random numbers) the task must be :class:`SupportsCommonNoise`
+    (else :class:`~lqr_meta_analysis.errors.TaskError`) and ``common_noise_costs`` is called.
     An ``LQRSystem`` or :class:`LQRTask` goes straight to the compiled kernel. For any other
     task the gains are validated, the result is checked (a :class:`RolloutCosts` with arrays
     of shape ``(N,)``; a non-finite cost not flagged diverged is flagged), and an exception
     raised by the task becomes a :class:`~lqr_meta_analysis.errors.TaskError` naming it.
     """
     if isinstance(task, LQRSystem):
-        return simulate.rollout_costs(task, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound)
+        return simulate.rollout_costs(
+            task, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound, paths=paths
+        )
     if type(task) is LQRTask:
-        return task.rollout_costs(
-            np.asarray(K, dtype=np.float64), horizon=horizon, rng=rng, divergence_bound=divergence_bound
+        return simulate.rollout_costs(
+            task.model, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound, paths=paths
+        )
+    if paths is not None and not isinstance(task, SupportsCommonNoise):
+        raise TaskError(
+            f"task {task.name!r} cannot replay its noise (no common_noise_costs method): common random "
+            "numbers need a simulator; use common_noise=False",
+            task=task.name,
         )
     Kn = check_gains(K, task.k, task.d, name=task.name)
     l = _horizon(horizon)
     try:
-        out = task.rollout_costs(Kn, horizon=l, rng=rng, divergence_bound=divergence_bound)
+        if paths is None:
+            out = task.rollout_costs(Kn, horizon=l, rng=rng, divergence_bound=divergence_bound)
+        else:
+            out = cast("SupportsCommonNoise", task).common_noise_costs(
+                Kn, paths=paths, horizon=l, rng=rng, divergence_bound=divergence_bound
+            )
     except Exception as exc:  # noqa: BLE001 - any failure of user code is reported as the task's
         raise TaskError(
             f"task {task.name!r}: rollout_costs raised {type(exc).__name__}: {exc}", task=task.name

@@ -51,7 +51,14 @@ K_QUIET = np.array([[0.15, 0.1]])
 OPTIONS: dict[str, tuple[dict[str, Any], int, int]] = {
     "one-point": ({}, 20_000, 8_000),
     "two-point": ({"two_point": True}, 2_000, 1_000),
+    "baseline": ({"baseline": True}, 2_000, 1_000),
+    "antithetic": ({"directions": "antithetic"}, 4_000, 2_000),
+    "orthogonal": ({"directions": "orthogonal"}, 20_000, 8_000),
+    "orthogonal-two-point": ({"directions": "orthogonal", "two_point": True}, 2_000, 1_000),
+    "orthogonal-baseline": ({"directions": "orthogonal", "baseline": True}, 2_000, 1_000),
 }
+#: Common random numbers (rollout oracle): the options whose differences cancel the noise.
+CRN_OPTIONS = ("two-point", "baseline", "antithetic", "orthogonal-baseline")
 
 
 def _ball(n: int, k: int, d: int, r: float, rng: int) -> np.ndarray:
@@ -140,6 +147,56 @@ def test_meta_gradient_estimate_has_the_scale_of_the_exact_meta_gradient(option:
             num_inner_samples=5,
             radius=R,
             oracle="ergodic",
+            rng=b,
+            **opts,
+        ).gradient
+        for b in range(B)
+    ]
+    check_scale(estimates, smoothed_meta_gradient(eta), 2)
+
+
+@pytest.mark.parametrize("option", CRN_OPTIONS)
+def test_common_noise_gradient_is_unbiased_for_the_smoothed_finite_horizon_gradient(option: str) -> None:
+    """Algorithm 1 with rollouts and common random numbers (G = 200 noise paths shared by the
+    M queries of an estimate, so the spread of the path gradients is averaged): the mean is
+    ``grad`` of the smoothed finite-horizon mean cost (Stein's
+    identity per noise path, module docstring of :mod:`~lqr_meta_analysis.estimators`); the
+    target is the ball average of exact finite-difference gradients of ``expected_costs``
+    (l = 50), the tolerance that of the module docstring with B = 10 estimates of M samples."""
+    opts, M, _ = OPTIONS[option]
+    s = TWO_BY_ONE
+    K = np.zeros((s.k, s.d))
+    estimates = [
+        estimate_gradient(
+            s, K, num_samples=M, radius=R, horizon=50, oracle="rollout", common_noise=200, rng=b, **opts
+        ).gradient
+        for b in range(B)
+    ]
+    check_scale(estimates, smoothed_gradient(s, "expected"), s.k * s.d)
+
+
+@pytest.mark.parametrize("option", CRN_OPTIONS)
+def test_common_noise_meta_gradient_has_the_scale_of_the_exact_meta_gradient(option: str) -> None:
+    """Algorithm 2 with rollouts (l = 400) and common random numbers (G = 1: one path per
+    inner estimate, one for the outer queries) on ``QUIET``, eta = 0.03, M = 5: within the
+    module docstring's tolerance of the ergodic target. The finite-horizon
+    gradient differs from the ergodic one by O(1/l) (the transient from ``x_0``); asserted
+    below 1 % at ``K``, far inside the tolerance."""
+    opts, _, D = OPTIONS[option]
+    eta, l = 0.03, 400
+    fd = _fd_gradient(QUIET, K_QUIET[None], l)[0]
+    assert np.linalg.norm(fd - lqr.gradient(QUIET, K_QUIET)) < 0.01 * np.linalg.norm(fd)
+    estimates = [
+        estimate_meta_gradient(
+            QUIET,
+            K_QUIET,
+            eta=eta,
+            num_meta_samples=D,
+            num_inner_samples=5,
+            radius=R,
+            horizon=l,
+            oracle="rollout",
+            common_noise=1,
             rng=b,
             **opts,
         ).gradient

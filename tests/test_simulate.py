@@ -235,6 +235,7 @@ def test_all_kernel_variants_are_bit_identical(d: int) -> None:
             K,
             w.M0,
             Z,
+            np.arange(N),
             1e12,
             c,
             late,

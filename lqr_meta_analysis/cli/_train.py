@@ -40,6 +40,21 @@ def register(sub: Any) -> None:
     p.add_argument("--iterations", type=positive_int, metavar="N", help="override the maximum iterations")
     p.add_argument("--seed", type=int, metavar="S", help="override the seed")
     p.add_argument("--method", choices=METHODS, help="override the method")
+    p.add_argument(
+        "--baseline",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="ZO: baseline-subtracted one-point estimates (J(K+U) - J(K)) U",
+    )
+    p.add_argument(
+        "--directions", choices=("iid", "orthogonal", "antithetic"), help="ZO: direction sets (default iid)"
+    )
+    p.add_argument(
+        "--common-noise",
+        type=int,
+        metavar="G",
+        help="ZO: common random numbers, G noise paths per estimate (0: independent noise)",
+    )
     p.add_argument("--gain", metavar="FILE", help="initial gain (lqr-meta/gain JSON, .npy, .npz, .mat)")
     p.add_argument(
         "--progress",
@@ -62,7 +77,14 @@ def _config(args: argparse.Namespace) -> Any:
         cfg = TrainConfig()
     changes = {
         k: v
-        for k, v in (("iterations", args.iterations), ("seed", args.seed), ("method", args.method))
+        for k, v in (
+            ("iterations", args.iterations),
+            ("seed", args.seed),
+            ("method", args.method),
+            ("baseline", args.baseline),
+            ("directions", args.directions),
+            ("common_noise", args.common_noise),
+        )
         if v is not None
     }
     if args.seed is not None and args.seed < 0:
