@@ -10,12 +10,15 @@ from typing import Any
 
 from .errors import ValidationError
 
-__all__ = ["METHODS", "ON_DIVERGENCE", "TrainConfig"]
+__all__ = ["METHODS", "MODEL_FREE_METHODS", "ON_DIVERGENCE", "TrainConfig"]
 
 #: ``zo``: Algorithm 2 one-point (the paper); ``zo2``: two-point (antithetic) ZO;
 #: ``maml``: exact meta-gradient; ``fomaml``: exact first-order MAML (Hessian term dropped);
-#: ``baseline``: exact gradient of ``sum_i p_i J_i`` (no adaptation).
-METHODS = ("zo", "zo2", "maml", "fomaml", "baseline")
+#: ``baseline``: exact gradient of ``sum_i p_i J_i`` (no adaptation); ``authors``: the update of
+#: the authors' public code (:func:`~lqr_meta_analysis.estimators.estimate_authors_direction`).
+METHODS = ("zo", "zo2", "maml", "fomaml", "baseline", "authors")
+#: The methods whose iterates only see rollouts.
+MODEL_FREE_METHODS = ("zo", "zo2", "authors")
 ON_DIVERGENCE = ("backtrack", "stop")
 _ORACLES = ("rollout", "expected", "ergodic")
 _DIRECTIONS = ("iid", "orthogonal", "antithetic")
@@ -57,6 +60,9 @@ class TrainConfig:
     common_noise : int
         ZO methods: common random numbers with this many noise paths per estimate (0, the
         default: independent noise per rollout, the paper).
+    clip : float
+        ``authors`` method: Frobenius-norm clip of each inner gradient estimate (10, as in the
+        authors' code; 0 disables clipping).
     tolerance : float
         ``epsilon``: stop once the (estimated) meta-gradient norm is ``<= tolerance``
         (default 1e-6; the paper gives no value).
@@ -95,6 +101,7 @@ class TrainConfig:
     baseline: bool = False
     directions: str = "iid"
     common_noise: int = 0
+    clip: float = 10.0
     tolerance: float = 1e-6
     seed: int = 0
     on_divergence: str = "backtrack"
@@ -137,6 +144,7 @@ class TrainConfig:
             ("radius", True),
             ("eta", False),
             ("tolerance", False),
+            ("clip", False),
             ("growth_factor", True),
             ("divergence_bound", True),
         ):

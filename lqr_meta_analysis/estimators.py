@@ -62,7 +62,7 @@ Variance reduction (options of both estimators; each keeps the mean ``grad J_r``
     ``O(r ||grad_K J_w||)``; what remains is the spread of the path gradients ``grad J_w``,
     averaged over the ``G`` paths only (so ``G = 1`` is cheapest, a larger ``G`` averages that
     spread; ``G = M`` with ``two_point`` pairs each ``U_m, -U_m`` on its own path). Only
-    ``G (D + 2)`` noise paths are drawn per system instead of ``D M + D`` (the noise is most of
+    ``G (D + 2)`` noise paths (at most) are drawn per system instead of ``D M + D`` (the noise is most of
     the cost of a rollout). Without a difference (plain one-point, i.i.d. directions) it does
     not reduce the variance. ``0`` (default): independent noise per query.
 """
@@ -92,6 +92,7 @@ __all__ = [
     "query_costs",
     "estimate_gradient",
     "estimate_meta_gradient",
+    "estimate_authors_direction",
 ]
 
 ORACLES = ("rollout", "expected", "ergodic")
@@ -282,24 +283,27 @@ def _inner_gradients(
     All ``D * M`` (``2 D M`` two-point, ``D (M + G)`` baseline) queries go to the oracle in one
     batched call. ``paths = (base, G)``: common noise, query ``m`` of row ``i`` (and the
     centre differenced with it) uses path ``base[i] G + m mod G``; the baseline has one centre
-    query per path (``G = 1`` centre without common noise).
+    query per path used, ``min(G, M)`` (one without common noise).
     Returns (gradients (D, k, d), surviving counts (D,), rollouts, diverged).
     """
     Dn, M, k, d = V.shape
     c = d * k / radius**2
     G = 1 if paths is None else paths[1]
+    n_centre = min(G, M)  # the paths the directions use
     parts = [Kh[:, None] + V]
     if two_point:
         parts.append(Kh[:, None] - V)
     if baseline:
-        parts.append(np.repeat(Kh[:, None], G, axis=1))
+        parts.append(np.repeat(Kh[:, None], n_centre, axis=1))
     per_row = np.concatenate(parts, axis=1)
     q = per_row.shape[1]
     gains = per_row.reshape(-1, k, d)
     query_paths = None
     if paths is not None:
         of_dir = np.arange(M) % G
-        local = np.concatenate([of_dir] * (2 if two_point else 1) + ([np.arange(G)] if baseline else []))
+        local = np.concatenate(
+            [of_dir] * (2 if two_point else 1) + ([np.arange(n_centre)] if baseline else [])
+        )
         query_paths = (paths[0][:, None] * G + local[None]).reshape(-1)
     out = query_costs(
         system,
@@ -449,7 +453,7 @@ class MetaGradientEstimate:
         The weights of the batch average.
     rollouts : int
         Total cost queries (``b (D M + D)`` one-point, ``b (4 D M + 2 D)`` two-point,
-        ``b ((D + 1) (M + G) + D + G)`` baseline, ``G = max(common_noise, 1)``).
+        ``b ((D + 1) (M + min(G, M)) + D + min(G, D))`` baseline, ``G = max(common_noise, 1)``).
     diverged : int
         Diverged queries (inner plus outer), excluded from the averages.
     inner_diverged, outer_diverged : int
@@ -530,7 +534,7 @@ def _meta_one(
         rollouts += n
         inner_div += nd
     # outer queries: the adapted gains, the baseline's adapted centre once per outer path
-    n_centre = max(G, 1) if baseline else 0
+    n_centre = min(max(G, 1), D) if baseline else 0
     queries = (
         np.concatenate([adapted[: Dh - 1], np.repeat(adapted[-1:], n_centre, axis=0)])
         if baseline
@@ -539,7 +543,7 @@ def _meta_one(
     outer_paths = None
     if G:
         outer_paths = np.concatenate(
-            [np.arange(Dh - (1 if baseline else 0)) % D % G] + ([np.arange(G)] if baseline else [])
+            [np.arange(Dh - (1 if baseline else 0)) % D % G] + ([np.arange(n_centre)] if baseline else [])
         )
     out = query_costs(
         system,
@@ -702,5 +706,95 @@ def estimate_meta_gradient(
         diverged=inner_div + outer_div,
         inner_diverged=inner_div,
         outer_diverged=outer_div,
+        used=used,
+    )
+
+
+def estimate_authors_direction(
+    systems: TaskSet | SystemSet | Sequence[Task | LQRSystem] | Task | LQRSystem,
+    K: ArrayLike,
+    *,
+    num_meta_samples: int = 100,
+    num_inner_samples: int = 100,
+    radius: float = 0.05,
+    horizon: int = 50,
+    clip: float | None = 10.0,
+    rng: np.random.Generator | int | None = None,
+    divergence_bound: float = DIVERGENCE_BOUND,
+) -> MetaGradientEstimate:
+    """The update direction of the authors' public code (``legacy/mamllqr.py`` of
+    github.com/UnionPan/mamllqr, commit 76b9137), which produced the published curves.
+
+    Per iteration it samples ``floor(|S| / 2)`` systems uniformly *with replacement* (line 82,
+    ``np.random.choice(envs_ind, int(args.system_n / 2))``); for each it draws ``D`` outer
+    perturbations ``U_d`` and at each ``K + U_d`` a one-point Algorithm 1 estimate with ``M``
+    inner perturbations (lines 98-115), *clipped to Frobenius norm* ``clip = 10`` (lines
+    122-123; ``clip=None`` disables it). The step direction is ``meta_gradient2`` (lines 134-137):
+
+    .. math:: \\frac{2}{|S|} \\sum_{b \\in \\text{batch}} \\frac{1}{D}\\,
+              \\mathrm{clip}\\big(\\widehat\\nabla J_{i_b}(K + U_D)\\big),
+
+    i.e. only the *last* outer sample's inner gradient enters (the statement sits after the
+    ``d`` loop), scaled by ``1/D``. The ZO meta-gradient of Algorithm 2 (``meta_gradient``,
+    lines 130-135) is computed but never used, and its factor ``dk / args.d * args.r**2`` is
+    ``(dk / D) r^2``, not ``dk / (D r^2)``. So the published iterates are plain (clipped,
+    perturbed-point) zeroth-order gradient descent on ``sum_i J_i`` with the effective step
+    ``alpha (2 / |S|) / D``, not MAML.
+
+    Only the estimate that moves ``K`` is computed here (the other ``D - 1`` outer samples, the
+    adapted costs and Algorithm 2's unused meta-gradient do not change the iterate):
+    ``floor(|S| / 2) M`` rollouts (the authors' code spends ``floor(|S| / 2) (D M + D)``).
+    ``rollouts`` reports the former. Other differences of that code, kept as in this package:
+    ``u = K x`` (sign convention), ``x_0 ~ U[0, 1)^d``, stage costs counted from ``x_0`` and
+    rollouts stopped early once the state covariance settles (``legacy/dynamics.py``, lines
+    64, 68-69, 134).
+
+    Returns
+    -------
+    MetaGradientEstimate
+        ``gradient`` is the direction; ``per_system`` the clipped inner gradients, ``batch``
+        the sampled systems, ``batch_weights`` ``2 / (|S| D)`` each.
+    """
+    rng = np.random.default_rng(rng)
+    S = as_task_set(systems)
+    K = as_gain(K, S.k, S.d)
+    D = _positive_int(num_meta_samples, "num_meta_samples")
+    M = _positive_int(num_inner_samples, "num_inner_samples")
+    r = _positive_float(radius, "radius")
+    bound = np.inf if clip is None else _positive_float(clip, "clip")
+    b = len(S) // 2
+    if b < 1:
+        raise ValueError(f"the authors' procedure samples floor(|S| / 2) systems; |S| = {len(S)} gives none")
+    members = [int(i) for i in rng.choice(len(S), size=b, replace=True)]
+    per = np.empty((b, S.k, S.d))
+    rollouts = diverged = used = 0
+    for j, (i, child) in enumerate(zip(members, rng.spawn(b), strict=True)):
+        rng_u, rng_g = child.spawn(2)
+        U = sample_sphere(1, S.k, S.d, r, rng_u)[0]
+        est = estimate_gradient(
+            S[i],
+            K + U,
+            num_samples=M,
+            radius=r,
+            horizon=horizon,
+            rng=rng_g,
+            divergence_bound=divergence_bound,
+        )
+        g = est.gradient
+        norm = float(np.linalg.norm(g))
+        per[j] = g * (bound / norm) if norm >= bound else g
+        rollouts += est.rollouts
+        diverged += est.diverged
+        used += int(est.diverged < M)
+    weights = np.full(b, 2.0 / (len(S) * D))
+    return MetaGradientEstimate(
+        gradient=np.einsum("b,bij->ij", weights, per),
+        per_system=per,
+        batch=tuple(S[i].name for i in members),
+        batch_weights=weights,
+        rollouts=rollouts,
+        diverged=diverged,
+        inner_diverged=diverged,
+        outer_diverged=0,
         used=used,
     )

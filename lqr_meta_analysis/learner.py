@@ -11,7 +11,9 @@ Methods (``TrainConfig.method``), all on one interface:
 ``zo2``      Algorithm 2 with the two-point (antithetic) estimators;
 ``maml``     exact meta-gradient :func:`~lqr_meta_analysis.maml.meta_gradient`;
 ``fomaml``   exact first-order MAML (Hessian term dropped);
-``baseline`` exact gradient descent on ``sum_i p_i J_i(K)`` (no adaptation).
+``baseline`` exact gradient descent on ``sum_i p_i J_i(K)`` (no adaptation);
+``authors``  the update of the authors' public code (clipped perturbed-point ZO gradients of
+             two sampled systems, :func:`~lqr_meta_analysis.estimators.estimate_authors_direction`).
 
 Reliability: before accepting ``K_{n+1}`` the ZO methods run a *model-free* stability probe
 (:func:`probe_stability`: rollouts only). If it flags a system, ``on_divergence="backtrack"``
@@ -43,9 +45,9 @@ from numpy.typing import ArrayLike, NDArray
 from . import _atomic
 from ._linalg import spectral_radius_of
 from ._validation import as_gain
-from .config import TrainConfig
+from .config import MODEL_FREE_METHODS, TrainConfig
 from .errors import NotStabilizingError, ValidationError
-from .estimators import estimate_meta_gradient
+from .estimators import estimate_authors_direction, estimate_meta_gradient
 from .lqr import _hvp, evaluate
 from .maml import optimal_costs
 from .simulate import rollout_costs
@@ -280,7 +282,20 @@ def _direction(
     diag: dict[str, Any] | None,
 ) -> tuple[NDArray[np.float64], int, int, bool]:
     """The update direction of ``cfg.method`` at ``K``: (direction, rollouts, diverged, usable)."""
-    if cfg.method in ("zo", "zo2"):
+    if cfg.method == "authors":
+        est = estimate_authors_direction(
+            S,
+            K,
+            num_meta_samples=cfg.num_meta_samples,
+            num_inner_samples=cfg.num_inner_samples,
+            radius=cfg.radius,
+            horizon=cfg.horizon,
+            clip=cfg.clip or None,
+            rng=rng,
+            divergence_bound=cfg.divergence_bound,
+        )
+        return est.gradient, est.rollouts, est.diverged, est.used > 0
+    if cfg.method in MODEL_FREE_METHODS:
         est = estimate_meta_gradient(
             S,
             K,
@@ -432,7 +447,7 @@ def train(
     n = start
     try:
         while n < cfg.iterations:
-            need_exact = cfg.record_exact or cfg.method not in ("zo", "zo2")
+            need_exact = cfg.record_exact or cfg.method not in MODEL_FREE_METHODS
             t_diag = time.perf_counter()
             diag = exact_diagnostics(S, K, cfg.eta, J_star) if need_exact else None
             t_diag = time.perf_counter() - t_diag
@@ -471,7 +486,7 @@ def train(
             step, backtracks = 0.0, 0
             if not usable:
                 stop_reason = "diverged"
-                if cfg.method in ("zo", "zo2"):
+                if cfg.method in MODEL_FREE_METHODS:
                     message = (
                         f"iteration {n}: every rollout of the meta-gradient estimate diverged near K_n "
                         f"({ndiv} diverged); K_n is too close to the stability boundary for radius "
@@ -490,7 +505,7 @@ def train(
                 K_new = None
                 for attempt in range(cfg.max_backtracks + 1):
                     cand = K - a * G
-                    if cfg.method in ("zo", "zo2"):
+                    if cfg.method in MODEL_FREE_METHODS:
                         pr = probe_stability(
                             S,
                             cand,

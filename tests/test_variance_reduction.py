@@ -155,3 +155,29 @@ def test_baseline_and_common_noise_cut_the_meta_gradient_error_on_paper_2x2() ->
         S, K, eta=1e-5, num_meta_samples=50, num_inner_samples=20, baseline=True, rng=0
     )
     assert est.rollouts == 5 * ((50 + 1) * (20 + 1) + 50 + 1)
+
+
+def test_authors_direction_is_the_clipped_last_inner_gradient_scaled_by_2_over_S_D() -> None:
+    """Rebuilt from the same streams: floor(5/2) = 2 systems drawn uniformly with replacement,
+    each a one-point Algorithm 1 estimate at ``K + U`` clipped to norm ``clip``, weighted
+    ``2 / (|S| D)`` (legacy/mamllqr.py lines 82, 122-123, 134-137)."""
+    from lqr_meta_analysis.estimators import estimate_authors_direction, sample_sphere
+
+    S = examples.load("paper-2x2")
+    K = np.zeros((2, 2))
+    D, M = 100, 30
+    for clip in (1.0, None):
+        est = estimate_authors_direction(S, K, num_meta_samples=D, num_inner_samples=M, clip=clip, rng=7)
+        rng = np.random.default_rng(7)
+        members = rng.choice(5, size=2, replace=True)
+        expected = np.zeros((2, 2))
+        for i, child in zip(members, rng.spawn(2), strict=True):
+            rng_u, rng_g = child.spawn(2)
+            U = sample_sphere(1, 2, 2, 0.05, rng_u)[0]
+            g = estimate_gradient(S[int(i)], K + U, num_samples=M, rng=rng_g).gradient
+            if clip is not None:
+                assert np.linalg.norm(g) > clip  # the clip is active at this scale
+                g = g * clip / np.linalg.norm(g)
+            expected += 2 / (5 * D) * g
+        np.testing.assert_allclose(est.gradient, expected, rtol=1e-12)
+        assert est.batch == tuple(S[int(i)].label for i in members) and est.rollouts == 2 * M
