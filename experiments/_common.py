@@ -168,6 +168,7 @@ def train_run(config: dict[str, Any], rng: Any, *, method: str) -> tuple[Any, An
         alpha=config["alpha"],
         eta=config["eta"],
         **{k: config[k] for k in ZO_KEYS},
+        **({"clip": config["clip"]} if "clip" in config else {}),
         seed=int(rng.integers(2**31)),
     )
     return cfg, train(S, cfg, progress=False)
