@@ -10,7 +10,13 @@ r = 0.05, rollout oracle, K = 0. For each (d, k) it times, in the same run:
   and **extrapolated** linearly to the full ``5 (D M + D)`` trajectories (said in the JSON);
 * the machine floor: drawing the same number of standard normals with numpy (one thread, into a
   reused buffer) plus one square matrix product with the flop count ``4 d^2`` per trajectory step
-  (one ``d x d`` matvec for the dynamics and one for the stage cost).
+  (one ``d x d`` matvec for the dynamics and one for the stage cost);
+* the **fast accurate setting** ``FAST`` beside today's default: the baseline-subtracted
+  one-point estimator with common random numbers (10 noise paths per estimate) and orthogonal
+  directions, the budget spent on outer samples (D = 1000, M = 1), same r, l and eta. Both are
+  timed in the same run and scored by their relative error against the exact meta-gradient
+  (:func:`lqr_meta_analysis.maml.meta_gradient`) over the repeats; ``speedup_fast`` is the ratio
+  of the default's best time to the fast setting's.
 
 Prints a table and writes JSON (``--out``) with the numbers, trajectory-steps per second, the
 load average before and after (other processes share the cores), versions and git revision.
@@ -33,9 +39,18 @@ import numpy as np
 from lqr_meta_analysis import examples
 from lqr_meta_analysis._atomic import write_json
 from lqr_meta_analysis.estimators import estimate_meta_gradient, sample_sphere
+from lqr_meta_analysis.maml import meta_gradient
 from lqr_meta_analysis.provenance import collect
 
 SIZES = ((1, 1), (2, 2), (20, 10))
+#: The fast accurate setting (module docstring).
+FAST = {
+    "baseline": True,
+    "common_noise": 10,
+    "directions": "orthogonal",
+    "num_meta_samples": 1000,
+    "num_inner_samples": 1,
+}
 TARGETS = {(1, 1): 0.05, (2, 2): 0.1, (20, 10): 1.0}
 
 
@@ -111,13 +126,19 @@ def bench_size(d: int, k: int, *, repeats: int, ref_trajectories: int, seed: int
     t0 = time.perf_counter()
     estimate_meta_gradient(S, K, eta=eta, num_meta_samples=2, num_inner_samples=2, rng=seed)  # JIT / warm-up
     warm = time.perf_counter() - t0
-    times = []
+    G = meta_gradient(S, K, eta)
+    times, errors, fast_times, fast_errors = [], [], [], []
     for i in range(repeats):
         t0 = time.perf_counter()
         est = estimate_meta_gradient(
             S, K, eta=eta, num_meta_samples=D, num_inner_samples=M, radius=r, horizon=l, rng=seed + i
         )
         times.append(time.perf_counter() - t0)
+        errors.append(float(np.linalg.norm(est.gradient - G) / np.linalg.norm(G)))
+        t0 = time.perf_counter()
+        fast = estimate_meta_gradient(S, K, eta=eta, radius=r, horizon=l, rng=seed + i, **FAST)  # type: ignore[arg-type]
+        fast_times.append(time.perf_counter() - t0)
+        fast_errors.append(float(np.linalg.norm(fast.gradient - G) / np.linalg.norm(G)))
     assert est.rollouts == trajectories
     rng = np.random.default_rng(seed)
     ref_s, ref_n = reference_meta_gradient(
@@ -150,6 +171,16 @@ def bench_size(d: int, k: int, *, repeats: int, ref_trajectories: int, seed: int
             "trajectory_steps_per_second": ref_n * l / ref_s,
         },
         "speedup_vs_reference": ref_full / best,
+        "rel_error": {"median": statistics.median(errors), "all": errors},
+        "fast": {
+            "options": FAST,
+            "rollouts": fast.rollouts,
+            "seconds": {"min": min(fast_times), "median": statistics.median(fast_times), "all": fast_times},
+            "rel_error": {"median": statistics.median(fast_errors), "all": fast_errors},
+            "ratio_to_floor": min(fast_times) / floor["seconds"],
+        },
+        "speedup_fast": best / min(fast_times),
+        "fast_no_less_accurate": statistics.median(fast_errors) <= statistics.median(errors),
         "floor": floor,
         "ratio_to_floor": best / floor["seconds"],
     }
@@ -176,7 +207,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"reference loop ~{res['reference']['seconds_extrapolated']:.1f} s "
             f"({res['speedup_vs_reference']:.0f}x); floor {res['floor']['seconds']:.4f} s "
             f"(noise {res['floor']['noise_seconds']:.4f} + gemm {res['floor']['gemm_seconds']:.4f}), "
-            f"ratio to floor {res['ratio_to_floor']:.2f}",
+            f"ratio to floor {res['ratio_to_floor']:.2f}; relative error {res['rel_error']['median']:.3g}",
+            flush=True,
+        )
+        fa = res["fast"]
+        print(
+            f"    fast accurate setting ({fa['rollouts']} rollouts): {fa['seconds']['min']:.4f} s "
+            f"(median {fa['seconds']['median']:.4f}), {res['speedup_fast']:.2f}x faster than the default, "
+            f"relative error {fa['rel_error']['median']:.3g}, ratio to floor {fa['ratio_to_floor']:.2f}",
             flush=True,
         )
     load_after = os.getloadavg()

@@ -258,3 +258,68 @@ def test_heldout_recomputes_adaptation(tmp_path):
         g = np.linalg.norm(meta_gradient(S, K, r["eta"]))
         assert r["meta"]["grad_norm"] == pytest.approx(g, rel=1e-6)
         assert r["eta"] <= r["eta_one_over_L"] * (1 + RTOL)
+
+
+def test_estimator_table_recomputes_errors_from_the_package(tmp_path):
+    from experiments import fig_estimator_table as mod
+    from lqr_meta_analysis import examples
+    from lqr_meta_analysis.estimators import estimate_meta_gradient
+    from lqr_meta_analysis.maml import meta_gradient
+
+    rec = run("fig_estimator_table", tmp_path)
+    keys = ("systems", "eta", "radius", "horizon", "estimator", "budget_n", "alloc", "D", "M")
+    for table in rec["data"]["tables"]:
+        S = examples.load(table["systems"])
+        K = np.zeros((S.k, S.d))
+        G = meta_gradient(S, K, table["eta"])
+        np.testing.assert_allclose(table["exact_meta_gradient"], G.ravel(), rtol=RTOL)
+        assert {r["estimator"] for r in table["rows"]} == set(mod.ESTIMATORS)
+        for row in table["rows"]:
+            assert len(row["runs"]) == table["seeds"]
+            errs = [
+                np.linalg.norm(np.array(r["gradient"]) - G.ravel()) / np.linalg.norm(G) for r in row["runs"]
+            ]
+            assert row["rel_error"]["median"] == pytest.approx(np.median(errs), rel=RTOL)
+            # the budget is the one-point cost n (n + 1) per system (up to the minimum D = 2)
+            assert row["rollouts"] == len(S) * mod.rollouts_per_system(
+                mod.ESTIMATORS[row["estimator"]], row["D"], row["M"]
+            )
+        # one estimate per table re-drawn with the task's own seed
+        row = table["rows"][-1]
+        est = estimate_meta_gradient(
+            S,
+            K,
+            eta=row["eta"],
+            num_meta_samples=row["D"],
+            num_inner_samples=row["M"],
+            radius=row["radius"],
+            horizon=row["horizon"],
+            rng=task_rng(mod, {k: row[k] for k in keys}),
+            **mod.ESTIMATORS[row["estimator"]],
+        )
+        np.testing.assert_allclose(row["runs"][0]["gradient"], est.gradient.ravel(), rtol=RTOL)
+
+
+def test_fig1_20x10_steps_are_certified_and_curves_are_exact_ratios(tmp_path):
+    import json
+
+    from experiments import fig1_20x10 as mod
+    from lqr_meta_analysis import examples
+    from lqr_meta_analysis.certify import safe_step_sizes
+    from lqr_meta_analysis.maml import average_cost_ratio
+
+    rec = run("fig1_20x10", tmp_path)
+    cfg = rec["config"]
+    S = examples.load(cfg["systems"])
+    steps = safe_step_sizes(S, np.zeros((S.k, S.d)), eta=cfg["paper_eta"])
+    assert cfg["steps"]["alpha"] == pytest.approx(steps.alpha, rel=RTOL)
+    assert cfg["steps"]["eta"] == pytest.approx(steps.eta, rel=RTOL)
+    zo = cfg["train_configs"]["zo"]
+    assert zo["radius"] == pytest.approx(steps.r, rel=RTOL) and zo["baseline"] and zo["common_noise"] > 0
+    runs = rec["data"]["curves"]["zo"]["runs"]
+    assert len(runs) == cfg["seeds"]
+    for r in runs:
+        assert r["cost_ratio"][0] == pytest.approx(average_cost_ratio(S, np.zeros((S.k, S.d))), rel=RTOL)
+        folder = tmp_path / "runs" / mod.NAME / f"zo-seed{r['seed']}"
+        K = np.array(json.loads((folder / "final_gain.json").read_text())["K"])
+        assert r["final_cost_ratio"] == pytest.approx(average_cost_ratio(S, K), rel=RTOL)
