@@ -1,0 +1,246 @@
+"""Does meta-learning pay? Meta-gains against the no-adaptation gain on held-out systems.
+
+For ``paper-2x2`` (the paper's recipe, ``similar_systems``) and ``boeing747-family`` the
+held-out systems are further draws of the same generator (:func:`fig_heldout.train_and_heldout`).
+Three gains, each adapted on every held-out system by 0, 1 and 3 exact steps
+``K <- K - eta grad J_i(K)`` (:func:`lqr_meta_analysis.learner.evaluate_adaptation`):
+
+* **ZO meta-gain**: model-free training (:func:`lqr_meta_analysis.learner.train`, one-point
+  with baseline, common random numbers and orthogonal directions, outer-heavy D at the paper's
+  rollout budget, M = 1, the certified radius and alpha) for ``iterations`` steps, one run per
+  seed;
+* **exact MAML gain**: the stationary point of the exact meta-objective with inner step eta
+  (``certify.stationary.check_stationary_point``);
+* **no-adaptation gain**: the same with eta = 0 (gradient descent on ``sum_i p_i J_i``).
+
+``eta`` is taken two ways, both from :func:`lqr_meta_analysis.certify.safe_step_sizes` at the
+start gain (what ``lqr-meta check`` reports): the *certified* recommendation (``rec.eta``) and
+half the exact one-step stability limit along ``-grad J_i`` (``rec.eta_max_at_K / 2``, not
+certified for perturbed gains, as in fig_heldout). The pooled held-out ratio
+``sum_i (J_i - J_i*) / sum_i J_i*`` is computed on the held-out systems every gain stabilizes;
+the ZO rows give the median and IQR over seeds.
+
+Run: ``python experiments/fig_meta_benefit.py [--quick] [--seed 0] [--out paper_figs]``.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+if not __package__:  # run as a script: make the `experiments` package importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from experiments import _common as C  # noqa: E402
+from experiments.fig_heldout import train_and_heldout  # noqa: E402
+
+NAME = "fig_meta_benefit"
+FULL = {
+    "sets": ["paper-2x2", "boeing747-family"],
+    "etas": ["certified", "half_exact_limit"],
+    "n_heldout": 20,
+    "steps": [0, 1, 3],
+    "seeds": 5,
+    "iterations": 60,
+    "budget_per_system": 100 * 101,
+    "common_noise": 10,
+    "paper_eta": 1e-5,
+    "time_budget": 15.0,
+}
+QUICK = {
+    "sets": ["paper-2x2"],
+    "etas": ["half_exact_limit"],
+    "n_heldout": 3,
+    "steps": [0, 1, 3],
+    "seeds": 2,
+    "iterations": 2,
+    "budget_per_system": 6 * 7,
+    "common_noise": 2,
+    "paper_eta": 1e-5,
+    "time_budget": 2.0,
+}
+
+
+def start_gain(S: Any, rng: Any) -> Any:
+    import numpy as np
+
+    from lqr_meta_analysis.certify.stabilizer import certify_common_stabilizer
+    from lqr_meta_analysis.lqr import is_stabilizing
+
+    K0 = np.zeros((S.k, S.d))
+    if all(is_stabilizing(s, K0) for s in S):
+        return K0
+    return certify_common_stabilizer(S, rng=np.random.default_rng(0)).K
+
+
+def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
+    """One (set, eta choice, seed): the three gains and their held-out adaptation."""
+    from experiments.fig1_20x10 import meta_samples
+    from lqr_meta_analysis.certify import safe_step_sizes
+    from lqr_meta_analysis.certify.stationary import check_stationary_point
+    from lqr_meta_analysis.config import TrainConfig
+    from lqr_meta_analysis.learner import evaluate_adaptation, train
+    from lqr_meta_analysis.lqr import is_stabilizing
+
+    S, H = train_and_heldout(config["systems"], config["n_heldout"])
+    K0 = start_gain(S, rng)
+    rec = safe_step_sizes(S, K0, eta=config["paper_eta"])
+    eta = float(rec.eta) if config["eta_choice"] == "certified" else 0.5 * float(rec.eta_max_at_K)
+    steps_alpha = safe_step_sizes(S, K0, eta=eta)
+    cfg = TrainConfig(
+        method="zo",
+        iterations=config["iterations"],
+        alpha=float(steps_alpha.alpha),
+        eta=eta,
+        radius=float(rec.r),
+        num_meta_samples=meta_samples(
+            {
+                "num_inner_samples": 1,
+                "common_noise": config["common_noise"],
+                "budget_per_system": config["budget_per_system"],
+            }
+        ),
+        num_inner_samples=1,
+        baseline=True,
+        common_noise=config["common_noise"],
+        directions="orthogonal",
+        seed=int(rng.integers(2**31)),
+    )
+    res = train(S, cfg, K0=K0, progress=False)
+    gains = {"zo_meta": res.K}
+    if config["with_exact"]:
+        for label, inner in (("exact_maml", eta), ("no_adaptation", 0.0)):
+            gains[label] = check_stationary_point(S, K0, inner, time_budget=config["time_budget"]).K
+    steps = tuple(config["steps"])
+    out: dict[str, Any] = {
+        "eta": eta,
+        "alpha": cfg.alpha,
+        "radius": cfg.radius,
+        "D": cfg.num_meta_samples,
+        "train_seed": cfg.seed,
+        "zo_stop_reason": res.stop_reason,
+        "zo_iterations": res.iterations,
+        "gains": gains,
+        "stabilized": {k: [s.label for s in H if is_stabilizing(s, K)] for k, K in gains.items()},
+        "train": {k: evaluate_adaptation(S, K, eta=eta, steps=steps)["cost_ratio"] for k, K in gains.items()},
+        "heldout_all": {
+            k: evaluate_adaptation(H, K, eta=eta, steps=steps)["cost_ratio"] for k, K in gains.items()
+        },
+    }
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import numpy as np
+
+    from lqr_meta_analysis.learner import evaluate_adaptation
+    from lqr_meta_analysis.lqr import is_stabilizing
+    from lqr_meta_analysis.sweep import run_sweep
+    from lqr_meta_analysis.systems import SystemSet
+
+    args, timer, cfg = C.start(__doc__, argv, __file__, FULL, QUICK)
+    base = {
+        k: cfg[k]
+        for k in (
+            "n_heldout",
+            "steps",
+            "iterations",
+            "budget_per_system",
+            "common_noise",
+            "paper_eta",
+            "time_budget",
+        )
+    }
+    configs = [
+        {**base, "systems": s, "eta_choice": e, "with_exact": True} for s in cfg["sets"] for e in cfg["etas"]
+    ]
+    res = run_sweep(task, configs, seeds=cfg["seeds"], **C.sweep_kwargs(args, NAME))
+    table = []
+    for c, runs in res.by_config():
+        _, H = train_and_heldout(c["systems"], c["n_heldout"])
+        # held-out systems that every gain of every seed stabilizes
+        common = [
+            s for s in H if all(is_stabilizing(s, np.array(K)) for r in runs for K in r["gains"].values())
+        ]
+        Hc = SystemSet(common) if common else None
+        eta = runs[0]["eta"]
+        rows = {}
+        for label in ("zo_meta", "exact_maml", "no_adaptation"):
+            vals = (
+                np.array(
+                    [
+                        evaluate_adaptation(Hc, np.array(r["gains"][label]), eta=eta, steps=c["steps"])[
+                            "cost_ratio"
+                        ]
+                        for r in runs
+                    ]
+                )
+                if Hc is not None
+                else np.full((len(runs), len(c["steps"])), np.nan)
+            )
+            q25, q50, q75 = np.percentile(vals, [25, 50, 75], axis=0)
+            rows[label] = {"per_seed": vals, "median": q50, "q25": q25, "q75": q75}
+        table.append(
+            {
+                "systems": c["systems"],
+                "eta_choice": c["eta_choice"],
+                "eta": eta,
+                "alpha": runs[0]["alpha"],
+                "radius": runs[0]["radius"],
+                "D": runs[0]["D"],
+                "heldout_common": [s.label for s in common],
+                "n_heldout": len(H),
+                "steps": c["steps"],
+                "rows": rows,
+                "runs": runs,
+            }
+        )
+    for t in table:
+        n_common = len(t["heldout_common"])
+        print(f"\n{t['systems']}, eta = {t['eta']:.3g} ({t['eta_choice']}), {n_common}/{t['n_heldout']} kept")
+        for label, r in t["rows"].items():
+            cells = "  ".join(
+                f"{m:.4g} [{a:.4g}, {b:.4g}]" for m, a, b in zip(r["median"], r["q25"], r["q75"], strict=True)
+            )
+            print(f"  {label:14s} after {t['steps']} steps: {cells}")
+
+    import matplotlib.pyplot as plt
+
+    C.set_style()
+    fig, axes = plt.subplots(
+        1, len(table), figsize=(4.6 * len(table), 4.0), squeeze=False, constrained_layout=True
+    )
+    labels = {
+        "zo_meta": "ZO meta-gain (model-free)",
+        "exact_maml": "exact MAML gain",
+        "no_adaptation": "no-adaptation gain",
+    }
+    for ax, t in zip(axes[0], table, strict=True):
+        for i, (label, r) in enumerate(t["rows"].items()):
+            x = np.array(t["steps"]) + 0.06 * (i - 1)
+            med = np.asarray(r["median"])
+            ax.errorbar(
+                x,
+                med,
+                yerr=[med - np.asarray(r["q25"]), np.asarray(r["q75"]) - med],
+                label=labels[label],
+                capsize=3,
+                **C.style(i),
+            )
+        ax.set_xticks(t["steps"])
+        ax.set_xlabel("exact adaptation steps on the held-out system")
+        ax.set_title(
+            f"{t['systems']}: eta = {t['eta']:.2g} ({t['eta_choice'].replace('_', ' ')})", fontsize=9
+        )
+        C.log_axis(ax, "y")
+    axes[0, 0].set_ylabel("pooled held-out cost ratio")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"Does meta-learning pay? median and IQR over {cfg['seeds']} training seeds", fontsize=10)
+    C.save(fig, args, NAME, config=cfg, seconds=timer.seconds, data={"table": table})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
