@@ -323,3 +323,22 @@ def test_fig1_20x10_steps_are_certified_and_curves_are_exact_ratios(tmp_path):
         folder = tmp_path / "runs" / mod.NAME / f"zo-seed{r['seed']}"
         K = np.array(json.loads((folder / "final_gain.json").read_text())["K"])
         assert r["final_cost_ratio"] == pytest.approx(average_cost_ratio(S, K), rel=RTOL)
+
+
+def test_meta_benefit_rows_are_the_package_adaptation_ratios(tmp_path):
+    from experiments.fig_heldout import train_and_heldout
+    from lqr_meta_analysis.certify import safe_step_sizes
+    from lqr_meta_analysis.learner import evaluate_adaptation
+    from lqr_meta_analysis.systems import SystemSet
+
+    rec = run("fig_meta_benefit", tmp_path)
+    for t in rec["data"]["table"]:
+        S, H = train_and_heldout(t["systems"], rec["config"]["n_heldout"])
+        rs = safe_step_sizes(S, np.zeros((S.k, S.d)), eta=rec["config"]["paper_eta"])
+        if t["eta_choice"] == "half_exact_limit":
+            assert t["eta"] == pytest.approx(0.5 * rs.eta_max_at_K, rel=RTOL)
+        Hc = SystemSet([s for s in H if s.label in t["heldout_common"]])
+        for label, row in t["rows"].items():
+            for r, vals in zip(t["runs"], row["per_seed"], strict=True):
+                again = evaluate_adaptation(Hc, np.array(r["gains"][label]), eta=t["eta"], steps=t["steps"])
+                np.testing.assert_allclose(vals, again["cost_ratio"], rtol=RTOL)
