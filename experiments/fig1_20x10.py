@@ -11,8 +11,9 @@ the caption's alpha = 1e-5 diverges, a 10x smaller alpha plateaus at a ratio of 
 * **the estimator** that the estimator table (fig_estimator_table) finds best at the paper's
   rollout budget: one-point with baseline, common random numbers (G = 10 noise paths) and
   orthogonal directions, with the budget spent on outer samples (M = 1: with eta ~ 1e-9 the
-  inner estimate does not matter; D chosen so that a meta-gradient costs the paper's
-  |S| (D M + D) = 50 500 rollouts);
+  inner estimate does not matter; D = 1000, so that a meta-gradient costs 3012 rollouts per
+  system, 30 % of the paper's D M + D = 10 100: on the shared 2-core machine the paper's budget
+  left too few iterations; the estimator table gives its relative error at both budgets);
 * 300 iterations on 5 seeds, each a resumable run folder (``<out>/runs/fig1_20x10/seed<i>/``,
   checkpoints every 10 iterations); the seeds advance round-robin in chunks, so an interrupted
   run has all seeds at about the same iteration. Progress goes to stdout.
@@ -42,9 +43,9 @@ FULL = {
     "systems": "paper-20x10",
     "paper_eta": 1e-7,
     "iterations": 300,
-    "chunk": 25,
+    "chunk": 10,
     "seeds": 5,
-    "budget_per_system": 100 * 101,
+    "budget_per_system": 3012,
     "num_inner_samples": 1,
     "common_noise": 10,
     "horizon": 50,

@@ -15,7 +15,10 @@ Budgets are equal across estimators: a budget is named by the one-point (D, M) =
 paper's allocation, whose cost is ``n (n + 1)`` rollouts per system; every other estimator gets
 the largest ``D = M`` (or the stated allocation) that fits it (two-point: ``2 D (2 M + 1)``,
 baseline: ``(D + 1)(M + min(G, M)) + D + min(G, D)``). Rows with ``"alloc": "outer"`` spend the same budget on
-many outer samples and few inner ones (with eta this small the inner estimate barely matters).
+many outer samples and few inner ones (with eta this small the inner estimate barely matters);
+rows ``"M = 1, r cert."`` use M = 1 and the certified radius of ``safe_step_sizes`` at K = 0
+(``lqr-meta check``'s recommendation: 0.0073 at (20, 10), 0.052 at (2, 2)) for the estimators
+whose inner estimate is a difference (a one-point inner estimate with M = 1 is pure noise).
 Wall times were measured on a shared machine (the JSON records the load average before and
 after).
 
@@ -51,8 +54,22 @@ ESTIMATORS: dict[str, dict[str, Any]] = {
 
 FULL = {
     "cases": [
-        {"systems": "paper-2x2", "eta": 1e-5, "seeds": 10, "budgets": [30, 100, 300], "outer": [100]},
-        {"systems": "paper-20x10", "eta": 1e-7, "seeds": 5, "budgets": [30, 100], "outer": [100]},
+        {
+            "systems": "paper-2x2",
+            "eta": 1e-5,
+            "seeds": 10,
+            "budgets": [30, 100, 300],
+            "outer": [100],
+            "outer1": [100],
+        },
+        {
+            "systems": "paper-20x10",
+            "eta": 1e-7,
+            "seeds": 5,
+            "budgets": [30, 100],
+            "outer": [100],
+            "outer1": [55, 100],
+        },
     ],
     "outer_M": 10,
     "radius": 0.05,
@@ -60,7 +77,7 @@ FULL = {
 }
 QUICK = {
     "cases": [
-        {"systems": "paper-1x1", "eta": 1e-5, "seeds": 2, "budgets": [6], "outer": [6]},
+        {"systems": "paper-1x1", "eta": 1e-5, "seeds": 2, "budgets": [6], "outer": [6], "outer1": [6]},
         {"systems": "paper-2x2", "eta": 1e-5, "seeds": 2, "budgets": [6], "outer": []},
     ],
     "outer_M": 2,
@@ -93,6 +110,17 @@ def allocation(opts: dict[str, Any], budget: int, *, outer_M: int | None = None)
     return n, n
 
 
+def certified_radius(case: dict[str, Any]) -> float:
+    """``safe_step_sizes(...).r`` at K = 0 (``lqr-meta check``'s recommended radius there)."""
+    import numpy as np
+
+    from lqr_meta_analysis import examples
+    from lqr_meta_analysis.certify import safe_step_sizes
+
+    S = examples.load(case["systems"])
+    return float(safe_step_sizes(S, np.zeros((S.k, S.d)), eta=case["eta"]).r)
+
+
 def rows_of(case: dict[str, Any], outer_M: int) -> list[dict[str, Any]]:
     rows = []
     for n in case["budgets"]:
@@ -105,6 +133,25 @@ def rows_of(case: dict[str, Any], outer_M: int) -> list[dict[str, Any]]:
         for name, opts in ESTIMATORS.items():
             D, M = allocation(opts, budget, outer_M=outer_M)
             rows.append({"estimator": name, "budget_n": n, "alloc": "outer", "D": D, "M": M})
+    if case.get("outer1"):
+        r = certified_radius(case)
+        for n in case["outer1"]:
+            budget = n * (n + 1)
+            for name, opts in ESTIMATORS.items():
+                if opts.get("two_point") or opts.get(
+                    "baseline"
+                ):  # a one-point inner estimate with M = 1 is noise
+                    D, M = allocation(opts, budget, outer_M=1)
+                    rows.append(
+                        {
+                            "estimator": name,
+                            "budget_n": n,
+                            "alloc": "M = 1, r cert.",
+                            "D": D,
+                            "M": M,
+                            "radius": r,
+                        }
+                    )
     return rows
 
 
@@ -173,7 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "radius": cfg["radius"],
             "horizon": cfg["horizon"],
         }
-        configs = [{**base, **row} for row in rows_of(case, cfg["outer_M"])]
+        configs = [{**base, **row} for row in rows_of(case, cfg["outer_M"])]  # a row's radius wins
         res = run_sweep(
             task, configs, seeds=case["seeds"], **C.sweep_kwargs(args, f"{NAME}-{case['systems']}")
         )
@@ -193,7 +240,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for r in t["rows"]:
             c, e = r["cosine"], r["rel_error"]
             print(
-                f"{r['estimator']:36s} {r['alloc']:6s} {r['D']:5d} {r['M']:4d} {r['rollouts']:9d} "
+                f"{r['estimator']:36s} {r['alloc']:14s} {r['D']:5d} {r['M']:4d} {r['rollouts']:9d} "
                 f"{c['median']:7.3f} [{c['q25']:.3f}, {c['q75']:.3f}] {e['median']:8.3f} "
                 f"[{e['q25']:.3f}, {e['q75']:.3f}] {r['seconds']['median']:6.2f}"
             )
@@ -208,7 +255,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for j, t in enumerate(tables):
         for i, name in enumerate(ESTIMATORS):
             st = C.style(i)
-            for alloc, ls in (("D = M", "-"), ("outer", ":")):
+            for alloc, ls in (("D = M", "-"), ("outer", ":"), ("M = 1, r cert.", "--")):
                 rs = [r for r in t["rows"] if r["estimator"] == name and r["alloc"] == alloc]
                 if not rs:
                     continue
@@ -237,7 +284,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     fig.suptitle(
         "ZO meta-gradient estimators at equal rollout budgets vs the exact meta-gradient; median and "
         "interquartile range; solid: D = M, dotted: outer-heavy allocation (M = "
-        f"{cfg['outer_M']})",
+        f"{cfg['outer_M']}), dashed: M = 1 with the certified radius",
         fontsize=10,
     )
     C.save(
