@@ -15,6 +15,10 @@ For small ``d`` the per-step loops are too short to vectorize; the *lane* kernel
 sees the same floating-point operations in the same order in all four variants (parallel or
 serial, per-rollout or lanes), so their results are bit-identical (tested).
 
+Precision: the state, the closed-loop matrices and the matrix-vector products are in the dtype
+of the gains ``K`` (float64 or float32, one compiled specialization each; ``Z`` and the system
+matrices must have the same dtype); stage costs and their sums are accumulated in float64.
+
 A rollout whose stage cost exceeds ``bound`` (or is not finite) stops and is flagged; no
 overflow ever happens.
 
@@ -50,11 +54,11 @@ def _rollout_kernel_py(AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, di
     half = l // 2
     nblocks = (N + _BLOCK - 1) // _BLOCK
     for blk in prange(nblocks):
-        Kt = np.empty((k, d))
-        H = np.empty((d, 2 * d))  # H[j, :d] = F[:, j], H[j, d:] = G[:, j]
-        RK = np.empty((k, d))
-        y = np.empty(d)
-        h = np.empty(2 * d)
+        Kt = np.empty((k, d), K.dtype)
+        H = np.empty((d, 2 * d), K.dtype)  # H[j, :d] = F[:, j], H[j, d:] = G[:, j]
+        RK = np.empty((k, d), K.dtype)
+        y = np.empty(d, K.dtype)
+        h = np.empty(2 * d, K.dtype)
         for n in range(blk * _BLOCK, min(N, (blk + 1) * _BLOCK)):
             _one_rollout(
                 AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
@@ -158,13 +162,13 @@ def _rollout_kernel_lanes_py(  # pragma: no cover
     for blk in prange(nblocks):
         n0 = blk * B
         nb = min(B, N - n0)
-        Kt = np.empty((k, d))
-        H = np.empty((d, 2 * d))
-        RK = np.empty((k, d))
-        HL = np.zeros((d, 2 * d, B))
-        Y = np.zeros((d, B))
-        h = np.zeros((2 * d, B))
-        g = np.zeros(B)
+        Kt = np.empty((k, d), K.dtype)
+        H = np.empty((d, 2 * d), K.dtype)
+        RK = np.empty((k, d), K.dtype)
+        HL = np.zeros((d, 2 * d, B), K.dtype)
+        Y = np.zeros((d, B), K.dtype)
+        h = np.zeros((2 * d, B), K.dtype)
+        g = np.zeros(B)  # stage costs accumulate in float64 in every variant
         total = np.zeros(B)
         second = np.zeros(B)
         bad = np.zeros(B, dtype=np.bool_)

@@ -60,6 +60,9 @@ class TrainConfig:
     common_noise : int
         ZO methods: common random numbers with this many noise paths per estimate (0, the
         default: independent noise per rollout, the paper).
+    precision : str
+        ZO methods: arithmetic of the compiled rollout kernel, ``"float64"`` (default) or
+        ``"float32"`` (stage costs summed in float64 either way).
     clip : float
         ``authors`` method: Frobenius-norm clip of each inner gradient estimate (10, as in the
         authors' code; 0 disables clipping).
@@ -101,6 +104,7 @@ class TrainConfig:
     baseline: bool = False
     directions: str = "iid"
     common_noise: int = 0
+    precision: str = "float64"
     clip: float = 10.0
     tolerance: float = 1e-6
     seed: int = 0
@@ -163,6 +167,7 @@ class TrainConfig:
             ("on_divergence", ON_DIVERGENCE),
             ("oracle", _ORACLES),
             ("directions", _DIRECTIONS),
+            ("precision", ("float64", "float32")),
         ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")

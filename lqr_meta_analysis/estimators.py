@@ -195,17 +195,24 @@ def query_costs(
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
     paths: NDArray[np.int64] | None = None,
+    precision: str = "float64",
 ) -> RolloutCosts:
     """Cost of each gain in ``K`` (shape ``(N, k, d)``) from the chosen oracle.
 
     ``"rollout"`` works on any task; ``"expected"`` and ``"ergodic"`` need its model and raise
     :class:`~lqr_meta_analysis.errors.ValidationError` without one. ``paths``: common random
     numbers for the rollout oracle (:func:`~.tasks.rollout_costs`); the exact oracles have no
-    noise and ignore it.
+    noise and ignore it. ``precision``: arithmetic of the compiled rollout kernel.
     """
     if oracle == "rollout":
         return rollout_costs(
-            system, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound, paths=paths
+            system,
+            K,
+            horizon=horizon,
+            rng=rng,
+            divergence_bound=divergence_bound,
+            paths=paths,
+            precision=precision,
         )
     _check_oracle(oracle, [as_task(system)])
     model = cast("LQRSystem", task_model(system))
@@ -277,6 +284,7 @@ def _inner_gradients(
     paths: tuple[NDArray[np.int64], int] | None,
     rng: np.random.Generator,
     divergence_bound: float,
+    precision: str = "float64",
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], int, int]:
     """Algorithm 1 at every row of ``Kh`` (shape (D, k, d)) with perturbations ``V`` (D, M, k, d).
 
@@ -313,6 +321,7 @@ def _inner_gradients(
         rng=rng,
         divergence_bound=divergence_bound,
         paths=query_paths,
+        precision=precision,
     )
     J = out.costs.reshape(Dn, q)
     ok = ~out.diverged.reshape(Dn, q)
@@ -372,6 +381,7 @@ def estimate_gradient(
     baseline: bool = False,
     directions: str = "iid",
     common_noise: int = 0,
+    precision: str = "float64",
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
 ) -> GradientEstimate:
@@ -400,6 +410,8 @@ def estimate_gradient(
     common_noise : int
         ``G``: the queries of the estimate share ``G`` noise paths (module docstring); 0 (default)
         is independent noise per query.
+    precision : {"float64", "float32"}
+        Arithmetic of the compiled rollout kernel (``rollout`` oracle on an ``LQRSystem``).
     rng : Generator, int or None
 
     Returns
@@ -433,6 +445,7 @@ def estimate_gradient(
         paths=(np.zeros(1, dtype=np.int64), G) if G else None,
         rng=rng_j,
         divergence_bound=divergence_bound,
+        precision=precision,
     )
     return GradientEstimate(g[0], n, nd)
 
@@ -489,6 +502,7 @@ def _meta_one(
     common_noise: int,
     rng: np.random.Generator,
     divergence_bound: float,
+    precision: str = "float64",
 ) -> tuple[NDArray[np.float64], int, int, int, int]:
     k, d = system.k, system.d
     c = d * k / r**2
@@ -528,6 +542,7 @@ def _meta_one(
             paths=(row_paths[lo : lo + step], G) if G else None,
             rng=rng_j,
             divergence_bound=divergence_bound,
+            precision=precision,
         )
         adapted[lo : lo + step] = Kc - eta * g  # eq. (onestepinalgo)
         inner_ok[lo : lo + step] = count > 0
@@ -553,6 +568,7 @@ def _meta_one(
         rng=rng_out,
         divergence_bound=divergence_bound,
         paths=outer_paths,
+        precision=precision,
     )
     rollouts += queries.shape[0]
     ok = ~out.diverged
@@ -584,6 +600,7 @@ def estimate_meta_gradient(
     baseline: bool = False,
     directions: str = "iid",
     common_noise: int = 0,
+    precision: str = "float64",
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
 ) -> MetaGradientEstimate:
@@ -634,6 +651,8 @@ def estimate_meta_gradient(
         ``G``, common random numbers (module docstring): ``G`` noise paths for the inner queries
         of each outer sample (and of its antithetic partner), ``G`` for the outer queries; only
         ``G (D + 2)`` paths are drawn per system. 0 (default): independent noise.
+    precision : {"float64", "float32"}
+        Arithmetic of the compiled rollout kernel (``rollout`` oracle on an ``LQRSystem``).
     rng : Generator, int or None
         Each batch member gets an independent child stream (``rng.spawn``).
     divergence_bound : float
@@ -690,6 +709,7 @@ def estimate_meta_gradient(
             common_noise=n_paths,
             rng=child,
             divergence_bound=divergence_bound,
+            precision=precision,
         )
         per[j] = G
         rollouts += n

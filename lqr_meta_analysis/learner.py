@@ -310,6 +310,7 @@ def _direction(
             baseline=cfg.baseline,
             directions=cfg.directions,
             common_noise=cfg.common_noise,
+            precision=cfg.precision,
             rng=rng,
             divergence_bound=cfg.divergence_bound,
         )

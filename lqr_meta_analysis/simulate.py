@@ -43,6 +43,7 @@ from .systems import LQRSystem
 
 __all__ = [
     "DIVERGENCE_BOUND",
+    "PRECISIONS",
     "RolloutCosts",
     "rollout_costs",
     "expected_costs",
@@ -52,6 +53,8 @@ __all__ = [
 
 #: A rollout is declared diverged (and stopped) when a stage cost ``g_t`` exceeds this value.
 DIVERGENCE_BOUND = 1e12
+#: Arithmetic of the rollout simulation (:func:`rollout_costs`).
+PRECISIONS = ("float64", "float32")
 #: Upper bound on the bytes of one chunk's noise buffer.
 CHUNK_BYTES = 32 * 2**20
 _BLOCK_NORMALS = 2**16
@@ -146,18 +149,23 @@ class _Whitened:
     M0: NDArray[np.float64]
 
 
-def _whiten(system: LQRSystem) -> _Whitened:
+def _whiten(system: LQRSystem, dtype: type[np.floating] | np.dtype = np.float64) -> _Whitened:
+    """Whitened matrices (computed in float64, then stored in ``dtype``)."""
     # Psi is a validated float64 array (LQRSystem), so its Cholesky factor is float64
     L = cast("NDArray[np.float64]", np.linalg.cholesky(system.Psi))
     L0 = np.linalg.cholesky(system.Sigma0)
     Linv = np.linalg.inv(L)
+
+    def c(X: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.ascontiguousarray(X, dtype=dtype)
+
     return _Whitened(
-        At=np.ascontiguousarray(Linv @ system.A @ L),
-        Bt=np.ascontiguousarray(Linv @ system.B),
-        Qt=np.ascontiguousarray(L.T @ system.Q @ L),
-        R=np.ascontiguousarray(system.R),
-        L=L,
-        M0=np.ascontiguousarray(Linv @ L0),
+        At=c(Linv @ system.A @ L),
+        Bt=c(Linv @ system.B),
+        Qt=c(L.T @ system.Q @ L),
+        R=c(system.R),
+        L=c(L),
+        M0=c(Linv @ L0),
     )
 
 
@@ -172,8 +180,8 @@ def _fill_noise(Z: NDArray[np.float64], first: int, block: int, entropy: list[in
         gen = np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy, spawn_key=(b,))))
         skip = first + lo - b * block  # only nonzero if a chunk starts inside a block
         if skip:
-            gen.standard_normal((skip,) + Z.shape[1:])
-        gen.standard_normal(out=Z[lo:hi])
+            gen.standard_normal((skip,) + Z.shape[1:], dtype=Z.dtype)
+        gen.standard_normal(out=Z[lo:hi], dtype=Z.dtype)
 
     blocks = range(b0, (first + n - 1) // block + 1)
     if len(blocks) == 1 or Z.size < 2**19:
@@ -221,6 +229,7 @@ def rollout_costs(
     chunk_size: int | None = None,
     backend: str = "auto",
     paths: ArrayLike | None = None,
+    precision: str = "float64",
 ) -> RolloutCosts:
     """Simulate one rollout per gain and return Algorithm 1's empirical costs.
 
@@ -243,6 +252,10 @@ def rollout_costs(
     paths : array_like of int, shape (N,), optional
         Common random numbers: rollout ``n`` uses noise path ``paths[n]`` (module docstring);
         the ``(max(paths) + 1, horizon + 1, d)`` noise of all paths is held at once.
+    precision : {"float64", "float32"}
+        Arithmetic of the simulation (noise, states, matrix-vector products); stage costs are
+        summed in float64 either way. float32 draws its normals from the float32 ziggurat, a
+        different stream than float64's.
 
     Returns
     -------
@@ -271,6 +284,9 @@ def rollout_costs(
         raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
     if backend == "numba" and not _kernels.HAVE_NUMBA:
         raise ValueError("backend 'numba' requested but numba is not installed")
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(map(repr, PRECISIONS))}, got {precision!r}")
+    dtype = np.dtype(precision)
     entropy = [int(x) for x in rng.integers(0, 2**63, size=4, dtype=np.int64)]
     block = noise_block_size(l, d)
     if chunk_size is None:
@@ -281,16 +297,16 @@ def rollout_costs(
         chunk = int(chunk_size)
         if chunk < 1:
             raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    w = _whiten(system)
+    w = _whiten(system, dtype)
     costs = np.empty(N)
     late = np.empty(N)
     diverged = np.empty(N, dtype=bool)
     if paths is None:
-        Zbuf = np.empty((min(chunk, N), l + 1, d))
+        Zbuf = np.empty((min(chunk, N), l + 1, d), dtype)
         index = np.arange(min(chunk, N), dtype=np.int64)
     else:
         index = _paths(paths, N)
-        Zbuf = np.empty((int(index.max(initial=-1)) + 1, l + 1, d))
+        Zbuf = np.empty((int(index.max(initial=-1)) + 1, l + 1, d), dtype)
         _fill_noise(Zbuf, 0, block, entropy)
     for lo in range(0, N, chunk):
         hi = min(lo + chunk, N)
@@ -310,7 +326,7 @@ def rollout_costs(
                 w.Qt,
                 w.R,
                 w.L,
-                np.ascontiguousarray(K[lo:hi]),
+                np.ascontiguousarray(K[lo:hi], dtype=dtype),
                 w.M0,
                 Z,
                 idx,
@@ -320,7 +336,9 @@ def rollout_costs(
                 diverged[lo:hi],
             )
         else:
-            _simulate_numpy(w, K[lo:hi] @ w.L, Z[idx], bound, costs[lo:hi], late[lo:hi], diverged[lo:hi])
+            _simulate_numpy(
+                w, K[lo:hi].astype(dtype) @ w.L, Z[idx], bound, costs[lo:hi], late[lo:hi], diverged[lo:hi]
+            )
     return RolloutCosts(costs, diverged, late, l)
 
 

@@ -463,8 +463,13 @@ def rollout_costs(
     rng: RngLike = None,
     divergence_bound: float = DIVERGENCE_BOUND,
     paths: NDArray[np.int64] | None = None,
+    precision: str = "float64",
 ) -> RolloutCosts:
     """``task.rollout_costs`` with the contract enforced; what the estimators call.
+
+    ``precision`` (``"float64"`` or ``"float32"``) is the arithmetic of the compiled kernel
+    (:func:`.simulate.rollout_costs`) for an ``LQRSystem`` / :class:`LQRTask`; any other task
+    simulates in its own precision.
 
     With ``paths`` (common random numbers) the task must be :class:`SupportsCommonNoise`
     (else :class:`~lqr_meta_analysis.errors.TaskError`) and ``common_noise_costs`` is called.
@@ -475,11 +480,23 @@ def rollout_costs(
     """
     if isinstance(task, LQRSystem):
         return simulate.rollout_costs(
-            task, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound, paths=paths
+            task,
+            K,
+            horizon=horizon,
+            rng=rng,
+            divergence_bound=divergence_bound,
+            paths=paths,
+            precision=precision,
         )
     if type(task) is LQRTask:
         return simulate.rollout_costs(
-            task.model, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound, paths=paths
+            task.model,
+            K,
+            horizon=horizon,
+            rng=rng,
+            divergence_bound=divergence_bound,
+            paths=paths,
+            precision=precision,
         )
     if paths is not None and not isinstance(task, SupportsCommonNoise):
         raise TaskError(

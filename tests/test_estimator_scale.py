@@ -56,9 +56,10 @@ OPTIONS: dict[str, tuple[dict[str, Any], int, int]] = {
     "orthogonal": ({"directions": "orthogonal"}, 20_000, 8_000),
     "orthogonal-two-point": ({"directions": "orthogonal", "two_point": True}, 2_000, 1_000),
     "orthogonal-baseline": ({"directions": "orthogonal", "baseline": True}, 2_000, 1_000),
+    "baseline-float32": ({"baseline": True, "precision": "float32"}, 2_000, 1_000),
 }
 #: Common random numbers (rollout oracle): the options whose differences cancel the noise.
-CRN_OPTIONS = ("two-point", "baseline", "antithetic", "orthogonal-baseline")
+CRN_OPTIONS = ("two-point", "baseline", "antithetic", "orthogonal-baseline", "baseline-float32")
 
 
 def _ball(n: int, k: int, d: int, r: float, rng: int) -> np.ndarray:

@@ -181,3 +181,20 @@ def test_authors_direction_is_the_clipped_last_inner_gradient_scaled_by_2_over_S
             expected += 2 / (5 * D) * g
         np.testing.assert_allclose(est.gradient, expected, rtol=1e-12)
         assert est.batch == tuple(S[int(i)].label for i in members) and est.rollouts == 2 * M
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_float32_rollouts_are_unbiased_and_match_across_backends(backend: str) -> None:
+    """float32 simulation: the mean of N = 20 000 rollout costs is within 5 standard errors of the
+    exact ``expected_rollout_cost`` (float64), and the two backends agree to float32 rounding
+    (relative 1e-5) on the same float32 noise."""
+    s = examples.load("paper-2x2")[2]
+    K = np.zeros((20_000, 2, 2))
+    out = rollout_costs(s, K, horizon=30, rng=3, precision="float32", backend=backend)
+    se = out.costs.std() / np.sqrt(K.shape[0])
+    assert abs(out.costs.mean() - lqr.expected_rollout_cost(s, K[0], 30)) < 5 * se
+    ref = rollout_costs(s, K[:200], horizon=30, rng=4, precision="float32", backend="numba")
+    other = rollout_costs(s, K[:200], horizon=30, rng=4, precision="float32", backend=backend)
+    np.testing.assert_allclose(other.costs, ref.costs, rtol=1e-5)
+    with pytest.raises(ValueError, match="precision must be one of"):
+        rollout_costs(s, K[:2], horizon=3, precision="float16")

@@ -55,6 +55,9 @@ def register(sub: Any) -> None:
         metavar="G",
         help="ZO: common random numbers, G noise paths per estimate (0: independent noise)",
     )
+    p.add_argument(
+        "--precision", choices=("float64", "float32"), help="ZO: rollout arithmetic (default float64)"
+    )
     p.add_argument("--gain", metavar="FILE", help="initial gain (lqr-meta/gain JSON, .npy, .npz, .mat)")
     p.add_argument(
         "--progress",
@@ -84,6 +87,7 @@ def _config(args: argparse.Namespace) -> Any:
             ("baseline", args.baseline),
             ("directions", args.directions),
             ("common_noise", args.common_noise),
+            ("precision", args.precision),
         )
         if v is not None
     }
