@@ -16,7 +16,8 @@ r = 0.05, rollout oracle, K = 0. For each (d, k) it times, in the same run:
   directions, the budget spent on outer samples (D = 1000, M = 1), same r, l and eta. Both are
   timed in the same run and scored by their relative error against the exact meta-gradient
   (:func:`lqr_meta_analysis.maml.meta_gradient`) over the repeats; ``speedup_fast`` is the ratio
-  of the default's best time to the fast setting's.
+  of the default's best time to the fast setting's; the same setting in float32
+  (``precision="float32"``) is timed and scored too.
 
 Prints a table and writes JSON (``--out``) with the numbers, trajectory-steps per second, the
 load average before and after (other processes share the cores), versions and git revision.
@@ -127,7 +128,10 @@ def bench_size(d: int, k: int, *, repeats: int, ref_trajectories: int, seed: int
     estimate_meta_gradient(S, K, eta=eta, num_meta_samples=2, num_inner_samples=2, rng=seed)  # JIT / warm-up
     warm = time.perf_counter() - t0
     G = meta_gradient(S, K, eta)
-    times, errors, fast_times, fast_errors = [], [], [], []
+    times, errors, fast_times, fast_errors, f32_times, f32_errors = [], [], [], [], [], []
+    estimate_meta_gradient(
+        S, K, eta=eta, num_meta_samples=2, num_inner_samples=2, precision="float32", rng=seed
+    )
     for i in range(repeats):
         t0 = time.perf_counter()
         est = estimate_meta_gradient(
@@ -139,6 +143,19 @@ def bench_size(d: int, k: int, *, repeats: int, ref_trajectories: int, seed: int
         fast = estimate_meta_gradient(S, K, eta=eta, radius=r, horizon=l, rng=seed + i, **FAST)  # type: ignore[arg-type]
         fast_times.append(time.perf_counter() - t0)
         fast_errors.append(float(np.linalg.norm(fast.gradient - G) / np.linalg.norm(G)))
+        t0 = time.perf_counter()
+        f32 = estimate_meta_gradient(
+            S,
+            K,
+            eta=eta,
+            radius=r,
+            horizon=l,
+            rng=seed + i,
+            precision="float32",
+            **FAST,  # type: ignore[arg-type]
+        )
+        f32_times.append(time.perf_counter() - t0)
+        f32_errors.append(float(np.linalg.norm(f32.gradient - G) / np.linalg.norm(G)))
     assert est.rollouts == trajectories
     rng = np.random.default_rng(seed)
     ref_s, ref_n = reference_meta_gradient(
@@ -179,7 +196,13 @@ def bench_size(d: int, k: int, *, repeats: int, ref_trajectories: int, seed: int
             "rel_error": {"median": statistics.median(fast_errors), "all": fast_errors},
             "ratio_to_floor": min(fast_times) / floor["seconds"],
         },
+        "fast_float32": {
+            "seconds": {"min": min(f32_times), "median": statistics.median(f32_times), "all": f32_times},
+            "rel_error": {"median": statistics.median(f32_errors), "all": f32_errors},
+            "ratio_to_floor": min(f32_times) / floor["seconds"],
+        },
         "speedup_fast": best / min(fast_times),
+        "speedup_fast_float32": best / min(f32_times),
         "fast_no_less_accurate": statistics.median(fast_errors) <= statistics.median(errors),
         "floor": floor,
         "ratio_to_floor": best / floor["seconds"],
@@ -215,6 +238,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"    fast accurate setting ({fa['rollouts']} rollouts): {fa['seconds']['min']:.4f} s "
             f"(median {fa['seconds']['median']:.4f}), {res['speedup_fast']:.2f}x faster than the default, "
             f"relative error {fa['rel_error']['median']:.3g}, ratio to floor {fa['ratio_to_floor']:.2f}",
+            flush=True,
+        )
+        f3 = res["fast_float32"]
+        print(
+            f"    same in float32: {f3['seconds']['min']:.4f} s, {res['speedup_fast_float32']:.2f}x "
+            f"faster than the default, relative error {f3['rel_error']['median']:.3g}",
             flush=True,
         )
     load_after = os.getloadavg()

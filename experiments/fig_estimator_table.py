@@ -19,8 +19,9 @@ many outer samples and few inner ones (with eta this small the inner estimate ba
 rows ``"M = 1, r cert."`` use M = 1 and the certified radius of ``safe_step_sizes`` at K = 0
 (``lqr-meta check``'s recommendation: 0.0073 at (20, 10), 0.052 at (2, 2)) for the estimators
 whose inner estimate is a difference (a one-point inner estimate with M = 1 is pure noise).
-Wall times were measured on a shared machine (the JSON records the load average before and
-after).
+The last estimator is the one before it simulated in float32 (the accuracy of the float32
+path against float64). Wall times were measured on a shared machine (the JSON records the load
+average before and after).
 
 Run: ``python experiments/fig_estimator_table.py [--quick] [--seed 0] [--out paper_figs]``.
 """
@@ -50,6 +51,12 @@ ESTIMATORS: dict[str, dict[str, Any]] = {
     "baseline + CRN(10) + orthogonal": {"baseline": True, "common_noise": 10, "directions": "orthogonal"},
     "two-point + CRN(10) + orthogonal": {"two_point": True, "common_noise": 10, "directions": "orthogonal"},
     "antithetic + CRN(10)": {"directions": "antithetic", "common_noise": 10},
+    "baseline + CRN(10) + orthogonal, float32": {
+        "baseline": True,
+        "common_noise": 10,
+        "directions": "orthogonal",
+        "precision": "float32",
+    },
 }
 
 FULL = {

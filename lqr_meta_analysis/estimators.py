@@ -290,8 +290,8 @@ def _inner_gradients(
 
     All ``D * M`` (``2 D M`` two-point, ``D (M + G)`` baseline) queries go to the oracle in one
     batched call. ``paths = (base, G)``: common noise, query ``m`` of row ``i`` (and the
-    centre differenced with it) uses path ``base[i] G + m mod G``; the baseline has one centre
-    query per path used, ``min(G, M)`` (one without common noise).
+    centre differenced with it) uses path ``base[i] min(G, M) + m mod G``; the baseline has one
+    centre query per path used, ``min(G, M)`` (one without common noise).
     Returns (gradients (D, k, d), surviving counts (D,), rollouts, diverged).
     """
     Dn, M, k, d = V.shape
@@ -312,7 +312,7 @@ def _inner_gradients(
         local = np.concatenate(
             [of_dir] * (2 if two_point else 1) + ([np.arange(n_centre)] if baseline else [])
         )
-        query_paths = (paths[0][:, None] * G + local[None]).reshape(-1)
+        query_paths = (paths[0][:, None] * n_centre + local[None]).reshape(-1)  # only the used paths
     out = query_costs(
         system,
         gains,
