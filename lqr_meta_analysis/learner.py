@@ -326,7 +326,8 @@ def _direction(
 
 def _check_resume(saved: dict[str, Any], cfg: TrainConfig, path: Path) -> None:
     mine = cfg.to_dict()
-    theirs = dict(saved.get("config", {}))
+    # a field missing from an older checkpoint had its default value then
+    theirs = TrainConfig().to_dict() | dict(saved.get("config", {}))
     diff = sorted(k for k in mine if k not in ("iterations", "checkpoint_every") and theirs.get(k) != mine[k])
     if diff:
         raise ValidationError(

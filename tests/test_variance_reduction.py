@@ -198,3 +198,25 @@ def test_float32_rollouts_are_unbiased_and_match_across_backends(backend: str) -
     np.testing.assert_allclose(other.costs, ref.costs, rtol=1e-5)
     with pytest.raises(ValueError, match="precision must be one of"):
         rollout_costs(s, K[:2], horizon=3, precision="float16")
+
+
+def test_a_checkpoint_without_the_new_fields_resumes(tmp_path) -> None:
+    """A run folder written before ``baseline``/``directions``/``common_noise``/``precision``/``clip``
+    existed resumes (missing fields had their defaults); a changed field is still refused."""
+    import json
+
+    from lqr_meta_analysis.config import TrainConfig
+    from lqr_meta_analysis.errors import ValidationError as VE
+    from lqr_meta_analysis.learner import train
+
+    S = examples.load("paper-1x1")
+    cfg = TrainConfig(iterations=2, num_meta_samples=4, num_inner_samples=4, horizon=10, checkpoint_every=1)
+    train(S, cfg, out_dir=tmp_path, progress=False)
+    ck = tmp_path / "checkpoint.json"
+    doc = json.loads(ck.read_text())
+    for key in ("baseline", "directions", "common_noise", "precision", "clip"):
+        del doc["config"][key]
+    ck.write_text(json.dumps(doc))
+    assert train(S, cfg.replace(iterations=3), out_dir=tmp_path, resume=True, progress=False).iterations == 3
+    with pytest.raises(VE, match=r"differs from the checkpoint in \['baseline'\]"):
+        train(S, cfg.replace(iterations=4, baseline=True), out_dir=tmp_path, resume=True, progress=False)
