@@ -42,7 +42,7 @@ FULL = {
     "etas": ["certified", "half_exact_limit"],
     "n_heldout": 20,
     "steps": [0, 1, 3],
-    "seeds": 5,
+    "seeds": 3,
     "iterations": 60,
     "budget_per_system": 100 * 101,
     "common_noise": 10,

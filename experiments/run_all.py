@@ -28,6 +28,9 @@ EXPERIMENTS = (
     "fig_phase_diagram",
     "fig_bound_tightness",
     "fig_heldout",
+    "fig_estimator_table",
+    "fig1_20x10",
+    "fig_meta_benefit",
 )
 
 
