@@ -45,7 +45,7 @@ from lqr_meta_analysis.provenance import collect
 
 SIZES = ((1, 1), (2, 2), (20, 10))
 #: The fast accurate setting (module docstring).
-FAST = {
+FAST: dict[str, Any] = {
     "baseline": True,
     "common_noise": 10,
     "directions": "orthogonal",
@@ -140,7 +140,7 @@ def bench_size(d: int, k: int, *, repeats: int, ref_trajectories: int, seed: int
         times.append(time.perf_counter() - t0)
         errors.append(float(np.linalg.norm(est.gradient - G) / np.linalg.norm(G)))
         t0 = time.perf_counter()
-        fast = estimate_meta_gradient(S, K, eta=eta, radius=r, horizon=l, rng=seed + i, **FAST)  # type: ignore[arg-type]
+        fast = estimate_meta_gradient(S, K, eta=eta, radius=r, horizon=l, rng=seed + i, **FAST)
         fast_times.append(time.perf_counter() - t0)
         fast_errors.append(float(np.linalg.norm(fast.gradient - G) / np.linalg.norm(G)))
         t0 = time.perf_counter()
@@ -152,7 +152,7 @@ def bench_size(d: int, k: int, *, repeats: int, ref_trajectories: int, seed: int
             horizon=l,
             rng=seed + i,
             precision="float32",
-            **FAST,  # type: ignore[arg-type]
+            **FAST,
         )
         f32_times.append(time.perf_counter() - t0)
         f32_errors.append(float(np.linalg.norm(f32.gradient - G) / np.linalg.norm(G)))
