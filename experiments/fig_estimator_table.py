@@ -16,9 +16,13 @@ paper's allocation, whose cost is ``n (n + 1)`` rollouts per system; every other
 the largest ``D = M`` (or the stated allocation) that fits it (two-point: ``2 D (2 M + 1)``,
 baseline: ``(D + 1)(M + min(G, M)) + D + min(G, D)``). Rows with ``"alloc": "outer"`` spend the same budget on
 many outer samples and few inner ones (with eta this small the inner estimate barely matters);
-rows ``"M = 1, r cert."`` use M = 1 and the certified radius of ``safe_step_sizes`` at K = 0
-(``lqr-meta check``'s recommendation: 0.0073 at (20, 10), 0.052 at (2, 2)) for the estimators
-whose inner estimate is a difference (a one-point inner estimate with M = 1 is pure noise).
+rows ``"M = 1, r cert."`` use M = 1 and the certified radius and inner step of
+``safe_step_sizes`` at K = 0 (``lqr-meta check``'s recommendation: r = 0.0073, eta = 1.9e-9 at
+(20, 10); r = 0.052, eta = 1.7e-5 at (2, 2)), scored against the exact meta-gradient at that
+eta, for the estimators whose inner estimate is a difference (a one-point inner estimate with
+M = 1 is pure noise). With the caption's eta = 1e-7 and r = 0.0073 the inner step
+``eta ||g_hat||`` is as large as r and these rows fail (relative errors 3-5 with common noise,
+1e8 without).
 The last estimator is the one before it simulated in float32 (the accuracy of the float32
 path against float64). Wall times were measured on a shared machine (the JSON records the load
 average before and after).
@@ -117,15 +121,16 @@ def allocation(opts: dict[str, Any], budget: int, *, outer_M: int | None = None)
     return n, n
 
 
-def certified_radius(case: dict[str, Any]) -> float:
-    """``safe_step_sizes(...).r`` at K = 0 (``lqr-meta check``'s recommended radius there)."""
+def certified_steps(case: dict[str, Any]) -> tuple[float, float]:
+    """``(r, eta)`` of ``safe_step_sizes`` at K = 0 (``lqr-meta check``'s recommendation there)."""
     import numpy as np
 
     from lqr_meta_analysis import examples
     from lqr_meta_analysis.certify import safe_step_sizes
 
     S = examples.load(case["systems"])
-    return float(safe_step_sizes(S, np.zeros((S.k, S.d)), eta=case["eta"]).r)
+    rec = safe_step_sizes(S, np.zeros((S.k, S.d)), eta=case["eta"])
+    return float(rec.r), float(rec.eta)
 
 
 def rows_of(case: dict[str, Any], outer_M: int) -> list[dict[str, Any]]:
@@ -141,7 +146,7 @@ def rows_of(case: dict[str, Any], outer_M: int) -> list[dict[str, Any]]:
             D, M = allocation(opts, budget, outer_M=outer_M)
             rows.append({"estimator": name, "budget_n": n, "alloc": "outer", "D": D, "M": M})
     if case.get("outer1"):
-        r = certified_radius(case)
+        r, eta = certified_steps(case)
         for n in case["outer1"]:
             budget = n * (n + 1)
             for name, opts in ESTIMATORS.items():
@@ -157,6 +162,7 @@ def rows_of(case: dict[str, Any], outer_M: int) -> list[dict[str, Any]]:
                             "D": D,
                             "M": M,
                             "radius": r,
+                            "eta": eta,
                         }
                     )
     return rows

@@ -276,8 +276,9 @@ def test_estimator_table_recomputes_errors_from_the_package(tmp_path):
         assert {r["estimator"] for r in table["rows"]} == set(mod.ESTIMATORS)
         for row in table["rows"]:
             assert len(row["runs"]) == table["seeds"]
+            Gr = meta_gradient(S, K, row["eta"]) if row["eta"] != table["eta"] else G
             errs = [
-                np.linalg.norm(np.array(r["gradient"]) - G.ravel()) / np.linalg.norm(G) for r in row["runs"]
+                np.linalg.norm(np.array(r["gradient"]) - Gr.ravel()) / np.linalg.norm(Gr) for r in row["runs"]
             ]
             assert row["rel_error"]["median"] == pytest.approx(np.median(errs), rel=RTOL)
             # the budget is the one-point cost n (n + 1) per system (up to the minimum D = 2)
