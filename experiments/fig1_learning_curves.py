@@ -190,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from matplotlib.ticker import MaxNLocator
 
     C.set_style()
-    fig, axes = plt.subplots(1, 4, figsize=(17, 4.4), constrained_layout=True)
+    fig, axes = plt.subplots(1, 4, figsize=(17, 5.6), constrained_layout=True)
     for i, name in enumerate(ORDER):
         ax = axes[i]
         mine = [cur for cur in curves.values() if cur["config"]["systems"] == name]
@@ -234,7 +234,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ax.set_title(f"{LABEL[name]}, eta = {c['eta']:g} ({sec:.2g} s / it.)", fontsize=9)
         C.log_axis(ax, "y")
         ax.set_xlabel("meta-iteration n")
-        ax.legend(loc="lower left" if name == "paper-20x10" else "upper right", fontsize=7, framealpha=0.9)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=7, framealpha=0.9)
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     axes[0].set_ylabel("average cost difference ratio\nsum_i (J_i(K_n) - J_i*) / sum_i J_i*")
     ax = axes[3]
