@@ -268,6 +268,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for j, t in enumerate(tables):
         for i, name in enumerate(ESTIMATORS):
             st = C.style(i)
+            if i >= 6:  # C.style cycles 6 colours
+                st["color"] = ("#8c564b", "#9467bd")[i - 6]
             for alloc, ls in (("D = M", "-"), ("outer", ":"), ("M = 1, r cert.", "--")):
                 rs = [r for r in t["rows"] if r["estimator"] == name and r["alloc"] == alloc]
                 if not rs:
