@@ -6,11 +6,12 @@ Three gains, each adapted on every held-out system by 0, 1 and 3 exact steps
 ``K <- K - eta grad J_i(K)`` (:func:`lqr_meta_analysis.learner.evaluate_adaptation`):
 
 * **ZO meta-gain**: model-free training (:func:`lqr_meta_analysis.learner.train`, one-point
-  with baseline, common random numbers and orthogonal directions, outer-heavy D at the paper's
-  rollout budget, M = 1, the certified radius and alpha) for ``iterations`` steps, one run per
-  seed;
+  with baseline, common random numbers and orthogonal directions, the paper's D = M = 100, the
+  certified radius and alpha) for ``iterations`` steps, one run per seed (M stays 100: with an
+  eta that matters the inner estimate must be accurate);
 * **exact MAML gain**: the stationary point of the exact meta-objective with inner step eta
-  (``certify.stationary.check_stationary_point``);
+  (``certify.stationary.check_stationary_point``, at most ``exact_iterations`` iterations, no
+  time budget, so the result does not depend on the machine's load);
 * **no-adaptation gain**: the same with eta = 0 (gradient descent on ``sum_i p_i J_i``).
 
 ``eta`` is taken two ways, both from :func:`lqr_meta_analysis.certify.safe_step_sizes` at the
@@ -44,10 +45,11 @@ FULL = {
     "steps": [0, 1, 3],
     "seeds": 3,
     "iterations": 60,
-    "budget_per_system": 100 * 101,
+    "exact_iterations": 1000,
+    "D": 100,
+    "M": 100,
     "common_noise": 10,
     "paper_eta": 1e-5,
-    "time_budget": 15.0,
 }
 QUICK = {
     "sets": ["paper-2x2"],
@@ -56,10 +58,11 @@ QUICK = {
     "steps": [0, 1, 3],
     "seeds": 2,
     "iterations": 2,
-    "budget_per_system": 6 * 7,
+    "exact_iterations": 20,
+    "D": 6,
+    "M": 6,
     "common_noise": 2,
     "paper_eta": 1e-5,
-    "time_budget": 2.0,
 }
 
 
@@ -77,7 +80,6 @@ def start_gain(S: Any, rng: Any) -> Any:
 
 def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
     """One (set, eta choice, seed): the three gains and their held-out adaptation."""
-    from experiments.fig1_20x10 import meta_samples
     from lqr_meta_analysis.certify import safe_step_sizes
     from lqr_meta_analysis.certify.stationary import check_stationary_point
     from lqr_meta_analysis.config import TrainConfig
@@ -89,37 +91,35 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
     rec = safe_step_sizes(S, K0, eta=config["paper_eta"])
     eta = float(rec.eta) if config["eta_choice"] == "certified" else 0.5 * float(rec.eta_max_at_K)
     steps_alpha = safe_step_sizes(S, K0, eta=eta)
-    cfg = TrainConfig(
+    zo_cfg = TrainConfig(
         method="zo",
         iterations=config["iterations"],
         alpha=float(steps_alpha.alpha),
         eta=eta,
         radius=float(rec.r),
-        num_meta_samples=meta_samples(
-            {
-                "num_inner_samples": 1,
-                "common_noise": config["common_noise"],
-                "budget_per_system": config["budget_per_system"],
-            }
-        ),
-        num_inner_samples=1,
+        num_meta_samples=config["D"],
+        num_inner_samples=config["M"],
         baseline=True,
         common_noise=config["common_noise"],
         directions="orthogonal",
         seed=int(rng.integers(2**31)),
     )
-    res = train(S, cfg, K0=K0, progress=False)
+    res = train(S, zo_cfg, K0=K0, progress=False)
     gains = {"zo_meta": res.K}
-    if config["with_exact"]:
-        for label, inner in (("exact_maml", eta), ("no_adaptation", 0.0)):
-            gains[label] = check_stationary_point(S, K0, inner, time_budget=config["time_budget"]).K
+    exact = {}
+    for label, inner in (("exact_maml", eta), ("no_adaptation", 0.0)):
+        sp = check_stationary_point(S, K0, inner, max_iter=config["exact_iterations"])
+        gains[label] = sp.K
+        exact[label] = {"status": sp.status, "grad_norm": sp.grad_norm, "message": sp.message}
     steps = tuple(config["steps"])
     out: dict[str, Any] = {
         "eta": eta,
-        "alpha": cfg.alpha,
-        "radius": cfg.radius,
-        "D": cfg.num_meta_samples,
-        "train_seed": cfg.seed,
+        "alpha": zo_cfg.alpha,
+        "radius": zo_cfg.radius,
+        "D": zo_cfg.num_meta_samples,
+        "M": zo_cfg.num_inner_samples,
+        "train_seed": zo_cfg.seed,
+        "exact_runs": exact,
         "zo_stop_reason": res.stop_reason,
         "zo_iterations": res.iterations,
         "gains": gains,
@@ -147,15 +147,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             "n_heldout",
             "steps",
             "iterations",
-            "budget_per_system",
+            "exact_iterations",
+            "D",
+            "M",
             "common_noise",
             "paper_eta",
-            "time_budget",
         )
     }
-    configs = [
-        {**base, "systems": s, "eta_choice": e, "with_exact": True} for s in cfg["sets"] for e in cfg["etas"]
-    ]
+    configs = [{**base, "systems": s, "eta_choice": e} for s in cfg["sets"] for e in cfg["etas"]]
     res = run_sweep(task, configs, seeds=cfg["seeds"], **C.sweep_kwargs(args, NAME))
     table = []
     for c, runs in res.by_config():
