@@ -30,6 +30,9 @@ EXPERIMENTS = (
     "fig_heldout",
     "fig_pendulum",
     "identify_coverage",
+    "fig_estimator_table",
+    "fig1_20x10",
+    "fig_meta_benefit",
 )
 
 

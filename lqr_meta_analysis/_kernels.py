@@ -3,8 +3,9 @@
 The kernel simulates many closed loops of one system in *whitened* coordinates
 ``y = L^{-1} x`` with ``Psi = L L^T``: ``y_{t+1} = F_m y_t + z_t`` with ``z_t ~ N(0, I)`` drawn
 outside (numpy, reproducible) and ``F_m = L^{-1}(A - B K_m) L``; the stage cost is
-``g_t = y_t^T G_m y_t`` with ``G_m = L^T (Q + K_m^T R K_m) L``. Each rollout keeps its own
-``[F_m; G_m]`` (``2d x d`` doubles, in L1 cache) and advances ``l`` steps with one fused
+``g_t = y_t^T G_m y_t`` with ``G_m = L^T (Q + K_m^T R K_m) L``. Rollout ``m`` reads its noise
+from row ``idx[m]`` of ``Z`` (common random numbers: several rollouts may share a row). Each
+rollout keeps its own ``[F_m; G_m]`` (``2d x d`` doubles, in L1 cache) and advances ``l`` steps with one fused
 matrix-vector product per step, written column-wise (``h += H[:, j] y_j``) so that LLVM
 vectorizes it without reassociating sums (``fastmath`` stays off; results do not depend on
 the number of threads). Rollouts run in parallel (``prange``) in blocks of ``_BLOCK``.
@@ -13,6 +14,10 @@ For small ``d`` the per-step loops are too short to vectorize; the *lane* kernel
 ``_LANES`` rollouts together with the innermost loops running over rollouts. Every rollout
 sees the same floating-point operations in the same order in all four variants (parallel or
 serial, per-rollout or lanes), so their results are bit-identical (tested).
+
+Precision: the state, the closed-loop matrices and the matrix-vector products are in the dtype
+of the gains ``K`` (float64 or float32, one compiled specialization each; ``Z`` and the system
+matrices must have the same dtype); stage costs and their sums are accumulated in float64.
 
 A rollout whose stage cost exceeds ``bound`` (or is not finite) stops and is flagged; no
 overflow ever happens.
@@ -43,20 +48,20 @@ _BLOCK = 64  # rollouts per parallel task (scratch arrays allocated once per tas
 _LANES = 16  # rollouts advanced together by the lane kernel
 
 
-def _rollout_kernel_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, diverged):  # pragma: no cover
+def _rollout_kernel_py(AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged):  # pragma: no cover
     N, k, d = K.shape
     l = Z.shape[1] - 1
     half = l // 2
     nblocks = (N + _BLOCK - 1) // _BLOCK
     for blk in prange(nblocks):
-        Kt = np.empty((k, d))
-        H = np.empty((d, 2 * d))  # H[j, :d] = F[:, j], H[j, d:] = G[:, j]
-        RK = np.empty((k, d))
-        y = np.empty(d)
-        h = np.empty(2 * d)
+        Kt = np.empty((k, d), K.dtype)
+        H = np.empty((d, 2 * d), K.dtype)  # H[j, :d] = F[:, j], H[j, d:] = G[:, j]
+        RK = np.empty((k, d), K.dtype)
+        y = np.empty(d, K.dtype)
+        h = np.empty(2 * d, K.dtype)
         for n in range(blk * _BLOCK, min(N, (blk + 1) * _BLOCK)):
             _one_rollout(
-                AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
+                AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
             )
 
 
@@ -92,14 +97,15 @@ def _setup_py(AtT, BtT, Qt, R, L, K, n, Kt, H, RK):  # pragma: no cover
 
 
 def _one_rollout_py(
-    AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
+    AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
 ):  # pragma: no cover
     k, d = Kt.shape
+    z = idx[n]  # the noise path of rollout n
     _setup(AtT, BtT, Qt, R, L, K, n, Kt, H, RK)
     for i in range(d):
         s = 0.0
         for j in range(d):
-            s += M0[i, j] * Z[n, 0, j]
+            s += M0[i, j] * Z[z, 0, j]
         y[i] = s
     # x_1 = F x_0 + w_0
     for i in range(d):
@@ -109,7 +115,7 @@ def _one_rollout_py(
         for i in range(d):
             h[i] += H[j, i] * yj
     for i in range(d):
-        y[i] = h[i] + Z[n, 1, i]
+        y[i] = h[i] + Z[z, 1, i]
     total = 0.0
     second = 0.0
     bad = False
@@ -131,7 +137,7 @@ def _one_rollout_py(
             second += g
         if t < l:
             for i in range(d):
-                y[i] = h[i] + Z[n, t + 1, i]
+                y[i] = h[i] + Z[z, t + 1, i]
     diverged[n] = bad
     if bad:
         costs[n] = np.inf
@@ -141,7 +147,9 @@ def _one_rollout_py(
         late[n] = second / (l - half)
 
 
-def _rollout_kernel_lanes_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, diverged):  # pragma: no cover
+def _rollout_kernel_lanes_py(  # pragma: no cover
+    AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged
+):
     """Same arithmetic as :func:`_rollout_kernel_py`, with ``_LANES`` rollouts advanced together
     so that the innermost loops run over rollouts (SIMD across rollouts: fast for small ``d``).
     Each rollout sees exactly the same sequence of floating-point operations, so the results are
@@ -154,13 +162,13 @@ def _rollout_kernel_lanes_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, d
     for blk in prange(nblocks):
         n0 = blk * B
         nb = min(B, N - n0)
-        Kt = np.empty((k, d))
-        H = np.empty((d, 2 * d))
-        RK = np.empty((k, d))
-        HL = np.zeros((d, 2 * d, B))
-        Y = np.zeros((d, B))
-        h = np.zeros((2 * d, B))
-        g = np.zeros(B)
+        Kt = np.empty((k, d), K.dtype)
+        H = np.empty((d, 2 * d), K.dtype)
+        RK = np.empty((k, d), K.dtype)
+        HL = np.zeros((d, 2 * d, B), K.dtype)
+        Y = np.zeros((d, B), K.dtype)
+        h = np.zeros((2 * d, B), K.dtype)
+        g = np.zeros(B)  # stage costs accumulate in float64 in every variant
         total = np.zeros(B)
         second = np.zeros(B)
         bad = np.zeros(B, dtype=np.bool_)
@@ -172,7 +180,7 @@ def _rollout_kernel_lanes_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, d
             for i in range(d):
                 s = 0.0
                 for j in range(d):
-                    s += M0[i, j] * Z[n0 + b, 0, j]
+                    s += M0[i, j] * Z[idx[n0 + b], 0, j]
                 Y[i, b] = s
         # x_1 = F x_0 + w_0
         for i in range(d):
@@ -184,7 +192,7 @@ def _rollout_kernel_lanes_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, d
                     h[i, b] += HL[j, i, b] * Y[j, b]
         for i in range(d):
             for b in range(nb):
-                Y[i, b] = h[i, b] + Z[n0 + b, 1, i]
+                Y[i, b] = h[i, b] + Z[idx[n0 + b], 1, i]
         for t in range(1, l + 1):
             for i in range(2 * d):
                 for b in range(B):
@@ -212,7 +220,7 @@ def _rollout_kernel_lanes_py(AtT, BtT, Qt, R, L, K, M0, Z, bound, costs, late, d
             if t < l:
                 for i in range(d):
                     for b in range(nb):
-                        Y[i, b] = h[i, b] + Z[n0 + b, t + 1, i]
+                        Y[i, b] = h[i, b] + Z[idx[n0 + b], t + 1, i]
                 for b in range(nb):
                     if bad[b]:
                         for i in range(d):

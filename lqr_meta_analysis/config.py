@@ -10,14 +10,18 @@ from typing import Any
 
 from .errors import ValidationError
 
-__all__ = ["METHODS", "ON_DIVERGENCE", "TrainConfig"]
+__all__ = ["METHODS", "MODEL_FREE_METHODS", "ON_DIVERGENCE", "TrainConfig"]
 
 #: ``zo``: Algorithm 2 one-point (the paper); ``zo2``: two-point (antithetic) ZO;
 #: ``maml``: exact meta-gradient; ``fomaml``: exact first-order MAML (Hessian term dropped);
-#: ``baseline``: exact gradient of ``sum_i p_i J_i`` (no adaptation).
-METHODS = ("zo", "zo2", "maml", "fomaml", "baseline")
+#: ``baseline``: exact gradient of ``sum_i p_i J_i`` (no adaptation); ``authors``: the update of
+#: the authors' public code (:func:`~lqr_meta_analysis.estimators.estimate_authors_direction`).
+METHODS = ("zo", "zo2", "maml", "fomaml", "baseline", "authors")
+#: The methods whose iterates only see rollouts.
+MODEL_FREE_METHODS = ("zo", "zo2", "authors")
 ON_DIVERGENCE = ("backtrack", "stop")
 _ORACLES = ("rollout", "expected", "ergodic")
+_DIRECTIONS = ("iid", "orthogonal", "antithetic")
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,21 @@ class TrainConfig:
         weighted by ``p``); an integer: that many systems drawn with replacement from ``p``.
     oracle : str
         ``"rollout"`` (model-free, default), ``"expected"`` or ``"ergodic"``.
+    baseline : bool
+        ZO methods: baseline-subtracted one-point estimates ``(J(K + U) - J(K)) U`` at both
+        levels (default False; not with ``zo2``). See :mod:`lqr_meta_analysis.estimators`.
+    directions : str
+        ZO methods: ``"iid"`` (default, the paper), ``"orthogonal"`` or ``"antithetic"``
+        direction sets (``antithetic`` not with ``zo2``).
+    common_noise : int
+        ZO methods: common random numbers with this many noise paths per estimate (0, the
+        default: independent noise per rollout, the paper).
+    precision : str
+        ZO methods: arithmetic of the compiled rollout kernel, ``"float64"`` (default) or
+        ``"float32"`` (stage costs summed in float64 either way).
+    clip : float
+        ``authors`` method: Frobenius-norm clip of each inner gradient estimate (10, as in the
+        authors' code; 0 disables clipping).
     tolerance : float
         ``epsilon``: stop once the (estimated) meta-gradient norm is ``<= tolerance``
         (default 1e-6; the paper gives no value).
@@ -82,6 +101,11 @@ class TrainConfig:
     horizon: int = 50
     batch_size: int | None = None
     oracle: str = "rollout"
+    baseline: bool = False
+    directions: str = "iid"
+    common_noise: int = 0
+    precision: str = "float64"
+    clip: float = 10.0
     tolerance: float = 1e-6
     seed: int = 0
     on_divergence: str = "backtrack"
@@ -109,9 +133,10 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise bad(name, "a positive integer")
-        v = self.max_backtracks
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise bad("max_backtracks", "an integer >= 0")
+        for name in ("max_backtracks", "common_noise"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise bad(name, "an integer >= 0")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise bad("seed", "an integer >= 0")
         if self.batch_size is not None and (
@@ -123,6 +148,7 @@ class TrainConfig:
             ("radius", True),
             ("eta", False),
             ("tolerance", False),
+            ("clip", False),
             ("growth_factor", True),
             ("divergence_bound", True),
         ):
@@ -136,11 +162,23 @@ class TrainConfig:
             ):
                 raise bad(name, "a finite number > 0" if lo_open else "a finite number >= 0")
             object.__setattr__(self, name, float(v))
-        for name, allowed in (("method", METHODS), ("on_divergence", ON_DIVERGENCE), ("oracle", _ORACLES)):
+        for name, allowed in (
+            ("method", METHODS),
+            ("on_divergence", ON_DIVERGENCE),
+            ("oracle", _ORACLES),
+            ("directions", _DIRECTIONS),
+            ("precision", ("float64", "float32")),
+        ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")
-        if not isinstance(self.record_exact, bool):
-            raise bad("record_exact", "true or false")
+        for name in ("record_exact", "baseline"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, "true or false")
+        if self.method == "zo2" and (self.baseline or self.directions == "antithetic"):
+            raise ValidationError(
+                "config: method 'zo2' (two-point) takes neither baseline = true nor directions = "
+                "'antithetic' (use method 'zo' with them)"
+            )
 
     # ------------------------------------------------------------------ I/O
     @classmethod

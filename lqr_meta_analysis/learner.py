@@ -14,7 +14,9 @@ Methods (``TrainConfig.method``), all on one interface:
 ``zo2``      Algorithm 2 with the two-point (antithetic) estimators;
 ``maml``     exact meta-gradient :func:`~lqr_meta_analysis.maml.meta_gradient`;
 ``fomaml``   exact first-order MAML (Hessian term dropped);
-``baseline`` exact gradient descent on ``sum_i p_i J_i(K)`` (no adaptation).
+``baseline`` exact gradient descent on ``sum_i p_i J_i(K)`` (no adaptation);
+``authors``  the update of the authors' public code (clipped perturbed-point ZO gradients of
+             two sampled systems, :func:`~lqr_meta_analysis.estimators.estimate_authors_direction`).
 
 The exact methods need every task's model (:func:`~lqr_meta_analysis.tasks.task_model`).
 
@@ -51,9 +53,9 @@ from numpy.typing import ArrayLike, NDArray
 from ._display import NotebookDisplay
 from ._linalg import spectral_radius_of
 from ._validation import as_gain
-from .config import TrainConfig
+from .config import MODEL_FREE_METHODS, TrainConfig
 from .errors import NotStabilizingError, ValidationError
-from .estimators import estimate_gradient, estimate_meta_gradient
+from .estimators import estimate_authors_direction, estimate_gradient, estimate_meta_gradient
 from .lqr import _hvp, evaluate
 from .maml import optimal_costs
 from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder
@@ -106,7 +108,6 @@ HISTORY_FIELDS = (
     "diagnostic_seconds",  # wall time of the exact diagnostics of the row (0 without them)
 )
 
-_ZO = ("zo", "zo2")
 #: Stream of the model-free check of the initial gain (iterations use keys (n,), n < 2**32).
 _INITIAL_PROBE_KEY = 2**32
 
@@ -388,7 +389,20 @@ def _direction(
     diag: dict[str, Any] | None,
 ) -> tuple[NDArray[np.float64], int, int, bool]:
     """The update direction of ``cfg.method`` at ``K``: (direction, rollouts, diverged, usable)."""
-    if cfg.method in _ZO:
+    if cfg.method == "authors":
+        est = estimate_authors_direction(
+            tasks,
+            K,
+            num_meta_samples=cfg.num_meta_samples,
+            num_inner_samples=cfg.num_inner_samples,
+            radius=cfg.radius,
+            horizon=cfg.horizon,
+            clip=cfg.clip or None,
+            rng=rng,
+            divergence_bound=cfg.divergence_bound,
+        )
+        return est.gradient, est.rollouts, est.diverged, est.used > 0
+    if cfg.method in MODEL_FREE_METHODS:
         est = estimate_meta_gradient(
             tasks,
             K,
@@ -400,6 +414,10 @@ def _direction(
             batch_size=cfg.batch_size,
             oracle=cfg.oracle,
             two_point=cfg.method == "zo2",
+            baseline=cfg.baseline,
+            directions=cfg.directions,
+            common_noise=cfg.common_noise,
+            precision=cfg.precision,
             rng=rng,
             divergence_bound=cfg.divergence_bound,
         )
@@ -443,7 +461,7 @@ def _accept_step(
     rollouts = 0
     for attempt in range(cfg.max_backtracks + 1):
         cand = K - a * G
-        if cfg.method in _ZO:
+        if cfg.method in MODEL_FREE_METHODS:
             pr = probe_stability(
                 tasks,
                 cand,
@@ -465,7 +483,7 @@ def _accept_step(
             how = "on_divergence='stop'" if cfg.on_divergence == "stop" else f"after {attempt} step halvings"
             message = (
                 f"iteration {n}: the step K - {a:.3g} grad destabilizes system(s) {who} "
-                f"(detected {'from rollouts' if cfg.method in _ZO else 'exactly'}); "
+                f"(detected {'from rollouts' if cfg.method in MODEL_FREE_METHODS else 'exactly'}); "
                 f"stopped {how}; K is the last stable iterate"
             )
             return None, 0.0, attempt, rollouts, message
@@ -507,11 +525,11 @@ def meta_step(
     """
     cfg = config
     K, n = state.K, state.iteration
-    if cfg.method not in _ZO and reference is None:
+    if cfg.method not in MODEL_FREE_METHODS and reference is None:
         raise ValidationError(f"method {cfg.method!r} needs the model of every task")
     t_diag = time.perf_counter()
     diag = None
-    if reference is not None and (cfg.record_exact or cfg.method not in _ZO):
+    if reference is not None and (cfg.record_exact or cfg.method not in MODEL_FREE_METHODS):
         diag = exact_diagnostics(reference.systems, K, cfg.eta, reference.J_star)
     t_diag = time.perf_counter() - t_diag if diag is not None else 0.0
     t0 = time.perf_counter()
@@ -524,7 +542,7 @@ def meta_step(
     row["grad_norm"] = gnorm
     step, backtracks, nxt = 0.0, 0, state
     if not usable:
-        if cfg.method in _ZO:
+        if cfg.method in MODEL_FREE_METHODS:
             message = (
                 f"iteration {n}: every rollout of the meta-gradient estimate diverged near K_n "
                 f"({ndiv} diverged); K_n is too close to the stability boundary for radius {cfg.radius:g}"
@@ -622,7 +640,7 @@ def train(
     reference = exact_reference(T)
     if reference is None:
         without = next(t.name for t in T if task_model(t) is None)
-        if cfg.method not in _ZO:
+        if cfg.method not in MODEL_FREE_METHODS:
             raise ValidationError(
                 f"method {cfg.method!r} needs the model of every task, but task {without!r} has none; "
                 "use method 'zo' or 'zo2'"

@@ -96,7 +96,8 @@ class RunFolder:
         if not isinstance(saved, dict) or saved.get("format") != CHECKPOINT_FORMAT:
             raise FileFormatError(f"{ck_path}: not a {CHECKPOINT_FORMAT} file")
         mine = self.config.to_dict()
-        theirs = dict(saved.get("config", {}))
+        # a field missing from an older checkpoint had its default value then
+        theirs = TrainConfig().to_dict() | dict(saved.get("config", {}))
         skip = ("iterations", "checkpoint_every")
         diff = sorted(key for key in mine if key not in skip and theirs.get(key) != mine[key])
         if diff:

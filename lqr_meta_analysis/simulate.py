@@ -14,6 +14,10 @@ stream is ``SeedSequence(entropy, spawn_key=(b,))``, where ``entropy`` is drawn 
 ``rng`` and the block size depends only on ``(horizon, d)``. The numbers therefore do not
 depend on ``chunk_size``, the backend's thread count or the machine's core count.
 
+Common random numbers: with ``paths`` (one integer per rollout), rollouts with the same index
+see the same ``x_0`` and ``w_t`` (the noise of path ``p`` is that of rollout ``p`` without
+``paths``), and only the ``max(paths) + 1`` distinct paths are drawn.
+
 Memory: rollouts are processed in chunks whose noise buffer is at most ``CHUNK_BYTES``, so
 the peak is bounded whatever the number of rollouts (besides the ``(N,)`` outputs and the
 caller's ``(N, k, d)`` gains).
@@ -39,6 +43,7 @@ from .systems import LQRSystem
 
 __all__ = [
     "DIVERGENCE_BOUND",
+    "PRECISIONS",
     "RolloutCosts",
     "rollout_costs",
     "expected_costs",
@@ -48,6 +53,8 @@ __all__ = [
 
 #: A rollout is declared diverged (and stopped) when a stage cost ``g_t`` exceeds this value.
 DIVERGENCE_BOUND = 1e12
+#: Arithmetic of the rollout simulation (:func:`rollout_costs`).
+PRECISIONS = ("float64", "float32")
 #: Upper bound on the bytes of one chunk's noise buffer.
 CHUNK_BYTES = 32 * 2**20
 _BLOCK_NORMALS = 2**16
@@ -116,6 +123,16 @@ def _horizon(horizon: int) -> int:
     return int(horizon)
 
 
+def _paths(paths: ArrayLike, N: int) -> NDArray[np.int64]:
+    index = np.asarray(paths)
+    if index.shape != (N,) or (index.size and (index.dtype.kind not in "iu" or index.min() < 0)):
+        raise ValueError(
+            f"paths must be {N} nonnegative integers (one noise path per rollout), got an array of "
+            f"shape {index.shape} and dtype {index.dtype}"
+        )
+    return np.ascontiguousarray(index, dtype=np.int64)
+
+
 def noise_block_size(horizon: int, d: int) -> int:
     """Rollouts per noise stream (a power of two depending only on ``(horizon, d)``).
 
@@ -136,18 +153,23 @@ class _Whitened:
     M0: NDArray[np.float64]
 
 
-def _whiten(system: LQRSystem) -> _Whitened:
+def _whiten(system: LQRSystem, dtype: type[np.floating] | np.dtype = np.float64) -> _Whitened:
+    """Whitened matrices (computed in float64, then stored in ``dtype``)."""
     # Psi is a validated float64 array (LQRSystem), so its Cholesky factor is float64
     L = cast("NDArray[np.float64]", np.linalg.cholesky(system.Psi))
     L0 = np.linalg.cholesky(system.Sigma0)
     Linv = np.linalg.inv(L)
+
+    def c(X: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.ascontiguousarray(X, dtype=dtype)
+
     return _Whitened(
-        At=np.ascontiguousarray(Linv @ system.A @ L),
-        Bt=np.ascontiguousarray(Linv @ system.B),
-        Qt=np.ascontiguousarray(L.T @ system.Q @ L),
-        R=np.ascontiguousarray(system.R),
-        L=L,
-        M0=np.ascontiguousarray(Linv @ L0),
+        At=c(Linv @ system.A @ L),
+        Bt=c(Linv @ system.B),
+        Qt=c(L.T @ system.Q @ L),
+        R=c(system.R),
+        L=c(L),
+        M0=c(Linv @ L0),
     )
 
 
@@ -162,8 +184,8 @@ def _fill_noise(Z: NDArray[np.float64], first: int, block: int, entropy: list[in
         gen = np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy, spawn_key=(b,))))
         skip = first + lo - b * block  # only nonzero if a chunk starts inside a block
         if skip:
-            gen.standard_normal((skip,) + Z.shape[1:])
-        gen.standard_normal(out=Z[lo:hi])
+            gen.standard_normal((skip,) + Z.shape[1:], dtype=Z.dtype)
+        gen.standard_normal(out=Z[lo:hi], dtype=Z.dtype)
 
     blocks = range(b0, (first + n - 1) // block + 1)
     if len(blocks) == 1 or Z.size < 2**19:
@@ -210,6 +232,8 @@ def rollout_costs(
     divergence_bound: float = DIVERGENCE_BOUND,
     chunk_size: int | None = None,
     backend: str = "auto",
+    paths: ArrayLike | None = None,
+    precision: str = "float64",
 ) -> RolloutCosts:
     """Simulate one rollout per gain and return Algorithm 1's empirical costs.
 
@@ -229,6 +253,13 @@ def rollout_costs(
         change the results.
     backend : {"auto", "numba", "numpy"}
         ``auto`` uses the compiled kernel when numba is installed.
+    paths : array_like of int, shape (N,), optional
+        Common random numbers: rollout ``n`` uses noise path ``paths[n]`` (module docstring);
+        the ``(max(paths) + 1, horizon + 1, d)`` noise of all paths is held at once.
+    precision : {"float64", "float32"}
+        Arithmetic of the simulation (noise, states, matrix-vector products); stage costs are
+        summed in float64 either way. float32 draws its normals from the float32 ziggurat, a
+        different stream than float64's.
 
     Returns
     -------
@@ -257,6 +288,9 @@ def rollout_costs(
         raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
     if backend == "numba" and not _kernels.HAVE_NUMBA:
         raise ValueError("backend 'numba' requested but numba is not installed")
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(map(repr, PRECISIONS))}, got {precision!r}")
+    dtype = np.dtype(precision)
     entropy = [int(x) for x in rng.integers(0, 2**63, size=4, dtype=np.int64)]
     block = noise_block_size(l, d)
     if chunk_size is None:
@@ -267,15 +301,25 @@ def rollout_costs(
         chunk = int(chunk_size)
         if chunk < 1:
             raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    w = _whiten(system)
+    w = _whiten(system, dtype)
     costs = np.empty(N)
     late = np.empty(N)
     diverged = np.empty(N, dtype=bool)
-    Zbuf = np.empty((min(chunk, N), l + 1, d))
+    if paths is None:
+        Zbuf = np.empty((min(chunk, N), l + 1, d), dtype)
+        index = np.arange(min(chunk, N), dtype=np.int64)
+    else:
+        index = _paths(paths, N)
+        Zbuf = np.empty((int(index.max(initial=-1)) + 1, l + 1, d), dtype)
+        _fill_noise(Zbuf, 0, block, entropy)
     for lo in range(0, N, chunk):
         hi = min(lo + chunk, N)
-        Z = Zbuf[: hi - lo]
-        _fill_noise(Z, lo, block, entropy)
+        if paths is None:
+            Z = Zbuf[: hi - lo]
+            _fill_noise(Z, lo, block, entropy)
+            idx = index[: hi - lo]
+        else:
+            Z, idx = Zbuf, index[lo:hi]
         if backend == "numba":
             parallel = (hi - lo) * l * d * (d + k) >= _PARALLEL_WORK
             name = "lanes" if d <= _LANES_MAX_D else "rollout"  # lanes: SIMD across rollouts
@@ -286,16 +330,19 @@ def rollout_costs(
                 w.Qt,
                 w.R,
                 w.L,
-                np.ascontiguousarray(K[lo:hi]),
+                np.ascontiguousarray(K[lo:hi], dtype=dtype),
                 w.M0,
                 Z,
+                idx,
                 bound,
                 costs[lo:hi],
                 late[lo:hi],
                 diverged[lo:hi],
             )
         else:
-            _simulate_numpy(w, K[lo:hi] @ w.L, Z, bound, costs[lo:hi], late[lo:hi], diverged[lo:hi])
+            _simulate_numpy(
+                w, K[lo:hi].astype(dtype) @ w.L, Z[idx], bound, costs[lo:hi], late[lo:hi], diverged[lo:hi]
+            )
     return RolloutCosts(costs, diverged, late, l)
 
 
