@@ -17,9 +17,11 @@ Claims and what is checked, for systems ``x+ = A_i x + B_i u`` and gains ``u = -
     theorem); with ``gamma`` also ``gamma^2 P_i - A_Ki^T P_i A_Ki >= 0``, hence
     ``rho(A_Ki) <= gamma``. Definiteness is decided by fraction-free symmetric elimination.
 ``no_common_stabilizer`` by ``motzkin``
-    Strict rows ``G_j vec(K) < c_j``, each *recomputed here from the systems data* for its named
-    family, that every stabilizing ``K`` satisfies, and multipliers ``y_j >= 0``, not all 0, with
-    ``sum_j y_j G_j = 0`` and ``sum_j y_j c_j <= 0``: adding the rows gives ``0 < 0``.
+    Strict rows ``f_j(K) > 0``, each *recomputed here from the systems data* for its named
+    family, that every stabilizing ``K`` satisfies, and multipliers ``y_j >= 0``, not all 0, such
+    that ``sum_j y_j f_j`` is identically a constant ``<= 0`` as a polynomial in ``vec(K)``: at a
+    stabilizer it would be ``> 0``. For affine rows ``f_j = c_j - G_j vec(K)`` this is
+    ``sum_j y_j G_j = 0``, ``sum_j y_j c_j <= 0``; ``coeff_hull`` rows have degree ``<= k``.
 ``no_common_stabilizer`` by ``uncontrollable_mode``
     Rows ``W`` (full row rank) of system ``i`` with ``W B_i = 0`` and ``W A_i = X W``: then
     ``W (A_i - B_i K) = X W`` for every ``K``, so every eigenvalue of ``X`` is one of
@@ -308,7 +310,10 @@ def rows_of(family: str, A: Matrix, B: Matrix) -> dict[str, tuple[list[Fraction]
         tr = sum((A[i][i] for i in range(d)), Fraction(0))
         g = [B[j][i] for i in range(k) for j in range(d)]  # tr(B K) = sum_ij B_ji K_ij
         return {"tr>-d": (g, d + tr), "tr<d": ([-v for v in g], d - tr)}
-    if k != 1 or (family == "jury2" and d != 2) or family not in ("jury2", "jury_det", "coeff_hull"):
+    if family == "coeff_hull" and k == 1:  # affine in K: the row -grad lambda_j . vec(K) < lambda_j(0)
+        return {row: ([-p.get((v,), Fraction(0)) for v in range(d)], p.get((), Fraction(0)))
+                for row, p in coeff_hull_polynomials(A, B).items()}
+    if k != 1 or (family == "jury2" and d != 2) or family not in ("jury2", "jury_det"):
         raise Malformed(f"family {family!r} is unknown or does not apply at (d, k) = ({d}, {k})")
     p0, P1 = charpoly_affine(A, [r[0] for r in B])  # p(z) = det(zI - A + bK)
 
@@ -316,17 +321,85 @@ def rows_of(family: str, A: Matrix, B: Matrix) -> dict[str, tuple[list[Fraction]
         f = sum((p0[j] * z ** (d - j) for j in range(d + 1)), Fraction(0))
         return [sum((P1[j][c] * z ** (d - j) for j in range(d + 1)), Fraction(0)) for c in range(d)], f
 
-    if family in ("jury2", "jury_det"):
-        s = (-1) ** d  # det(A - bK) = s p(0), det(I - A + bK) = p(1), det(I + A - bK) = s p(-1)
-        (g0, f0), (g1, f1), (gm, fm) = at(0), at(1), at(-1)
-        return {
-            "det<1": ([s * v for v in g0], 1 - s * f0),
-            "det>-1": ([-s * v for v in g0], 1 + s * f0),
-            "p(1)>0": ([-v for v in g1], f1),
-            "p(-1)>0": ([-s * v for v in gm], s * fm),
-        }
-    # coeff_hull: barycentric coordinates lam_j of the coefficient vector in the simplex of the
-    # coefficient vectors of (z - 1)^j (z + 1)^(d - j), j = 0..d; Schur-stable => all lam_j > 0.
+    s = (-1) ** d  # det(A - bK) = s p(0), det(I - A + bK) = p(1), det(I + A - bK) = s p(-1)
+    (g0, f0), (g1, f1), (gm, fm) = at(0), at(1), at(-1)
+    return {
+        "det<1": ([s * v for v in g0], 1 - s * f0),
+        "det>-1": ([-s * v for v in g0], 1 + s * f0),
+        "p(1)>0": ([-v for v in g1], f1),
+        "p(-1)>0": ([-s * v for v in gm], s * fm),
+    }
+
+
+# ---------------------------------------------------------------- polynomials in vec(K)
+
+#: A polynomial in ``vec(K)`` (row-major): sorted tuple of variable indices -> exact coefficient.
+Poly = dict[tuple[int, ...], Fraction]
+#: Largest ``n_systems d^4 (d + 1)^k`` (the cost of :func:`closed_loop_charpoly` on all systems)
+#: this checker takes on; above it, it says that it cannot check rather than running for minutes.
+MAX_POLY_WORK = 2 * 10**7
+
+
+def closed_loop_charpoly(A: Matrix, B: Matrix) -> list[Poly]:
+    """``[p_0, ..., p_d]`` with ``det(zI - A + BK) = sum_j p_j(K) z^(d-j)``, polynomials in ``vec(K)``.
+
+    ``p_j = q_j / D^j`` with ``q_j`` the coefficients of ``det(zI - M)``, ``M = D (A - BK)`` (``D``
+    clears the denominators of ``A`` and ``B``), by Faddeev-LeVerrier in integer polynomials:
+    ``N_0 = I``, ``q_j = -tr(M N_(j-1)) / j``, ``N_j = M N_(j-1) + q_j I``. Every monomial taking
+    two entries from one row of ``K`` is dropped at every step. This is exact: such monomials form an ideal (a product with one of them is one of them), so the kept
+    part of ``M N`` depends only on the kept part of ``N``; and the true ``q_j`` has none
+    (``BK = sum_a b_a kappa_a`` over the rows ``kappa_a`` of ``K``, and a determinant is affine in
+    each rank-one term, ``det(X + b kappa) = det X + kappa adj(X) b``).
+    """
+    d, k = len(A), len(B[0])
+    NA, DA = integer_matrix(A)
+    NB, DB = integer_matrix(B)
+    D = lcm(DA, DB)
+    NA = [[x * (D // DA) for x in r] for r in NA]
+    NB = [[x * (D // DB) for x in r] for r in NB]
+
+    def times_M(N: list[list[dict]]) -> list[list[dict]]:  # M N, M = NA - NB K, dropping repeated rows
+        out: list[list[dict]] = [[{} for _ in range(d)] for _ in range(d)]
+        for r in range(d):
+            for c in range(d):
+                acc = out[r][c]
+                for l in range(d):
+                    if NA[r][l]:
+                        for m, v in N[l][c].items():
+                            acc[m] = acc.get(m, 0) + NA[r][l] * v
+                for a in range(k):  # -(NB K N)[r][c] = -sum_a NB[r][a] sum_l K[a][l] N[l][c]
+                    if NB[r][a]:
+                        for l in range(d):
+                            for m, v in N[l][c].items():
+                                if all(x // d != a for x in m):
+                                    key = tuple(sorted((*m, a * d + l)))
+                                    acc[key] = acc.get(key, 0) - NB[r][a] * v
+        return out
+
+    N = [[{(): 1} if r == c else {} for c in range(d)] for r in range(d)]
+    q: list[dict[tuple[int, ...], int]] = [{(): 1}]
+    for j in range(1, d + 1):
+        MN = times_M(N)
+        tr: dict[tuple[int, ...], int] = {}
+        for i in range(d):
+            for m, v in MN[i][i].items():
+                tr[m] = tr.get(m, 0) + v
+        if any(v % j for v in tr.values()):
+            raise ArithmeticError("Faddeev-LeVerrier: inexact division")  # impossible for integers
+        qj = {m: -v // j for m, v in tr.items() if v}
+        q.append(qj)
+        for i in range(d):
+            for m, v in qj.items():
+                MN[i][i][m] = MN[i][i].get(m, 0) + v
+        N = MN
+    return [{m: Fraction(v, D**j) for m, v in qj.items() if v} for j, qj in enumerate(q)]
+
+
+def coeff_hull_polynomials(A: Matrix, B: Matrix) -> dict[str, Poly]:
+    """``{"lambda_j": lambda_j(K)}``, ``j = 0..d``: the barycentric coordinates of the coefficient
+    vector of ``det(zI - A + BK)`` (leading 1 included) in the simplex of the coefficient vectors
+    of ``(z - 1)^j (z + 1)^(d - j)``; Schur-stable implies every ``lambda_j > 0`` (Fam & Meditch)."""
+    d = len(A)
     verts = []
     for j in range(d + 1):
         v = [1]
@@ -336,17 +409,43 @@ def rows_of(family: str, A: Matrix, B: Matrix) -> dict[str, tuple[list[Fraction]
             v = poly_mul(v, [1, 1])
         verts.append(v)
     V = [[Fraction(verts[j][r]) for j in range(d + 1)] for r in range(d + 1)]  # columns = vertices
-    rhs = [[p0[r]] + P1[r][:] for r in range(d + 1)]
-    L = solve(V, rhs)  # lam_j(K) = L[j][0] + L[j][1:] . K
-    return {f"lambda_{j}": ([-v for v in L[j][1:]], L[j][0]) for j in range(d + 1)}
+    L = solve(V, [[Fraction(int(r == c)) for c in range(d + 1)] for r in range(d + 1)])  # V^-1
+    coeffs = closed_loop_charpoly(A, B)
+    out = {}
+    for j in range(d + 1):
+        lam: Poly = {}
+        for r, p in enumerate(coeffs):
+            for m, v in p.items():
+                lam[m] = lam.get(m, Fraction(0)) + L[j][r] * v
+        out[f"lambda_{j}"] = {m: v for m, v in lam.items() if v}
+    return out
+
+
+def row_polynomials(family: str, A: Matrix, B: Matrix) -> dict[str, Poly]:
+    """The rows of :func:`rows_of` as polynomials ``f`` with the row meaning ``f(K) > 0``
+    (``f = c - G . vec(K)``); ``coeff_hull`` at any ``k`` (degree ``<= k``)."""
+    if family == "coeff_hull":
+        return coeff_hull_polynomials(A, B)
+    out = {}
+    for row, (G, c) in rows_of(family, A, B).items():
+        f: Poly = {(v,): -g for v, g in enumerate(G) if g}
+        if c:
+            f[()] = c
+        out[row] = f
+    return out
 
 
 def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> str:
     rows = field(ref, "rows", "refutation")
     if not isinstance(rows, list) or not rows:
         raise Malformed("refutation.rows: expected a nonempty list")
+    if len(data) * d**4 * (d + 1) ** k > MAX_POLY_WORK and any(
+            isinstance(r, dict) and r.get("family") == "coeff_hull" for r in rows):
+        raise NotProved(f"too large for this checker: n d^4 (d + 1)^k = {len(data) * d**4 * (d + 1) ** k} "
+                        f"exceeds {MAX_POLY_WORK} (cannot check the coeff_hull rows)")
     cache: dict = {}
-    comb, rhs, positive = [Fraction(0)] * (d * k), Fraction(0), False
+    total: Poly = {}  # sum_j y_j f_j, each row being f_j(K) > 0
+    positive = False
     for n, r in enumerate(rows):
         where = f"refutation.rows[{n}]"
         fam, i, row = field(r, "family", where), field(r, "system", where), field(r, "row", where)
@@ -356,22 +455,26 @@ def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> st
         if y < 0:
             raise NotProved(f"{where}: multiplier {y} of {fam} row {row!r} of system {i} is negative")
         if (fam, i) not in cache:
-            cache[fam, i] = rows_of(str(fam), *data[i])
+            cache[fam, i] = row_polynomials(str(fam), *data[i])
         if row not in cache[fam, i]:
             raise Malformed(f"{where}: family {fam!r} has no row {row!r} (rows: {sorted(cache[fam, i])})")
-        G, c = cache[fam, i][row]
-        comb = [s + y * g for s, g in zip(comb, G, strict=True)]
-        rhs += y * c
+        for m, v in cache[fam, i][row].items():
+            total[m] = total.get(m, Fraction(0)) + y * v
         positive = positive or y > 0
     if not positive:
         raise NotProved("refutation: every multiplier is zero")
-    if any(v != 0 for v in comb):
-        j = next(j for j, v in enumerate(comb) if v != 0)
-        raise NotProved(f"refutation: sum_j y_j G_j != 0 (entry {j} of vec(K) is {comb[j]})")
+    left = sorted(m for m, v in total.items() if m and v)
+    if left:
+        m = left[0]
+        what = (f"entry {m[0]} of vec(K)" if len(m) == 1
+                else "monomial " + " ".join(f"K[{x // d}][{x % d}]" for x in m))
+        raise NotProved(f"refutation: sum_j y_j G_j != 0 (the coefficient of {what} is {-total[m]})")
+    rhs = total.get((), Fraction(0))
     if rhs > 0:
         raise NotProved(f"refutation: sum_j y_j c_j = {rhs} > 0, the rows are compatible")
+    shown = str(rhs) if len(str(rhs)) <= 40 else f"{float(rhs):.6g} (exactly a long p/q)"
     return (f"no K stabilizes all {len(data)} systems: the {len(rows)} strict rows weighted by their "
-            f"multipliers add up to 0 < {rhs}, which is false")
+            f"multipliers add up to 0 < {shown}, which is false")
 
 
 def rank_and_pivots(W: Matrix) -> list[int]:

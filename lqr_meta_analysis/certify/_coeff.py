@@ -30,8 +30,10 @@ vectors and inverting by inclusion-exclusion (:func:`closed_loop_coefficients`).
 For ``k = 1`` the conditions are affine in ``K``: :func:`coeff_hull_system` builds the strict LP of
 :mod:`._lp` (infeasible -> refuted with exact Motzkin multipliers). It implies the trace test
 (``lambda`` summed with weights ``d - 2j`` gives ``c_1 = -tr``) and is strictly stronger for
-``d >= 3`` (tests build a set the trace test cannot refute). For ``k >= 2`` the rows are polynomial
-and are used by the moment relaxation (:mod:`._moment`).
+``d >= 3`` (tests build a set the trace test cannot refute). For ``k >= 2`` the rows are polynomial:
+the LP treats their monomials as free variables (a relaxation; its Motzkin multipliers make
+``sum y lambda_j(c_i(K))`` a constant ``<= 0`` identically in ``K``, which the standalone checker
+re-checks), and the moment relaxation (:mod:`._moment`) uses them too.
 """
 
 from __future__ import annotations

@@ -14,7 +14,10 @@ from dataclasses import dataclass
 from .. import certcheck
 from .._atomic import write_json
 from ..systems import as_system_set
+from ._coeff import coeff_hull_system
 from ._lp import MotzkinCertificate
+from ._moment import BranchCertificate, MomentCertificate
+from ._recheck import recheck_refutation
 from .exact import (
     PROOF_BUDGET,
     ExactProof,
@@ -25,7 +28,11 @@ from .exact import (
     prove_uncontrollable_mode,
 )
 
-__all__ = ["Proof", "prove_verdict", "unproved", "systems_block", "certificate_document", "write_certificate"]
+#: Why a proved Positivstellensatz refutation (``moment_sdp``) has no certificate file.
+NOT_CHECKABLE = "not checkable by the standalone checker; no certificate file written"
+
+__all__ = ["NOT_CHECKABLE", "Proof", "prove_verdict", "unproved", "systems_block", "certificate_document",
+           "write_certificate"]
 
 @dataclass(frozen=True)
 class Proof:
@@ -34,7 +41,9 @@ class Proof:
     Attributes
     ----------
     verdict : str
-        ``"proved"``: the independent checker accepts the claim block. Otherwise the evidence is
+        ``"proved"``: the independent checker accepts the claim block, or (``moment_sdp``, then
+        ``block`` is None) the package's exact re-check accepts the Positivstellensatz identity,
+        which the standalone checker has no rule for (``reason`` says so). Otherwise the evidence is
         floating-point only and ``reason`` says why the exact step did not prove it:
         ``"certified"`` for a stabilizer (numpy re-check with margin), ``"numerical"`` for a
         refutation (e.g. a PBH test on a nearly, not exactly, uncontrollable mode).
@@ -84,8 +93,9 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         return None
     method, cert = result.refutation.method, result.refutation.certificate
     if isinstance(cert, MotzkinCertificate):
+        variables = coeff_hull_system(S)[1] if method == "coeff_hull" else None
         try:
-            ids = identify_rows(S, cert.G_rows, cert.c)
+            ids = identify_rows(S, cert.G_rows, cert.c, variables)
         except ValueError as exc:
             return Proof("numerical", f"the LP rows cannot be named for the checker: {exc}",
                          "no_common_stabilizer", None, time.perf_counter() - t0)
@@ -102,6 +112,14 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         pbh = prove_uncontrollable_mode(S[index], index)
         block, reason = pbh.block, pbh.reason
         verdict = "proved" if pbh.status == "proved" else "numerical"
+    elif isinstance(cert, MomentCertificate | BranchCertificate):
+        ok, how = recheck_refutation(S, result.refutation)
+        if not ok:
+            return Proof("numerical", f"the exact re-check of the {method} certificate failed ({how})",
+                         "no_common_stabilizer", None, time.perf_counter() - t0)
+        return Proof("proved", f"proved in exact rational arithmetic by the package ({how}, "
+                     f"_moment.check_certificate); {NOT_CHECKABLE}", "no_common_stabilizer", None,
+                     time.perf_counter() - t0)
     else:
         return Proof("numerical", f"the independent checker has no rule for a refutation by {method!r}",
                      "no_common_stabilizer", None, time.perf_counter() - t0)

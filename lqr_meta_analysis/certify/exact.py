@@ -16,7 +16,8 @@ checker accepts the certificate.
   longer form is tried, and finally the float values themselves.
 * **Motzkin refutations** (:func:`identify_rows`, :func:`motzkin_rows`): the LP's rows are named
   by family (``slab``, ``jury2``, ``trace``, ``jury_det``, ``coeff_hull``), so the checker
-  recomputes each from the data.
+  recomputes each from the data; the rows of the lifted ``coeff_hull`` LP (``k >= 2``, in
+  monomials of ``vec(K)``) are matched as polynomials in ``vec(K)``.
 * **PBH refutations** (:func:`prove_uncontrollable_mode`): the controllable subspace
   ``span[B, AB, ..., A^(d-1) B]`` is computed exactly; if it is proper, a basis ``W`` of its
   left annihilator satisfies ``W B = 0`` and ``W A = X W``, and the refutation is exact when ``X``
@@ -239,13 +240,18 @@ FAMILIES = ("slab", "jury2", "trace", "jury_det", "coeff_hull")
 
 
 def identify_rows(
-    systems, G_rows: Sequence[Sequence[Fraction]], c: Sequence[Fraction]
+    systems,
+    G_rows: Sequence[Sequence[Fraction]],
+    c: Sequence[Fraction],
+    variables: Sequence[tuple[int, ...]] | None = None,
 ) -> list[tuple[str, int, str]]:
-    """``(family, system, row)`` of each strict row ``G_j . vec(K) < c_j`` of an LP refutation.
+    """``(family, system, row)`` of each strict row ``G_j . X < c_j`` of an LP refutation.
 
-    Each row is matched *by value* against the rows that :func:`certcheck.rows_of` computes from
-    the data for every family that applies at ``(d, k)``, so the names do not depend on how
-    the LP was assembled (:mod:`._lp`, or the coefficient-hull LP).
+    ``X`` are monomials of ``vec(K)`` (``variables``, tuples of ``vec`` indices; default
+    ``vec(K)`` itself), e.g. the lifted monomials of the ``coeff_hull`` LP for ``k >= 2``. Each row,
+    as the polynomial ``c_j - G_j . X`` in ``vec(K)``, is matched *by value* against the rows that
+    :func:`certcheck.row_polynomials` computes from the data for every family that applies at
+    ``(d, k)``, so the names do not depend on how the LP was assembled.
 
     Raises
     ------
@@ -254,20 +260,23 @@ def identify_rows(
     """
     S = as_system_set(systems)
     data = exact_systems(S)
-    table: dict[tuple[tuple[Fraction, ...], Fraction], tuple[str, int, str]] = {}
+    if variables is None:
+        variables = [(v,) for v in range(S.d * S.k)]
+    table: dict[frozenset, tuple[str, int, str]] = {}
     out: list[tuple[str, int, str]] = []
     pending = list(FAMILIES)
     for j, (G, cj) in enumerate(zip(G_rows, c, strict=True)):
-        key = (tuple(G), cj)
+        key = frozenset([((), cj), *((m, -g) for m, g in zip(variables, G, strict=True))]) - {
+            (m, 0) for m in [(), *variables]}
         while key not in table and pending:
             fam = pending.pop(0)
             for i, (A, B) in enumerate(data):
                 try:
-                    rows = certcheck.rows_of(fam, A, B)
+                    rows = certcheck.row_polynomials(fam, A, B)
                 except certcheck.Malformed:  # the family does not apply at this (d, k)
                     break
-                for name, (g, cc) in rows.items():
-                    table.setdefault((tuple(g), cc), (fam, i, name))
+                for name, f in rows.items():
+                    table.setdefault(frozenset(f.items()), (fam, i, name))
         if key not in table:
             raise ValueError(f"row {j} of the refutation is none of the families {FAMILIES}")
         out.append(table[key])
@@ -276,16 +285,24 @@ def identify_rows(
 
 def motzkin_rows(systems, row_ids: Sequence[tuple[str, int, str]], multipliers: Sequence[str]) -> list[dict]:
     """The certificate's ``rows``: family, system, row name, multiplier, and (for display only)
-    the row ``G . vec(K) < c`` recomputed exactly by :func:`certcheck.rows_of`."""
+    the row recomputed exactly by :func:`certcheck.row_polynomials`: ``G . vec(K) < c`` for an
+    affine row, else the polynomial ``f`` of ``f(K) > 0`` as ``[[vec indices], coefficient]`` terms."""
     data = exact_systems(systems)
+    n = len(data[0][0]) * len(data[0][1][0])
     cache: dict = {}
     rows = []
     for (fam, i, row), y in zip(row_ids, multipliers, strict=True):
         if (fam, i) not in cache:
-            cache[fam, i] = certcheck.rows_of(fam, *data[i])
-        G, c = cache[fam, i][row]
-        rows.append({"family": fam, "system": i, "row": row, "multiplier": str(Fraction(y)),
-                     "G": [fraction_str(v) for v in G], "c": fraction_str(c)})
+            cache[fam, i] = certcheck.row_polynomials(fam, *data[i])
+        f = cache[fam, i][row]
+        entry = {"family": fam, "system": i, "row": row, "multiplier": str(Fraction(y))}
+        if all(len(m) <= 1 for m in f):
+            entry["G"] = [fraction_str(-f.get((v,), Fraction(0))) for v in range(n)]
+            entry["c"] = fraction_str(f.get((), Fraction(0)))
+        else:
+            terms = sorted(f.items(), key=lambda t: (len(t[0]), t[0]))
+            entry["f"] = [[list(m), fraction_str(v)] for m, v in terms]
+        rows.append(entry)
     return rows
 
 

@@ -117,6 +117,9 @@ def _write_certificate(path: str, result: Any, provenance: dict[str, Any]) -> No
     proof = result.proof
     if proof is None or proof.block is None:
         why = "the verdict is inconclusive" if proof is None else proof.reason
+        if proof is not None and proof.proved:
+            why = (f"the {result.decided_by} refutation is proved in the package but not checkable by the "
+                   "standalone checker")
         print(f"note: no certificate written to {path}: {why}", file=sys.stderr)
         return
     write_certificate(path, certificate_document(result.systems, proof, provenance=provenance))
@@ -159,6 +162,8 @@ def _first_line(data: dict[str, Any]) -> str:
     exact = ""
     if proof.get("verdict") == "proved":
         exact = "; proved exactly"
+        if "not checkable by the standalone checker" in str(proof.get("reason")):
+            exact = "; proved exactly in the package, not checkable by the standalone checker"
     elif proof:
         exact = f"; {proof.get('verdict')} in floating point only, not proved exactly"
     if data["decided_by"] == "none":
