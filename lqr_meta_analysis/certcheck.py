@@ -346,8 +346,9 @@ def closed_loop_charpoly(A: Matrix, B: Matrix) -> list[Poly]:
     ``p_j = q_j / D^j`` with ``q_j`` the coefficients of ``det(zI - M)``, ``M = D (A - BK)`` (``D``
     clears the denominators of ``A`` and ``B``), by Faddeev-LeVerrier in integer polynomials:
     ``N_0 = I``, ``q_j = -tr(M N_(j-1)) / j``, ``N_j = M N_(j-1) + q_j I``. Every monomial taking
-    two entries from one row of ``K`` is dropped at every step. This is exact: such monomials form an ideal (a product with one of them is one of them), so the kept
-    part of ``M N`` depends only on the kept part of ``N``; and the true ``q_j`` has none
+    two entries from one row of ``K`` is dropped at every step. This is exact: such monomials form
+    an ideal (a product with one of them is one of them), so the kept part of ``M N`` depends only
+    on the kept part of ``N``; and the true ``q_j`` has none
     (``BK = sum_a b_a kappa_a`` over the rows ``kappa_a`` of ``K``, and a determinant is affine in
     each rank-one term, ``det(X + b kappa) = det X + kappa adj(X) b``).
     """
@@ -415,9 +416,9 @@ def coeff_hull_polynomials(A: Matrix, B: Matrix) -> dict[str, Poly]:
     for j in range(d + 1):
         lam: Poly = {}
         for r, p in enumerate(coeffs):
-            for m, v in p.items():
-                lam[m] = lam.get(m, Fraction(0)) + L[j][r] * v
-        out[f"lambda_{j}"] = {m: v for m, v in lam.items() if v}
+            for m, x in p.items():
+                lam[m] = lam.get(m, Fraction(0)) + L[j][r] * x
+        out[f"lambda_{j}"] = {m: x for m, x in lam.items() if x}
     return out
 
 
