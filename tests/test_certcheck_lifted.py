@@ -139,3 +139,42 @@ def test_moment_refutation_is_proved_but_writes_no_certificate(tmp_path, capsys)
     notes = [ln for ln in io.err.splitlines() if "no certificate written" in ln]
     assert len(notes) == 1 and "not checkable by the standalone checker" in notes[0]
     assert not cert.exists()
+
+
+def test_above_the_checker_limit_the_package_proof_stands_without_a_file(lifted, monkeypatch):
+    from lqr_meta_analysis.certify import certify_common_stabilizer
+    from lqr_meta_analysis.certify.certificate import NOT_CHECKABLE, prove_verdict
+    from lqr_meta_analysis.io import load_systems
+
+    sys_path, _, _ = lifted
+    S = load_systems(sys_path)
+    c = certify_common_stabilizer(S, methods=("coeff_hull",), prove=False)
+    assert c.method == "coeff_hull"
+    monkeypatch.setattr(certcheck, "MAX_POLY_WORK", 1000)
+    proof = prove_verdict(S, c)
+    assert proof is not None and proof.verdict == "proved" and proof.block is None
+    assert "exceeds the standalone checker's limit 1000" in proof.reason and NOT_CHECKABLE in proof.reason
+    assert "Motzkin multipliers re-checked exactly" in proof.reason
+
+
+def test_standalone_script_checks_a_lifted_certificate_with_the_standard_library(lifted, tmp_path):
+    """``python -I`` on a copy of certcheck.py: the polynomial path imports nothing else."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    _, _, doc = lifted
+    shutil.copy(Path(certcheck.__file__), tmp_path / "certcheck.py")
+    (tmp_path / "c.json").write_text(json.dumps(doc))
+    (tmp_path / "probe.py").write_text(
+        "import runpy, sys\nsys.argv = ['certcheck.py', 'c.json']\n"
+        "try:\n    runpy.run_path('certcheck.py', run_name='__main__')\n"
+        "except SystemExit:\n"
+        "    bad = ('numpy', 'scipy', 'cvxpy', 'lqr_meta_analysis')\n"
+        "    print('IMPORTED', sorted(m for m in bad if m in sys.modules))\n"
+        "    raise\n")
+    r = subprocess.run([sys.executable, "-I", "probe.py"], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("PROVED: no K stabilizes all") and "IMPORTED []" in r.stdout
