@@ -153,7 +153,7 @@ def test_above_the_checker_limit_the_package_proof_stands_without_a_file(lifted,
     monkeypatch.setattr(certcheck, "MAX_POLY_WORK", 1000)
     proof = prove_verdict(S, c)
     assert proof is not None and proof.verdict == "proved" and proof.block is None
-    assert "exceeds the standalone checker's limit 1000" in proof.reason and NOT_CHECKABLE in proof.reason
+    assert "exceeds its limit 1000" in proof.reason and NOT_CHECKABLE in proof.reason
     assert "Motzkin multipliers re-checked exactly" in proof.reason
 
 

@@ -29,7 +29,7 @@ from .exact import (
 )
 
 #: Why a proved Positivstellensatz refutation (``moment_sdp``) has no certificate file.
-NOT_CHECKABLE = "not checkable by the standalone checker; no certificate file written"
+NOT_CHECKABLE = "not checkable by the standalone checker"
 
 __all__ = ["NOT_CHECKABLE", "Proof", "prove_verdict", "unproved", "systems_block", "certificate_document",
            "write_certificate"]
@@ -94,8 +94,8 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
     method, cert = result.refutation.method, result.refutation.certificate
     work = len(S) * S.d**4 * (S.d + 1) ** S.k
     if method == "coeff_hull" and S.k >= 2 and work > certcheck.MAX_POLY_WORK:
-        return _package_only(S, result.refutation, t0, f"n d^4 (d + 1)^k = {work} exceeds the standalone "
-                             f"checker's limit {certcheck.MAX_POLY_WORK}, so it is")
+        return _package_only(S, result.refutation, t0,
+                             f" (n d^4 (d + 1)^k = {work} exceeds its limit {certcheck.MAX_POLY_WORK})")
     if isinstance(cert, MotzkinCertificate):
         variables = coeff_hull_system(S)[1] if method == "coeff_hull" else None
         try:
@@ -117,22 +117,23 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         block, reason = pbh.block, pbh.reason
         verdict = "proved" if pbh.status == "proved" else "numerical"
     elif isinstance(cert, MomentCertificate | BranchCertificate):
-        return _package_only(S, result.refutation, t0, "the standalone checker has no rule for it, so it is")
+        return _package_only(S, result.refutation, t0, " (it has no rule for this refutation)")
     else:
         return Proof("numerical", f"the independent checker has no rule for a refutation by {method!r}",
                      "no_common_stabilizer", None, time.perf_counter() - t0)
     return Proof(verdict, reason, "no_common_stabilizer", block, time.perf_counter() - t0)
 
 
-def _package_only(S, refutation, t0: float, why: str) -> Proof:
+def _package_only(S, refutation, t0: float, why: str = "") -> Proof:
     """A refutation proved by the package's exact re-check (:func:`~._recheck.recheck_refutation`:
     rows or constraints rebuilt from the data) that the standalone checker cannot take."""
     ok, how = recheck_refutation(S, refutation)
     if not ok:
         return Proof("numerical", f"the exact re-check of the {refutation.method} certificate failed ({how})",
                      "no_common_stabilizer", None, time.perf_counter() - t0)
-    return Proof("proved", f"proved in exact rational arithmetic by the package ({how}); {why} "
-                 f"{NOT_CHECKABLE}", "no_common_stabilizer", None, time.perf_counter() - t0)
+    reason = f"proved in exact rational arithmetic by the package ({how}); {NOT_CHECKABLE}{why}"
+    return Proof("proved", f"{reason}; no certificate file written", "no_common_stabilizer", None,
+                 time.perf_counter() - t0)
 
 
 def unproved(result, reason: str) -> Proof | None:
