@@ -186,7 +186,7 @@ def definiteness(M: list[list[int]]) -> str:
 
 
 def charpoly_affine(A: Matrix, b: list[Fraction]) -> tuple[list[Fraction], Matrix]:
-    """``(p0, P1)`` with ``det(zI - A + b K) = sum_j (p0[j] + P1[j] . K) z^(d-j)`` for 1 x d ``K``.
+    """``(p0, P1)`` with ``det(zI - A + b K) = sum_j (p0[j] + P1[j] @ K) z^(d-j)`` for 1 x d ``K``.
 
     ``det(zI - A + bK) = det(zI - A) + K adj(zI - A) b`` (matrix determinant lemma), and by
     Faddeev-LeVerrier ``adj(zI - A) = sum_j z^(d-1-j) N_j`` with ``N_0 = I``,
@@ -234,7 +234,8 @@ def poly_mul(p: list[int], q: list[int]) -> list[int]:
 
 
 def schur_stable(p: list[Fraction]) -> bool:
-    """All roots of ``p[0] z^m + ... + p[m]`` in the open unit disk (Schur-Cohn recursion)."""
+    """All roots of the polynomial with coefficients ``p`` (highest power first) lie in the open
+    unit disk (Schur-Cohn recursion)."""
     p = p[:]
     while len(p) > 1:
         lead, const = p[0], p[-1]
@@ -299,7 +300,7 @@ def check_stabilizer(cert: dict, d: int, k: int, names: list[str], data: list) -
 
 
 def rows_of(family: str, A: Matrix, B: Matrix) -> dict[str, tuple[list[Fraction], Fraction]]:
-    """The strict rows ``G . vec(K) < c`` (``vec`` row-major) of one system for a family."""
+    """The strict rows ``G @ vec(K) < c`` (``vec`` row-major) of one system for a family."""
     d, k = len(A), len(B[0])
     if family == "slab":
         if d != 1:
@@ -424,7 +425,7 @@ def coeff_hull_polynomials(A: Matrix, B: Matrix) -> dict[str, Poly]:
 
 def row_polynomials(family: str, A: Matrix, B: Matrix) -> dict[str, Poly]:
     """The rows of :func:`rows_of` as polynomials ``f`` with the row meaning ``f(K) > 0``
-    (``f = c - G . vec(K)``); ``coeff_hull`` at any ``k`` (degree ``<= k``)."""
+    (``f = c - G @ vec(K)``); ``coeff_hull`` at any ``k`` (degree ``<= k``)."""
     if family == "coeff_hull":
         return coeff_hull_polynomials(A, B)
     out = {}

@@ -163,6 +163,9 @@ def sample_directions(
     ``(n_sets, M, k, d)``: i.i.d. uniform, orthogonal blocks, or antithetic pairs (module
     docstring). Every direction is marginally uniform on the sphere.
 
+    Paper: the perturbations ``U ~ Unif(S_r)`` of eq. (steinidtty) and Algorithms 1-2 (``iid``);
+    the orthogonal and antithetic sets are not in the paper.
+
     Examples
     --------
     >>> U = sample_directions(1, 4, 2, 2, 0.1, rng=0, directions="orthogonal")[0].reshape(4, 4)

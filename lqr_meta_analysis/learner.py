@@ -121,7 +121,10 @@ class ExactReference:
 
 
 def exact_reference(tasks: TaskSet) -> ExactReference | None:
-    """The :class:`ExactReference` of ``tasks``, or None if some task has no model."""
+    """The :class:`ExactReference` of ``tasks``, or None if some task has no model.
+
+    Paper: the optimal costs ``J_i(K^{i*})`` of the cost ratio of Section VI (Fig. 1).
+    """
     models = tasks.models()
     return None if models is None else ExactReference(models, optimal_costs(models))
 
@@ -377,7 +380,10 @@ class TrainState:
 
 
 def iteration_rng(seed: int, n: int) -> np.random.Generator:
-    """The generator of iteration ``n``: ``SeedSequence(seed, spawn_key=(n,))`` (resumable)."""
+    """The generator of iteration ``n``: ``SeedSequence(seed, spawn_key=(n,))`` (resumable).
+
+    Not in the paper: the random stream of iteration ``n`` of Algorithm 3.
+    """
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n,)))
 
 

@@ -2,12 +2,17 @@
 
 Files (all written atomically):
 
-``config.toml`` / ``config.json``  the :class:`~lqr_meta_analysis.config.TrainConfig` used
-``history.jsonl``                  one JSON object per iteration (``learner.HISTORY_FIELDS``)
-``checkpoint.json``                ``{"format": "lqr-meta/checkpoint", "version": 1, "iteration", "K",
-                                   "config"}``, every ``checkpoint_every`` iterations and at the end
-``final_gain.json``                ``lqr-meta/gain``
-``summary.json``                   ``lqr-meta/train-summary`` (``learner.run_summary``)
+``config.toml``, ``config.json``
+    the :class:`~lqr_meta_analysis.config.TrainConfig` used
+``history.jsonl``
+    one JSON object per iteration (``learner.HISTORY_FIELDS``)
+``checkpoint.json``
+    ``{"format": "lqr-meta/checkpoint", "version": 1, "iteration", "K", "config"}``, every
+    ``checkpoint_every`` iterations and at the end
+``final_gain.json``
+    ``lqr-meta/gain``
+``summary.json``
+    ``lqr-meta/train-summary`` (``learner.run_summary``)
 
 A :class:`RunFolder` without a path keeps the history in memory and only shows progress.
 """

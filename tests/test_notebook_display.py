@@ -87,7 +87,7 @@ def test_audit_and_training_results_display() -> None:
     S = lm.examples.load("paper-1x1")
     K = 0.5 * lm.optimal_gain(S[0])[0]
     audit = audit_policy(S, K, eta=1e-5, lower_bounds=False)
-    data = {"per_system": audit.to_dict()["per_system"], **audit.to_dict()}
+    data = audit.to_document(provenance=False)  # the lqr-meta/audit JSON the display is built from
     assert _numbers_agree(audit._repr_html_(), data) >= 5 * 6
     assert repr(audit).startswith("PolicyAudit(n=5, all_stabilizing=True")
 

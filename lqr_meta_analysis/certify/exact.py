@@ -245,11 +245,11 @@ def identify_rows(
     c: Sequence[Fraction],
     variables: Sequence[tuple[int, ...]] | None = None,
 ) -> list[tuple[str, int, str]]:
-    """``(family, system, row)`` of each strict row ``G_j . X < c_j`` of an LP refutation.
+    """``(family, system, row)`` of each strict row ``G_j @ X < c_j`` of an LP refutation.
 
     ``X`` are monomials of ``vec(K)`` (``variables``, tuples of ``vec`` indices; default
     ``vec(K)`` itself), e.g. the lifted monomials of the ``coeff_hull`` LP for ``k >= 2``. Each row,
-    as the polynomial ``c_j - G_j . X`` in ``vec(K)``, is matched *by value* against the rows that
+    as the polynomial ``c_j - G_j @ X`` in ``vec(K)``, is matched *by value* against the rows that
     :func:`certcheck.row_polynomials` computes from the data for every family that applies at
     ``(d, k)``, so the names do not depend on how the LP was assembled.
 
@@ -285,7 +285,7 @@ def identify_rows(
 
 def motzkin_rows(systems, row_ids: Sequence[tuple[str, int, str]], multipliers: Sequence[str]) -> list[dict]:
     """The certificate's ``rows``: family, system, row name, multiplier, and (for display only)
-    the row recomputed exactly by :func:`certcheck.row_polynomials`: ``G . vec(K) < c`` for an
+    the row recomputed exactly by :func:`certcheck.row_polynomials`: ``G @ vec(K) < c`` for an
     affine row, else the polynomial ``f`` of ``f(K) > 0`` as ``[[vec indices], coefficient]`` terms."""
     data = exact_systems(systems)
     n = len(data[0][0]) * len(data[0][1][0])

@@ -159,7 +159,7 @@ def linearized_ratios(params: list[pd.PendulumParams], Ks: list[NDArray[np.float
 def theta_samples(
     task: Any, K: ArrayLike, *, n: int, horizon: int, rng: np.random.Generator | int | None
 ) -> NDArray[np.float64]:
-    """``n`` angle trajectories ``theta_0 .. theta_l`` under ``u = -K x`` (for plotting)."""
+    """``n`` angle trajectories ``theta_0`` to ``theta_l`` under ``u = -K x`` (for plotting)."""
     Km = np.asarray(K, dtype=np.float64).reshape(1, 1, 2)
     tr = task.rollout_trajectories(np.repeat(Km, n, axis=0), horizon=horizon, rng=rng)
     return tr.x[:, :, 0]
