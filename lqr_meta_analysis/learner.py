@@ -10,13 +10,19 @@ model, a Gymnasium environment, a step function: :mod:`lqr_meta_analysis.adapter
 
 Methods (``TrainConfig.method``), all on one interface:
 
-``zo``       Algorithm 2, one-point, model-free (only rollouts decide the iterates);
-``zo2``      Algorithm 2 with the two-point (antithetic) estimators;
-``maml``     exact meta-gradient :func:`~lqr_meta_analysis.maml.meta_gradient`;
-``fomaml``   exact first-order MAML (Hessian term dropped);
-``baseline`` exact gradient descent on ``sum_i p_i J_i(K)`` (no adaptation);
-``authors``  the update of the authors' public code (clipped perturbed-point ZO gradients of
-             two sampled systems, :func:`~lqr_meta_analysis.estimators.estimate_authors_direction`).
+``zo``
+    Algorithm 2, one-point, model-free (only rollouts decide the iterates);
+``zo2``
+    Algorithm 2 with the two-point (antithetic) estimators;
+``maml``
+    exact meta-gradient :func:`~lqr_meta_analysis.maml.meta_gradient`;
+``fomaml``
+    exact first-order MAML (Hessian term dropped);
+``baseline``
+    exact gradient descent on ``sum_i p_i J_i(K)`` (no adaptation);
+``authors``
+    the update of the authors' public code (clipped perturbed-point ZO gradients of two sampled
+    systems, :func:`~lqr_meta_analysis.estimators.estimate_authors_direction`).
 
 The exact methods need every task's model (:func:`~lqr_meta_analysis.tasks.task_model`).
 
