@@ -108,3 +108,14 @@ def test_simulation_tells_falling_from_balanced():
     bad = st.simulate_policy(task, [[2.0, 0.5]], rollouts=8, horizon=100, rng=0)
     assert good["balanced"] and good["max_abs_theta"] < 0.2 and good["clipped_fraction"] == 0.0
     assert not bad["balanced"] and bad["max_abs_theta"] >= st.FALL_ANGLE
+
+
+def test_missing_gymnasium_says_how_to_install(monkeypatch):
+    """Without Gymnasium the pendulum tasks fail with an ImportError naming the extra to install."""
+    import sys
+
+    from lqr_meta_analysis.examples import pendulum as pd
+
+    monkeypatch.setitem(sys.modules, "gymnasium", None)  # makes `import gymnasium` raise
+    with pytest.raises(ImportError, match=r"lqr-meta-analysis\[gym\]"):
+        pd.make_task(pd.HELDOUT[0])

@@ -129,8 +129,19 @@ def obs_to_state(obs: NDArray[Any]) -> NDArray[np.float64]:
     return np.stack([np.arctan2(o[:, 1], o[:, 0]), o[:, 2]], axis=1)
 
 
+def _gymnasium() -> Any:
+    """The ``gymnasium`` module, or an ImportError that says how to install it."""
+    try:
+        import gymnasium
+    except ModuleNotFoundError as exc:
+        raise ImportError(
+            "the pendulum examples need Gymnasium: pip install 'lqr-meta-analysis[gym]'"
+        ) from exc
+    return gymnasium
+
+
 def _wrapper_class() -> Any:
-    import gymnasium
+    gymnasium = _gymnasium()
 
     class _NearUpright(gymnasium.Wrapper):
         """Reset near upright, add Gaussian process noise after each step (module docstring)."""
@@ -153,7 +164,7 @@ def _wrapper_class() -> Any:
 
 def NearUpright(p: PendulumParams) -> Any:
     """One ``Pendulum-v1`` with the parameters ``p``, reset near upright, with process noise."""
-    import gymnasium
+    gymnasium = _gymnasium()
 
     env = gymnasium.make("Pendulum-v1", g=p.g, max_episode_steps=MAX_EPISODE_STEPS)
     pendulum: Any = env.unwrapped
@@ -165,7 +176,7 @@ def NearUpright(p: PendulumParams) -> Any:
 def make_task(p: PendulumParams, *, num_envs: int = NUM_ENVS) -> Any:
     """The pendulum ``p`` as a task: :class:`~lqr_meta_analysis.adapters.gym.GymTask` on a
     ``SyncVectorEnv`` of ``num_envs`` copies; cost = the negative reward."""
-    import gymnasium
+    gymnasium = _gymnasium()
 
     from ..adapters.gym import GymTask
 
