@@ -141,7 +141,8 @@ def _gymnasium() -> Any:
 
 
 def _wrapper_class() -> Any:
-    gymnasium = _gymnasium()
+    _gymnasium()  # a clear ImportError without it
+    import gymnasium
 
     class _NearUpright(gymnasium.Wrapper):
         """Reset near upright, add Gaussian process noise after each step (module docstring)."""
