@@ -7,7 +7,12 @@ package calls (``lqr_meta_analysis.examples.pendulum_study``):
 1. ``K0``: the cheapest gain of a coarse grid that balances every simulated rollout of every
    training pendulum (model-free).
 2. Algorithm 3 (two-point ZO estimator, ``zo2``) on the training pendulums, rollouts only
-   (Gymnasium adapter ``GymTask`` on ``SyncVectorEnv``), keeping every iterate.
+   (Gymnasium adapter ``GymTask`` on ``SyncVectorEnv``), keeping every iterate, with common
+   random numbers (``common_noise = 5``: the two sides of each pair reset with the same seeds,
+   ``GymTask.common_noise_costs``). Without them the estimate's spread at this step size
+   (~10x larger) made the iterates wander along the flat valley of the meta-objective; the
+   final gain of such a run, [20.5, 5.80], did not stabilize the held-out pendulum with the
+   largest input gain.
 3. Checks on held-out pendulums (never seen in training):
    * by the linearized models: Schur stability of the closed-loop Jacobian and the exact cost
      ratio ``J_i(K) / J_i^*`` against per-task LQR on the linearized, discretized model;
@@ -54,7 +59,7 @@ FULL: dict[str, Any] = {
     "train": {
         "method": "zo2", "iterations": 80, "alpha": 2e4, "eta": 10.0, "radius": 0.5,
         "num_meta_samples": 30, "num_inner_samples": 5, "horizon": 40, "tolerance": 1e-12,
-        "probe_rollouts": 50, "probe_horizon": 100,
+        "common_noise": 5, "probe_rollouts": 50, "probe_horizon": 100,
     },
     "simulate": {"rollouts": 100, "horizon": 400, "theta_samples": 3},
     "identify": {"rollouts": 8000, "horizon": 400, "input_noise": 0.3, "confidence": 0.95},

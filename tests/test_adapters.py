@@ -217,6 +217,34 @@ def test_gym_termination_flags_divergence_and_truncation_is_an_error() -> None:
         rollout_costs(short, np.zeros((1, 1, 2)), horizon=20, rng=0)
 
 
+def test_gym_common_noise_replays_paths_and_stays_unbiased() -> None:
+    """Common random numbers by reset seeds: equal paths replay x_0 and the noise exactly (plain
+    and vector env with ``initial_state``), distinct paths keep the exact mean, and a pair
+    difference J(K + U) - J(K - U) on common paths has a fraction of the independent variance."""
+    plain = adapters.GymTask(LinearEnv(), d=2, k=1, name="env")
+    venv = adapters.GymTask(
+        gymnasium.vector.SyncVectorEnv([LinearEnv for _ in range(8)]), d=2, k=1, name="venv",
+        initial_state=lambda rng, n: rng.standard_normal((n, 2)),
+    )
+    assert isinstance(plain, tasks.SupportsCommonNoise)
+    for task in (plain, venv):
+        paths = np.array([0, 1, 0, 2, 1, 0, 2, 3, 3, 0, 1])  # crosses the 8-env batches
+        out = task.common_noise_costs(np.broadcast_to(K, (11, 1, 2)), paths=paths, horizon=15, rng=3)
+        for p in range(4):
+            np.testing.assert_array_equal(out.costs[paths == p], out.costs[paths == p][0])
+        assert len(set(out.costs.tolist())) == 4
+    n = 2000
+    out = venv.common_noise_costs(np.broadcast_to(K, (n, 1, 2)), paths=np.arange(n), horizon=25, rng=1)
+    exact = expected_rollout_cost(LQRSystem(A, B), K, 25)
+    assert abs(out.costs.mean() - exact) < N_SE * out.costs.std(ddof=1) / math.sqrt(n)
+    dK = np.array([[0.05, -0.05]])
+    pair = np.concatenate([np.broadcast_to(K + dK, (400, 1, 2)), np.broadcast_to(K - dK, (400, 1, 2))])
+    common = venv.common_noise_costs(pair, paths=np.tile(np.arange(400), 2), horizon=25, rng=2).costs
+    indep = venv.rollout_costs(pair, horizon=25, rng=2).costs
+    ratio = np.var(common[:400] - common[400:]) / np.var(indep[:400] - indep[400:])
+    assert ratio < 0.05, ratio
+
+
 # ---------------------------------------------------------------- training agreement
 #: Scalar systems close to the stability boundary: |dJ/dK| / J ~ 10 at K = 0, so the one-point
 #: estimate's signal-to-noise ratio per sample is ~ r |dJ/dK| / J ~ 2 and three iterations move

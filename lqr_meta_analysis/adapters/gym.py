@@ -73,7 +73,8 @@ class GymTask:
     Notes
     -----
     Each batch of rollouts resets the environment(s) with seeds drawn from ``rng``, so a rollout
-    depends only on ``rng`` (and the environment). The rollout cost is Algorithm 1's
+    depends only on ``rng`` (and the environment). :meth:`common_noise_costs` replays seeds
+    (common random numbers, the estimators' ``common_noise``). The rollout cost is Algorithm 1's
     ``(1/l) sum_{t=1}^{l} g_t`` with ``g_t`` the stage cost at ``x_t`` (the step at ``x_0`` is
     not counted; with the reward as cost this takes ``l + 1`` calls of ``env.step``). An episode
     that *terminates* before its last needed step is flagged diverged (e.g. a pole that fell);
@@ -155,14 +156,23 @@ class GymTask:
             )
         return x
 
-    def _reset(self, rng: np.random.Generator) -> NDArray[np.float64]:
-        seeds = rng.integers(0, 2**31 - 1, size=self.num_envs)
+    def _reset(self, rng: np.random.Generator, seeds: NDArray[np.int64] | None = None) -> NDArray[np.float64]:
+        """Reset with ``seeds`` (one per environment; drawn from ``rng`` when ``None``)."""
+        replay = seeds is not None
+        if seeds is None:
+            seeds = rng.integers(0, 2**31 - 1, size=self.num_envs)
         if self.vector:
             obs, _ = self.env.reset(seed=[int(s) for s in seeds])
         else:
             obs, _ = self.env.reset(seed=int(seeds[0]))
         if self._initial_state is not None:
-            states = np.asarray(self._initial_state(rng, self.num_envs), dtype=np.float64)
+            if replay:  # each environment's initial state from its own seed, so paths replay
+                states = np.concatenate(
+                    [np.asarray(self._initial_state(np.random.default_rng(int(s)), 1), dtype=np.float64)
+                     for s in seeds]
+                )
+            else:
+                states = np.asarray(self._initial_state(rng, self.num_envs), dtype=np.float64)
             obs = self._set_state(self.env, states)
             if not self.vector:
                 obs = np.asarray(obs)[0]
@@ -190,6 +200,7 @@ class GymTask:
         *,
         record: bool,
         input_noise: float,
+        seeds: NDArray[np.int64] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]:
         """One batch of ``num_envs`` rollouts: stage costs ``G (n, l+1)``, ``ended (n,)`` (terminated
         before the last needed step), states ``X (n, l+1, d)``, inputs ``U (n, l, k)``; NaN where
@@ -206,7 +217,7 @@ class GymTask:
         X = np.full((n, l + 1, self.d), np.nan)
         U = np.full((n, l, self.k), np.nan)
         ended = np.zeros(n, dtype=bool)
-        x = self._reset(rng)
+        x = self._reset(rng, seeds)
         with np.errstate(over="ignore", invalid="ignore"):
             for t in range(l + 1):
                 live = ~ended
@@ -247,10 +258,49 @@ class GymTask:
         divergence_bound: float = DIVERGENCE_BOUND,
     ) -> RolloutCosts:
         """Algorithm 1's rollout costs, ``num_envs`` rollouts per batch (class notes)."""
+        return self._costs(K, horizon, rng, divergence_bound, None)
+
+    def common_noise_costs(
+        self,
+        K: NDArray[np.float64],
+        *,
+        paths: NDArray[np.int64],
+        horizon: int,
+        rng: RngLike = None,
+        divergence_bound: float = DIVERGENCE_BOUND,
+    ) -> RolloutCosts:
+        """``rollout_costs`` where rollouts with equal ``paths[n]`` reset with the same seed.
+
+        Common random numbers by replay: path ``p`` resets its environment with a seed drawn
+        once per call for ``p`` (and, with ``initial_state``, draws its initial state from a
+        generator with that seed). Rollouts on one path then share ``x_0`` and the noise
+        exactly when the environment's randomness comes only from its ``np_random`` seeded by
+        ``reset(seed=...)``, as the Gymnasium API asks; an environment with other sources of
+        randomness gets correlated instead of common noise (each rollout's cost keeps its
+        distribution, so the estimators stay unbiased either way). Not in the paper.
+        """
+        rng = np.random.default_rng(rng)
+        paths = np.asarray(paths, dtype=np.int64).reshape(-1)
+        if paths.size and paths.min() < 0:
+            raise ValueError(f"task {self.name!r}: noise paths must be >= 0, got {int(paths.min())}")
+        n_paths = int(paths.max()) + 1 if paths.size else 0
+        path_seeds = rng.integers(0, 2**31 - 1, size=n_paths)
+        return self._costs(K, horizon, rng, divergence_bound, path_seeds[paths])
+
+    def _costs(
+        self,
+        K: NDArray[np.float64],
+        horizon: int,
+        rng: RngLike,
+        divergence_bound: float,
+        seeds: NDArray[np.int64] | None,
+    ) -> RolloutCosts:
         rng = np.random.default_rng(rng)
         K = check_gains(K, self.k, self.d, name=self.name)
         l = check_horizon(horizon)
         N = K.shape[0]
+        if seeds is not None and seeds.shape != (N,):
+            raise ValueError(f"task {self.name!r}: {seeds.shape[0]} noise paths for {N} gains")
         half = l // 2
         costs = np.empty(N)
         late = np.empty(N)
@@ -259,9 +309,12 @@ class GymTask:
         for lo in range(0, N, self.num_envs):
             Kb = K[lo : lo + self.num_envs]
             m = Kb.shape[0]
+            sb = None if seeds is None else seeds[lo : lo + self.num_envs]
             if m < self.num_envs:
                 Kb = np.concatenate([Kb, np.zeros((self.num_envs - m, self.k, self.d))])
-            G, ended, _, _ = self._batch(Kb, l, rng, record=False, input_noise=0.0)
+                if sb is not None:
+                    sb = np.concatenate([sb, np.zeros(self.num_envs - m, dtype=sb.dtype)])
+            G, ended, _, _ = self._batch(Kb, l, rng, record=False, input_noise=0.0, seeds=sb)
             g = G[:m, 1:]
             with np.errstate(invalid="ignore"):
                 bad = ended[:m] | ~np.all(g <= bound, axis=1)

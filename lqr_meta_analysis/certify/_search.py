@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "SearchRun", "SearchResult", "max_rho_and_gradient", "bfgs_max_rho", "search_common_stabilizer",
-    "improve_margin",
+    "improve_margin", "condition_witness",
 ]
 
 #: BFGS stops when the best value improved by less than STALL_RTOL (relative) in STALL_ITERS iterations.
@@ -65,12 +65,24 @@ def bfgs_max_rho(
 ) -> tuple[NDArray[np.float64], float, int]:
     """BFGS with weak Wolfe line search on ``f`` from ``K0``; returns ``(K_best, f_best, iterations)``."""
     shape = K0.shape
-    x = K0.ravel().copy()
 
     def fg(z):
         f, G = max_rho_and_gradient(As, Bs, z.reshape(shape))
         return f, G.ravel()
 
+    x, f, it = _bfgs(fg, K0.ravel(), max_iter=max_iter, target=target, deadline=deadline, tol=tol)
+    return x.reshape(shape), f, it
+
+
+def _bfgs(
+    fg, x0: NDArray[np.float64], *, max_iter: int, target: float, deadline: float, tol: float,
+    max_step: float = np.inf, armijo_fallback: bool = False,
+):
+    """BFGS with the weak Wolfe line search on ``fg(x) -> (f, grad)`` (``f = inf`` is allowed:
+    the step is shortened; each line search starts at a step of length at most ``max_step``;
+    with ``armijo_fallback`` a line search that finds no Wolfe point takes its last sufficient-
+    decrease step instead of stopping); returns ``(x_best, f_best, iterations)``."""
+    x = x0.copy()
     f, g = fg(x)
     best_x, best_f = x.copy(), f
     n = x.size
@@ -91,9 +103,10 @@ def bfgs_max_rho(
             gd = -float(g @ g)
             if gd == 0:
                 break
-        t, lo, hi = 1.0, 0.0, np.inf
+        t, lo, hi = min(1.0, max_step / float(np.linalg.norm(d))), 0.0, np.inf
         found = False
-        for _ in range(40):
+        armijo: tuple[Any, Any, Any] | None = None
+        for _ in range(60 if armijo_fallback else 40):
             xt = x + t * d
             ft, gt = fg(xt)
             if ft < best_f:
@@ -102,14 +115,19 @@ def bfgs_max_rho(
                 hi = t
             elif float(gt @ d) < c2 * gd:
                 lo = t
+                armijo = (xt, ft, gt)
             else:
                 found = True
                 break
             t = 0.5 * (lo + hi) if np.isfinite(hi) else 2.0 * lo
-            if np.isfinite(hi) and hi - lo < 1e-14 * max(1.0, hi):
+            # the interval is too short: in t, or (fallback mode) in step length relative to x
+            scale = float(np.linalg.norm(d)) / max(1.0, float(np.linalg.norm(x))) if armijo_fallback else 1.0
+            if np.isfinite(hi) and (hi - lo) * scale < 1e-14 * max(1.0, hi * scale):
                 break
         if not found:
-            break
+            if not (armijo_fallback and armijo is not None):
+                break
+            xt, ft, gt = armijo
         s, yv = xt - x, gt - g
         sy = float(s @ yv)
         x, f, g = xt, ft, gt
@@ -123,10 +141,12 @@ def bfgs_max_rho(
         trace.append(best_f)
         if np.linalg.norm(s) < tol * max(1.0, float(np.linalg.norm(x))):
             break
-    return best_x.reshape(shape), best_f, it
+    return best_x, best_f, it
 
 
-def _starts(systems, gains, n_starts: int, rng: np.random.Generator) -> list[tuple[str, NDArray]]:
+def _starts(
+    systems, gains, n_starts: int, rng: np.random.Generator, spreads: tuple[float, ...] = (1.0,)
+) -> list[tuple[str, NDArray]]:
     from ..lqr import optimal_gain
 
     k, d = systems.k, systems.d
@@ -148,8 +168,11 @@ def _starts(systems, gains, n_starts: int, rng: np.random.Generator) -> list[tup
     starts += lqr
     base = lqr[0][1] if lqr else np.zeros((k, d))
     scale = max(np.linalg.norm(base) / np.sqrt(k * d), 0.1)
+    j = 0
     while len(starts) < n_starts:
-        starts.append((f"random[{len(starts)}]", base + scale * rng.standard_normal((k, d))))
+        spread = spreads[j % len(spreads)]
+        starts.append((f"random[{len(starts)}]", base + spread * scale * rng.standard_normal((k, d))))
+        j += 1
     return starts[: max(n_starts, 1 + len(gains))]
 
 
@@ -171,19 +194,24 @@ class SearchRun:
 
 @dataclass(frozen=True)
 class SearchResult:
-    """Best gain ``K`` found, its ``max_rho`` (not yet re-checked) and every run."""
+    """Best gain ``K`` found, its ``max_rho`` (not yet re-checked), every run, and the other
+    runs' gains with ``max_rho < 1`` (best first), should ``K`` fail the re-check."""
 
     K: NDArray[np.float64]
     max_rho: float
     runs: tuple[SearchRun, ...]
+    alternatives: tuple[NDArray[np.float64], ...] = ()
 
 
 def search_common_stabilizer(
     systems, *, gains=(), n_starts: int = 8, rng=None, max_iter: int = 200, screen_iter: int = 30,
     n_polish: int = 2, target: float = -np.inf, time_budget: float | None = None,
+    spreads: tuple[float, ...] = (1.0,),
 ) -> SearchResult:
     """Run :func:`bfgs_max_rho` from ``n_starts`` gains (zero, given gains, LQR gains of the mean
-    system and of each system, then random perturbations); return the best gain found.
+    system and of each system, then random perturbations of the mean system's LQR gain, the
+    ``j``-th with standard deviation ``spreads[j % len(spreads)]`` times its RMS entry); return
+    the best gain found.
 
     Two phases: every start gets ``screen_iter`` BFGS iterations; the ``n_polish`` best are then
     continued for up to ``max_iter`` more (fresh BFGS from their best point).
@@ -199,7 +227,7 @@ def search_common_stabilizer(
     deadline = np.inf if time_budget is None else time.perf_counter() + time_budget
     runs: list[SearchRun] = []
     found: list[tuple[float, int, NDArray[np.float64]]] = []
-    for label, K0 in _starts(systems, list(gains), n_starts, rng):
+    for label, K0 in _starts(systems, list(gains), n_starts, rng, spreads):
         f0, _ = _max_rho(As, Bs, K0)
         K, f, it = bfgs_max_rho(As, Bs, K0, max_iter=screen_iter, target=target, deadline=deadline)
         runs.append(SearchRun(start=label, initial=f0, final=f, iterations=it, polished=False))
@@ -214,8 +242,10 @@ def search_common_stabilizer(
         runs[j] = replace(runs[j], final=min(f, f2), iterations=runs[j].iterations + it2, polished=True)
         if f2 < f:
             found.append((f2, j, K2))
-    f, _, K = min(found, key=lambda r: r[0])
-    return SearchResult(K=K, max_rho=f, runs=tuple(runs))
+    found.sort(key=lambda r: r[0])
+    f, _, K = found[0]
+    others = tuple(Kj for fj, _, Kj in found[1:] if fj < 1)
+    return SearchResult(K=K, max_rho=f, runs=tuple(runs), alternatives=others)
 
 
 #: BFGS iterations per witness of :func:`improve_margin` (the bounded margin effort of ``check``).
@@ -240,3 +270,52 @@ def improve_margin(systems, gains, *, max_iter: int = MARGIN_ITERATIONS) -> Sear
     f, K = min(found, key=lambda r: r[0])
     return SearchResult(K=K, max_rho=f, runs=tuple(runs))
 
+
+
+#: BFGS iterations of :func:`condition_witness`.
+CONDITION_ITERATIONS = 60
+
+
+def _log_trace_P(As, Bs, K: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+    """``log sum_i tr P_i`` with ``P_i = A_Ki^T P_i A_Ki + I`` and its gradient in ``K``
+    (``inf`` unless every ``A_Ki`` is Schur). With ``Sigma_i = A_Ki Sigma_i A_Ki^T + I``,
+    ``d tr P_i / dK = -2 B_i^T P_i A_Ki Sigma_i`` (the LQR gradient with ``Q = Psi = I``, ``R = 0``)."""
+    total, G = 0.0, np.zeros_like(K)
+    for A, B in zip(As, Bs, strict=True):
+        AK = A - B @ K
+        if not np.max(np.abs(np.linalg.eigvals(AK))) < 1:
+            return np.inf, G
+        I = np.eye(AK.shape[0])
+        P = scipy.linalg.solve_discrete_lyapunov(AK.T, I)
+        Sig = scipy.linalg.solve_discrete_lyapunov(AK, I)
+        total += float(np.trace(P))
+        G += -2.0 * B.T @ P @ AK @ Sig
+    if not (np.isfinite(total) and total > 0):
+        return np.inf, G
+    return float(np.log(total)), G / total
+
+
+def condition_witness(systems, K: NDArray[np.float64], *, max_iter: int = CONDITION_ITERATIONS):
+    """A better-conditioned common stabilizer near ``K``: BFGS on ``log sum_i tr P_i(K)``
+    (:func:`_log_trace_P`) from ``K``, which must stabilize every system.
+
+    Minimizing ``max_i rho`` drives eigenvalues together (a nonsmooth minimizer is typically
+    defective), where ``P_i`` solving ``P_i - A_Ki^T P_i A_Ki = I`` is huge and the relative
+    Lyapunov re-check fails although ``rho < 1``; ``tr P_i`` is finite exactly on the stabilizing
+    set and blows up at its boundary and at such points, so its descent moves to a gain the
+    re-check accepts (at a slightly larger max rho). Returns ``(K, max_rho, sum_i tr P_i)``.
+    Not in the paper.
+    """
+    As = [np.asarray(s.A) for s in systems]
+    Bs = [np.asarray(s.B) for s in systems]
+    K = np.asarray(K, dtype=np.float64)
+    shape = K.shape
+
+    def fg(z):
+        f, G = _log_trace_P(As, Bs, z.reshape(shape))
+        return f, G.ravel()
+
+    x, f, _ = _bfgs(fg, K.ravel(), max_iter=max_iter, target=-np.inf, deadline=np.inf, tol=1e-12,
+                    max_step=0.1 * (1.0 + float(np.linalg.norm(K))), armijo_fallback=True)
+    K2 = x.reshape(shape)
+    return K2, _max_rho(As, Bs, K2)[0], float(np.exp(f))

@@ -42,9 +42,19 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     Sufficient LMIs (:mod:`._lmi`, cvxpy + Clarabel). With ``methods=None`` they run only when no
     witness was found by the cheaper methods (both can fail when a stabilizer exists, the search
     cannot be refuted by them either way).
+``wide_search``
+    The last resort, only where nothing decided: the multi-start search again with
+    :data:`WIDE_STARTS` starts whose random ones are spread :data:`WIDE_SPREADS` times wider
+    (the first search mostly starts at LQR gains and misses stabilizing sets far from them),
+    within what is left of the time budget.
 
 Every witness is re-checked by :func:`~.verify.verify_common_stabilizer` (eigenvalues, Cholesky
-of ``P_i - m ||P_i|| I`` and ``P_i - A_K^T P_i A_K - m ||P_i|| I``). For the chosen witness the
+of ``P_i - m ||P_i|| I`` and ``P_i - A_K^T P_i A_K - m ||P_i|| I``). A gain with every
+``rho < 1`` that fails this re-check is ill-conditioned (a minimizer of ``max rho`` typically
+has a defective closed loop, where ``||P_i||`` is beyond ``1/m``): it is moved to a
+better-conditioned gain nearby (:func:`~._search.condition_witness`, descent on
+``log sum_i tr P_i``), which is re-checked instead; the ``search`` stage also tries its other
+runs' stabilizing gains. For the chosen witness the
 best certified common contraction factor is found per system, exactly: for any
 ``gamma > rho(A_Ki)`` the scaled Stein equation ``P_i = (A_Ki/gamma)^T P_i (A_Ki/gamma) + I``
 has a solution with ``A_Ki^T P_i A_Ki = gamma^2 (P_i - I) < gamma^2 P_i``; ``gamma`` is lowered
@@ -97,7 +107,7 @@ from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_syste
 from ._moment import BranchCertificate, MomentCertificate
 from ._pbh import PBHResult, pbh_test
 from ._result import STATUSES, MethodOutcome
-from ._search import MARGIN_ITERATIONS, improve_margin, search_common_stabilizer
+from ._search import MARGIN_ITERATIONS, condition_witness, improve_margin, search_common_stabilizer
 from .certificate import Proof, prove_verdict, unproved
 from .exact import PROOF_BUDGET, prove_uncontrollable_mode
 from .verify import Verification, lyapunov_certificates, verify_common_stabilizer
@@ -355,11 +365,24 @@ class StageContext:
                 evidence=ev,
                 candidate=Candidate(method=method, K=K, max_rho=chk.max_rho),
             )
-        return StageOutcome(
-            status="inconclusive",
-            message=f"{what}: re-check failed ({'; '.join(chk.reasons[:2])})",
-            evidence=ev,
-        )
+        failed = f"re-check failed ({'; '.join(chk.reasons[:2])})"
+        if chk.max_rho < 1:
+            # stabilizing but ill-conditioned (typically a defective closed loop at a minimizer
+            # of max rho): move to a better-conditioned gain nearby and re-check that instead
+            K2, _, _ = condition_witness(self.systems, K)
+            chk2 = verify_common_stabilizer(self.systems, K2, margin=self.margin)
+            if chk2.ok:
+                return StageOutcome(
+                    status="certified",
+                    message=(f"{what}: max rho = {chk.max_rho:.6g} < 1 but {failed}; the conditioned "
+                             f"gain nearby (descent on log sum_i tr P_i) has max rho = {chk2.max_rho:.6g} "
+                             "< 1, Lyapunov re-check passed"),
+                    evidence={"K": K2, "max_rho": chk2.max_rho, "rho": list(chk2.rho),
+                              "unconditioned": ev},
+                    candidate=Candidate(method=method, K=K2, max_rho=chk2.max_rho),
+                )
+            failed += ", also after conditioning"
+        return StageOutcome(status="inconclusive", message=f"{what}: {failed}", evidence=ev)
 
 
 @dataclass(frozen=True)
@@ -577,6 +600,10 @@ def _margin(ctx: StageContext) -> StageOutcome:
                         evidence={**out.evidence, "runs": found.runs, "effort": "bounded"})
 
 
+def _ordinal(n: int) -> str:
+    return f"{n}{'th' if 10 <= n % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(n % 10, 'th')}"
+
+
 #: Share of the remaining time budget the search may use (the rest is left to moment_sdp and the LMIs).
 SEARCH_SHARE = 0.5
 
@@ -589,7 +616,13 @@ def _search(ctx: StageContext) -> StageOutcome:
     found = search_common_stabilizer(ctx.systems, gains=gains, n_starts=ctx.search_starts, rng=ctx.rng,
                                      time_budget=None if left is None else SEARCH_SHARE * left)
     if found.max_rho < 1:
-        out = ctx.propose("search", found.K, f"BFGS search ({len(found.runs)} starts)")
+        what = f"BFGS search ({len(found.runs)} starts)"
+        out = ctx.propose("search", found.K, what)
+        for j, K in enumerate(found.alternatives):  # other runs' stabilizing gains, best first
+            if out.status == "certified":
+                break
+            alt = ctx.propose("search", K, f"{what}, run with the {_ordinal(j + 2)} smallest max rho")
+            out = alt if alt.status == "certified" else replace(out, message=f"{out.message}; {alt.message}")
         return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
                             evidence={**out.evidence, "runs": found.runs})
     return StageOutcome(
@@ -620,6 +653,32 @@ def _dilated_lmi(ctx: StageContext) -> StageOutcome:
     return _lmi(ctx, "dilated_lmi")
 
 
+#: Starts of the ``wide_search`` stage and the spreads of its random starts (multiples of the
+#: RMS entry of the mean system's LQR gain): wider than the first search's, which mostly starts
+#: at the LQR gains. On the one (4, 2) set of the phase diagram the first search missed (best max
+#: rho 1.052; a stabilizer with max rho 0.948 exists), 5-9 % of such starts reach max rho < 1
+#: within the 30 screening iterations, against 0 of 150 at spread 1.
+WIDE_STARTS = 96
+WIDE_SPREADS = (1.0, 3.0, 10.0)
+
+
+def _wide_search(ctx: StageContext) -> StageOutcome:
+    """Last resort when nothing decided: a longer multi-start search from wider random starts."""
+    left = ctx.remaining()
+    if left == 0.0:
+        return StageOutcome(status="skipped", message=f"time budget of {ctx.time_budget:g} s used up")
+    found = search_common_stabilizer(ctx.systems, n_starts=WIDE_STARTS, rng=ctx.rng, time_budget=left,
+                                     spreads=WIDE_SPREADS)
+    what = (f"wide search ({len(found.runs)} starts, random ones spread {'/'.join(map(str, WIDE_SPREADS))} x "
+            "the LQR gain's RMS entry)")
+    if found.max_rho < 1:
+        out = ctx.propose("wide_search", found.K, what)
+        return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
+                            evidence={**out.evidence, "runs": found.runs})
+    return StageOutcome(status="inconclusive", message=f"{what}: best max rho = {found.max_rho:.6g} >= 1",
+                        evidence={"runs": found.runs, "best_max_rho": found.max_rho, "K": found.K})
+
+
 #: The methods in the order they run (cheapest first); see "Extension points" above.
 STAGES: tuple[Stage, ...] = (
     Stage("pbh", _pbh),
@@ -633,6 +692,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("moment_sdp", _moment_sdp, only_without_witness=True),
     Stage("cqlf_lmi", _cqlf_lmi, only_without_witness=True),
     Stage("dilated_lmi", _dilated_lmi, only_without_witness=True),
+    Stage("wide_search", _wide_search, only_without_witness=True),
 )
 #: Names of the methods, in the order of :data:`STAGES`.
 METHODS = tuple(stage.method for stage in STAGES)
