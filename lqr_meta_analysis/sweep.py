@@ -19,7 +19,8 @@ root seed and the package versions.
 
 Dask is optional (extra ``dask``): pass ``scheduler="tcp://host:8786"`` (or a
 ``distributed.Client``) to run there; otherwise a :class:`concurrent.futures.ProcessPoolExecutor`
-is used (``executor="serial"`` runs in-process, for debugging and tiny grids).
+is used (``executor="serial"`` runs in-process, for debugging and tiny grids); its worker
+processes limit BLAS/LAPACK to one thread each.
 
 This module does no mathematics; it is the layer that experiments and the CLI use to run many
 independent calls of the package.
@@ -523,6 +524,17 @@ def run_sweep(
     return SweepResult(tuple(tasks), records, tuple(ran), out_dir, time.perf_counter() - t0, tuple(errors))
 
 
+def _one_blas_thread() -> None:
+    """Pool-worker initializer: BLAS/LAPACK limited to one thread (the workers already occupy
+    the cores; nested threads only oversubscribe them). Without ``threadpoolctl``, nothing."""
+    try:
+        import scipy.linalg  # noqa: F401  (load scipy's BLAS before limiting it)
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a declared dependency
+        return
+    threadpool_limits(limits=1)
+
+
 def _run_pool(
     fn: TaskFunction,
     todo: list[Task],
@@ -536,7 +548,7 @@ def _run_pool(
     ctx = multiprocessing.get_context(mp_context) if mp_context else None
     workers = max(1, min(max_workers or os.cpu_count() or 1, len(todo)))
     pending = iter(todo)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_one_blas_thread) as pool:
         inflight: set[Future[dict[str, Any]]] = set()
         # keep the queue short (2 per worker) so that a failure stops quickly
         for t in itertools.islice(pending, 2 * workers):

@@ -23,6 +23,14 @@ def failing_after_task(config, rng):
     return noisy_task(config, rng)
 
 
+def blas_threads_task(config, rng):
+    """The BLAS thread limits seen inside the task (threadpoolctl)."""
+    import scipy.linalg  # noqa: F401  (loads scipy's BLAS)
+    from threadpoolctl import threadpool_info
+
+    return {"threads": sorted({p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"})}
+
+
 CONFIGS = grid(scale=[1.0, 10.0], shift=[0, 1, 2], tag=["a"])
 
 
@@ -105,6 +113,8 @@ def test_process_pool_equals_serial(tmp_path):
     pool = run_sweep(noisy_task, CONFIGS, seeds=2, root_seed=3, out=tmp_path, max_workers=2, progress=False)
     assert pool.results() == serial.results()
     assert sorted(pool.ran) == sorted(t.task_id for t in pool.tasks)
+    threads = run_sweep(blas_threads_task, CONFIGS[:2], max_workers=2, progress=False).results()
+    assert [r["threads"] for r in threads] == [[1], [1]]
 
 
 def test_resume_after_crash_reruns_only_missing(tmp_path):
