@@ -271,7 +271,6 @@ def improve_margin(systems, gains, *, max_iter: int = MARGIN_ITERATIONS) -> Sear
     return SearchResult(K=K, max_rho=f, runs=tuple(runs))
 
 
-
 #: BFGS iterations of :func:`condition_witness`.
 CONDITION_ITERATIONS = 60
 
@@ -302,9 +301,9 @@ def condition_witness(systems, K: NDArray[np.float64], *, max_iter: int = CONDIT
     Minimizing ``max_i rho`` drives eigenvalues together (a nonsmooth minimizer is typically
     defective), where ``P_i`` solving ``P_i - A_Ki^T P_i A_Ki = I`` is huge and the relative
     Lyapunov re-check fails although ``rho < 1``; ``tr P_i`` is finite exactly on the stabilizing
-    set and blows up at its boundary and at such points, so its descent moves to a gain the
-    re-check accepts (at a slightly larger max rho). Returns ``(K, max_rho, sum_i tr P_i)``.
-    Not in the paper.
+    set, grows without bound towards its boundary and is large at such nearly defective points,
+    so its descent moves to a gain the re-check accepts (at a slightly larger max rho).
+    Returns ``(K, max_rho, sum_i tr P_i)``. Not in the paper.
     """
     As = [np.asarray(s.A) for s in systems]
     Bs = [np.asarray(s.B) for s in systems]

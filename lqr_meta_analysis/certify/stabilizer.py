@@ -107,7 +107,13 @@ from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_syste
 from ._moment import BranchCertificate, MomentCertificate
 from ._pbh import PBHResult, pbh_test
 from ._result import STATUSES, MethodOutcome
-from ._search import MARGIN_ITERATIONS, condition_witness, improve_margin, search_common_stabilizer
+from ._search import (
+    MARGIN_ITERATIONS,
+    SearchResult,
+    condition_witness,
+    improve_margin,
+    search_common_stabilizer,
+)
 from .certificate import Proof, prove_verdict, unproved
 from .exact import PROOF_BUDGET, prove_uncontrollable_mode
 from .verify import Verification, lyapunov_certificates, verify_common_stabilizer
@@ -615,21 +621,23 @@ def _search(ctx: StageContext) -> StageOutcome:
     left = ctx.remaining()
     found = search_common_stabilizer(ctx.systems, gains=gains, n_starts=ctx.search_starts, rng=ctx.rng,
                                      time_budget=None if left is None else SEARCH_SHARE * left)
-    if found.max_rho < 1:
-        what = f"BFGS search ({len(found.runs)} starts)"
-        out = ctx.propose("search", found.K, what)
-        for j, K in enumerate(found.alternatives):  # other runs' stabilizing gains, best first
-            if out.status == "certified":
-                break
-            alt = ctx.propose("search", K, f"{what}, run with the {_ordinal(j + 2)} smallest max rho")
-            out = alt if alt.status == "certified" else replace(out, message=f"{out.message}; {alt.message}")
-        return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
-                            evidence={**out.evidence, "runs": found.runs})
-    return StageOutcome(
-        status="inconclusive",
-        message=f"BFGS search from {len(found.runs)} starts: best max rho = {found.max_rho:.6g} >= 1",
-        evidence={"runs": found.runs, "best_max_rho": found.max_rho, "K": found.K},
-    )
+    return _searched(ctx, "search", found, f"BFGS search ({len(found.runs)} starts)")
+
+
+def _searched(ctx: StageContext, method: str, found: SearchResult, what: str) -> StageOutcome:
+    """The outcome of a search stage: its best gain proposed (then the other runs' stabilizing
+    gains, best first, while the re-check fails), or inconclusive with the best max rho."""
+    if not found.max_rho < 1:
+        return StageOutcome(status="inconclusive", message=f"{what}: best max rho = {found.max_rho:.6g} >= 1",
+                            evidence={"runs": found.runs, "best_max_rho": found.max_rho, "K": found.K})
+    out = ctx.propose(method, found.K, what)
+    for j, K in enumerate(found.alternatives):
+        if out.status == "certified":
+            break
+        alt = ctx.propose(method, K, f"{what}, run with the {_ordinal(j + 2)} smallest max rho")
+        out = alt if alt.status == "certified" else replace(out, message=f"{out.message}; {alt.message}")
+    return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
+                        evidence={**out.evidence, "runs": found.runs})
 
 
 def _lmi(ctx: StageContext, method: str) -> StageOutcome:
@@ -669,14 +677,9 @@ def _wide_search(ctx: StageContext) -> StageOutcome:
         return StageOutcome(status="skipped", message=f"time budget of {ctx.time_budget:g} s used up")
     found = search_common_stabilizer(ctx.systems, n_starts=WIDE_STARTS, rng=ctx.rng, time_budget=left,
                                      spreads=WIDE_SPREADS)
-    what = (f"wide search ({len(found.runs)} starts, random ones spread {'/'.join(map(str, WIDE_SPREADS))} x "
-            "the LQR gain's RMS entry)")
-    if found.max_rho < 1:
-        out = ctx.propose("wide_search", found.K, what)
-        return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
-                            evidence={**out.evidence, "runs": found.runs})
-    return StageOutcome(status="inconclusive", message=f"{what}: best max rho = {found.max_rho:.6g} >= 1",
-                        evidence={"runs": found.runs, "best_max_rho": found.max_rho, "K": found.K})
+    spreads = "/".join(f"{x:g}" for x in WIDE_SPREADS)
+    return _searched(ctx, "wide_search", found, f"wide search ({len(found.runs)} starts, random ones spread "
+                     f"{spreads} x the LQR gain's RMS entry)")
 
 
 #: The methods in the order they run (cheapest first); see "Extension points" above.
@@ -722,10 +725,11 @@ def _verdict(ctx: StageContext) -> StabilizerCertificate:
     S, margin = ctx.systems, ctx.margin
     if not ctx.candidates:
         tried = ", ".join(f"{a.method}: {a.status}" for a in ctx.attempts)
-        best = [a.evidence.get("best_max_rho") for a in ctx.attempts if a.method == "search"]
+        best = [a.evidence["best_max_rho"] for a in ctx.attempts
+                if a.method in ("search", "wide_search") and a.evidence.get("best_max_rho") is not None]
         msg = "no common stabilizer found and no refutation certificate; tried " + tried
-        if best and best[0] is not None:
-            msg += f"; the search's best max rho was {best[0]:.6g}"
+        if best:
+            msg += f"; the searches' best max rho was {min(best):.6g}"
         return StabilizerCertificate(status="inconclusive", method=None, message=msg, margin=margin,
                                      attempts=tuple(ctx.attempts))
     best_candidate = min(ctx.candidates, key=lambda c: c.max_rho)
