@@ -84,6 +84,11 @@ class TrainConfig:
         diverged.
     divergence_bound : float
         Stage cost at which a rollout counts as diverged (1e12).
+    cost_jump_factor : float
+        ZO methods: the probe also flags a task whose mean probe cost at the proposed iterate
+        exceeds this many times its mean probe cost at the current one (default 100; 0
+        disables). It catches what the growth test cannot: a nonlinear task whose cost stays
+        bounded once the loop has failed (a pendulum that fell and swings, a saturating state).
     checkpoint_every : int
         Write a checkpoint every this many iterations (10) when an output folder is given.
     record_exact : bool
@@ -114,6 +119,7 @@ class TrainConfig:
     probe_horizon: int = 200
     growth_factor: float = 10.0
     divergence_bound: float = 1e12
+    cost_jump_factor: float = 100.0
     checkpoint_every: int = 10
     record_exact: bool = True
 
@@ -151,6 +157,7 @@ class TrainConfig:
             ("clip", False),
             ("growth_factor", True),
             ("divergence_bound", True),
+            ("cost_jump_factor", False),
         ):
             v = getattr(self, name)
             if (

@@ -32,7 +32,9 @@ iteration's generator, returning the next :class:`TrainState` and the history ro
 :class:`~lqr_meta_analysis.run_folder.RunFolder` (files, checkpoints, progress).
 
 Reliability: before accepting ``K_{n+1}`` the ZO methods run a *model-free* stability probe
-(:func:`probe_stability`: rollouts only). If it flags a task, ``on_divergence="backtrack"``
+(:func:`probe_stability`: rollouts only), which flags a task whose rollouts diverge or grow,
+or (``cost_jump_factor``) whose mean probe cost jumps against the current iterate's, as a
+nonlinear task's bounded cost does when its loop fails. If it flags a task, ``on_divergence="backtrack"``
 halves the step (up to ``max_backtracks`` times, then stops) and ``"stop"`` stops at once; the
 reason is in :attr:`TrainResult.stop_reason` / ``message``. The exact methods check
 ``rho(A_i - B_i K) < 1`` (they are model-based anyway).
@@ -276,6 +278,7 @@ class StabilityProbe:
     growth: tuple[float, ...]
     diverged: tuple[int, ...]
     rollouts: int
+    mean_cost: tuple[float, ...] = ()
 
 
 def probe_stability(
@@ -302,7 +305,7 @@ def probe_stability(
     """
     rng = np.random.default_rng(rng)
     T = as_task_set(systems)
-    flagged, growth, ndiv = [], [], []
+    flagged, growth, ndiv, mean = [], [], [], []
     half = horizon // 2
     for task, child in zip(T, rng.spawn(len(T)), strict=True):
         out = rollout_costs(
@@ -321,9 +324,11 @@ def probe_stability(
             g = float(np.mean(second) / (horizon - half) / max(float(np.mean(first) / half), 1e-300))
         growth.append(g)
         ndiv.append(nd)
+        mean.append(float(np.mean(out.costs)) if not nd else float("inf"))
         if nd or not g <= growth_factor:
             flagged.append(task.name)
-    return StabilityProbe(not flagged, tuple(flagged), tuple(growth), tuple(ndiv), rollouts * len(T))
+    return StabilityProbe(not flagged, tuple(flagged), tuple(growth), tuple(ndiv), rollouts * len(T),
+                          tuple(mean))
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -468,23 +473,35 @@ def _accept_step(
     reference: ExactReference | None,
     n: int,
 ) -> tuple[NDArray[np.float64] | None, float, int, int, str]:
-    """Backtracking on ``K - a G``: (new K or None, step, backtracks, probe rollouts, failure message)."""
+    """Backtracking on ``K - a G``: (new K or None, step, backtracks, probe rollouts, failure message).
+
+    The ZO methods probe each candidate with the stream ``rng.spawn(...)[attempt]`` and, with
+    ``cost_jump_factor > 0``, the current ``K`` once with the stream after those, flagging a
+    task whose mean probe cost jumps by more than that factor."""
     a = cfg.alpha
     rollouts = 0
+    model_free = cfg.method in MODEL_FREE_METHODS
+    streams = rng.spawn(cfg.max_backtracks + 2) if model_free else []
+
+    def probe(gain: NDArray[np.float64], stream: np.random.Generator) -> StabilityProbe:
+        return probe_stability(tasks, gain, rollouts=cfg.probe_rollouts, horizon=cfg.probe_horizon,
+                               growth_factor=cfg.growth_factor, divergence_bound=cfg.divergence_bound,
+                               rng=stream)
+
+    base = None
+    if model_free and cfg.cost_jump_factor > 0:
+        base = probe(K, streams[-1])
+        rollouts += base.rollouts
     for attempt in range(cfg.max_backtracks + 1):
         cand = K - a * G
-        if cfg.method in MODEL_FREE_METHODS:
-            pr = probe_stability(
-                tasks,
-                cand,
-                rollouts=cfg.probe_rollouts,
-                horizon=cfg.probe_horizon,
-                growth_factor=cfg.growth_factor,
-                divergence_bound=cfg.divergence_bound,
-                rng=rng.spawn(1)[0],
-            )
+        if model_free:
+            pr = probe(cand, streams[attempt])
             rollouts += pr.rollouts
-            ok, who = pr.stable, ", ".join(pr.flagged)
+            bad = list(pr.flagged)
+            if base is not None:
+                bad += [name for name, c, c0 in zip(tasks.names, pr.mean_cost, base.mean_cost, strict=True)
+                        if name not in bad and c > cfg.cost_jump_factor * c0]
+            ok, who = not bad, ", ".join(bad)
         else:
             assert reference is not None, "exact methods have a reference"
             bad = [s.label for s in reference.systems if not spectral_radius_of(s.A - s.B @ cand) < 1.0]
@@ -495,7 +512,7 @@ def _accept_step(
             how = "on_divergence='stop'" if cfg.on_divergence == "stop" else f"after {attempt} step halvings"
             message = (
                 f"iteration {n}: the step K - {a:.3g} grad destabilizes system(s) {who} "
-                f"(detected {'from rollouts' if cfg.method in MODEL_FREE_METHODS else 'exactly'}); "
+                f"(detected {'from rollouts' if model_free else 'exactly'}); "
                 f"stopped {how}; K is the last stable iterate"
             )
             return None, 0.0, attempt, rollouts, message

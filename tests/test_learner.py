@@ -287,4 +287,5 @@ def test_history_rows_have_exactly_the_documented_keys() -> None:
 
     res = train(examples.load("paper-2x2"), TrainConfig(iterations=1, **SMALL), progress=False)
     assert set(res.history[0]) == set(HISTORY_FIELDS)
-    assert res.history[0]["rollouts"] == 5 * (10 * 10 + 10) + 5 * 4  # estimator + one probe
+    # estimator + the probes of the current and of the proposed iterate
+    assert res.history[0]["rollouts"] == 5 * (10 * 10 + 10) + 2 * 5 * 4

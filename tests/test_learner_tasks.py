@@ -164,3 +164,32 @@ def test_run_folder_round_trip_and_bad_checkpoint(tmp_path: Path) -> None:
     (tmp_path / "checkpoint.json").write_text("{")
     with pytest.raises(ValueError, match="checkpoint.json: not valid JSON"):
         again.read_checkpoint(1, 2)
+
+
+def test_probe_flags_a_cost_jump_on_a_bounded_nonlinear_task() -> None:
+    """x' = clip(1.2 x + u, -1, 1) + w: under K = -1 (a - bK = 2.2) the state saturates within a
+    few steps, so the cost stays bounded and grows by ~1x between the probe's halves (the growth
+    test passes it), while its mean cost is ~1e3 times that at K = 0.7 (a - bK = 0.5): the
+    cost-jump test flags it, the step is halved until the iterate stabilizes (K = 0.275 after two
+    halvings: -0.15 still fails), and without the test the full step is accepted."""
+    from lqr_meta_analysis.adapters import StepFunctionTask
+    from lqr_meta_analysis.config import TrainConfig
+    from lqr_meta_analysis.learner import _accept_step, probe_stability
+    from lqr_meta_analysis.tasks import as_task_set
+
+    task = StepFunctionTask(lambda x, u, rng: np.clip(1.2 * x + u, -1.0, 1.0), d=1, k=1, name="sat",
+                            Psi=[[1e-4]], Sigma0=[[1e-4]])
+    T = as_task_set([task])
+    K, bad = np.array([[0.7]]), np.array([[-1.0]])
+    blind = probe_stability(T, bad, rollouts=16, horizon=200, rng=0)
+    assert blind.stable and blind.growth[0] < 2
+    good = probe_stability(T, K, rollouts=16, horizon=200, rng=0)
+    assert blind.mean_cost[0] > 1e3 * good.mean_cost[0]
+    G = K - bad  # alpha = 1: the full step lands on `bad`
+    cfg = TrainConfig(method="zo", alpha=1.0, max_backtracks=3)
+    cand, step, backtracks, rollouts, msg = _accept_step(T, K, G, cfg, np.random.default_rng(1), None, 0)
+    assert backtracks == 2 and step == 0.25 and abs(1.2 - float(cand[0, 0])) < 1 and msg == ""
+    assert rollouts == (1 + backtracks + 1) * cfg.probe_rollouts
+    off = TrainConfig(method="zo", alpha=1.0, max_backtracks=3, cost_jump_factor=0.0)
+    cand, step, backtracks, _, _ = _accept_step(T, K, G, off, np.random.default_rng(1), None, 0)
+    assert backtracks == 0 and np.array_equal(cand, bad)
