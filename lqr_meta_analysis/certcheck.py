@@ -22,6 +22,15 @@ Claims and what is checked, for systems ``x+ = A_i x + B_i u`` and gains ``u = -
     that ``sum_j y_j f_j`` is identically a constant ``<= 0`` as a polynomial in ``vec(K)``: at a
     stabilizer it would be ``> 0``. For affine rows ``f_j = c_j - G_j vec(K)`` this is
     ``sum_j y_j G_j = 0``, ``sum_j y_j c_j <= 0``; ``coeff_hull`` rows have degree ``<= k``.
+``no_common_stabilizer`` by ``moment`` (a Positivstellensatz identity)
+    In ``z = (vec K, 2x2 minors of K)``: a Gram matrix ``Z_0 >= 0``, multipliers ``y >= 0`` of
+    rows recomputed here (the Fam-Meditch ``lambda_j`` of a system, products of two of them, and
+    for a split the branch row ``side (z_v - at) >= 0`` and its products with ``lambda_j``), and
+    ``f_i >= 0``, ``L_i`` weighting the Schur-Cohn matrix ``H_i(K)`` of each closed-loop
+    polynomial (positive definite at a stabilizer) with ``f_i L_i L_i^T``, such that
+    ``(1,z) Z_0 (1,z)^T + sum y f(K) + sum_i f_i <L_i L_i^T, H_i(K)> = c < 0`` identically in
+    ``vec(K)``: at a stabilizer the left side is ``>= 0``. A split has two pieces, the two sides
+    of one hyperplane ``z_v = at``.
 ``no_common_stabilizer`` by ``uncontrollable_mode``
     Rows ``W`` (full row rank) of system ``i`` with ``W B_i = 0`` and ``W A_i = X W``: then
     ``W (A_i - B_i K) = X W`` for every ``K``, so every eigenvalue of ``X`` is one of
@@ -479,6 +488,158 @@ def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> st
             f"multipliers add up to 0 < {shown}, which is false")
 
 
+def _padd(acc: Poly, p: Poly, y: Fraction) -> None:
+    for m, v in p.items():
+        acc[m] = acc.get(m, Fraction(0)) + y * v
+
+
+def _pmul(p: Poly, q: Poly) -> Poly:
+    out: Poly = {}
+    for m1, v1 in p.items():
+        for m2, v2 in q.items():
+            m = tuple(sorted(m1 + m2))
+            out[m] = out.get(m, Fraction(0)) + v1 * v2
+    return out
+
+
+def schur_cohn(A: Matrix, B: Matrix) -> list[list[Poly]]:
+    """``H(K) = T_1 T_1^T - T_2 T_2^T`` for ``det(zI - A + BK) = sum_j a_j z^j``: ``T_1``, ``T_2``
+    lower-triangular Toeplitz with first columns ``(a_d, ..., a_1)``, ``(a_0, ..., a_(d-1))``;
+    positive definite iff ``A - BK`` is Schur stable (Schur-Cohn-Jury)."""
+    p = closed_loop_charpoly(A, B)  # p_j: coefficient of z^(d-j)
+    d = len(A)
+    a = [p[d - j] for j in range(d + 1)]
+    T1 = [[a[d - (i - j)] if i >= j else {} for j in range(d)] for i in range(d)]
+    T2 = [[a[i - j] if i >= j else {} for j in range(d)] for i in range(d)]
+    H: list[list[Poly]] = [[{} for _ in range(d)] for _ in range(d)]
+    for i in range(d):
+        for j in range(i, d):
+            h: Poly = {}
+            for l in range(d):
+                _padd(h, _pmul(T1[i][l], T1[j][l]), Fraction(1))
+                _padd(h, _pmul(T2[i][l], T2[j][l]), Fraction(-1))
+            H[i][j] = H[j][i] = h
+    return H
+
+
+def moment_basis(d: int, k: int) -> list[Poly]:
+    """``(1, z)``, ``z = (vec K, K[0,a] K[1,b] - K[0,b] K[1,a] for a < b)`` (no minors if ``k = 1``)."""
+    out: list[Poly] = [{(): Fraction(1)}]
+    out += [{(v,): Fraction(1)} for v in range(k * d)]
+    if k == 2:
+        out += [{(a, d + b): Fraction(1), (b, d + a): Fraction(-1)}
+                for a in range(d) for b in range(a + 1, d)]
+    return out
+
+
+def _moment_piece(pc: object, where: str, d: int, k: int, data: list, cache: dict) -> tuple | None:
+    """Check ``(1,z) Z0 (1,z)^T + sum y f(K) + sum_i f_i <L_i L_i^T, H_i(K)> = c < 0`` identically in
+    ``vec(K)``, with ``Z0 >= 0``, ``y, f_i >= 0`` and each row ``f(K) >= 0`` at every stabilizer (in
+    the piece's half-space); returns its branch ``(coordinate, at, side)`` or None."""
+    basis = moment_basis(d, k)
+    n = len(basis)
+    c = number(field(pc, "c", where), f"{where}.c")
+    if not c < 0:
+        raise NotProved(f"{where}: c = {c} is not negative")
+    G = matrix(field(pc, "gram", where), n, n, f"{where}.gram")
+    if any(G[a][b] != G[b][a] for a in range(n) for b in range(a)):
+        raise NotProved(f"{where}: gram is not symmetric")
+    if definiteness(integer_matrix(G)[0]) == "no":
+        raise NotProved(f"{where}: gram is not positive semidefinite")
+    br = field(pc, "branch", where)
+    ell = None
+    if br is not None:
+        v, side = field(br, "coordinate", f"{where}.branch"), field(br, "side", f"{where}.branch")
+        if not (type(v) is int and 0 <= v < n - 1 and side in (1, -1)):
+            raise Malformed(f"{where}.branch: coordinate in 0..{n - 2} and side +1 or -1 expected")
+        at = number(field(br, "at", f"{where}.branch"), f"{where}.branch.at")
+        ell = {m: side * x for m, x in basis[1 + v].items()}
+        ell[()] = ell.get((), Fraction(0)) - side * at
+    total: Poly = {}
+    for a in range(n):
+        for b in range(n):
+            if G[a][b]:
+                _padd(total, _pmul(basis[a], basis[b]), G[a][b])
+
+    def hull(i: object, j: object) -> Poly:
+        if not (type(i) is int and 0 <= i < len(data) and type(j) is int and 0 <= j <= d):
+            raise Malformed(f"{where}: hull row (system, j) with system in 0..{len(data) - 1}, j in 0..{d}")
+        if ("hull", i) not in cache:
+            cache["hull", i] = coeff_hull_polynomials(*data[i])
+        return cache["hull", i][f"lambda_{j}"]
+
+    rows, schur = field(pc, "rows", where), field(pc, "schur_cohn", where)
+    if not (isinstance(rows, list) and isinstance(schur, list)):
+        raise Malformed(f"{where}: 'rows' and 'schur_cohn' must be lists")
+    for r, row in enumerate(rows):
+        src, y = field(row, "source", f"{where}.rows[{r}]"), number(field(row, "multiplier", where), where)
+        if y < 0:
+            raise NotProved(f"{where}.rows[{r}]: multiplier {y} is negative")
+        if not (isinstance(src, list) and src):
+            raise Malformed(f"{where}.rows[{r}].source: a nonempty list expected")
+        kind = src[0]
+        if kind == "hull" and len(src) == 3:
+            f = hull(src[1], src[2])
+        elif kind == "product" and len(src) == 3 and all(isinstance(x, list) and len(x) == 2
+                                                          for x in src[1:]):
+            f = _pmul(hull(*src[1]), hull(*src[2]))
+        elif kind == "branch" and len(src) == 1 and ell is not None:
+            f = ell
+        elif kind == "branch_hull" and len(src) == 3 and ell is not None:
+            f = _pmul(ell, hull(src[1], src[2]))
+        else:
+            raise Malformed(f"{where}.rows[{r}].source: unknown row {src!r}")
+        _padd(total, f, y)
+    for r, sc in enumerate(schur):
+        i, w = field(sc, "system", where), f"{where}.schur_cohn[{r}]"
+        if not (type(i) is int and 0 <= i < len(data)):
+            raise Malformed(f"{w}.system: an index in 0..{len(data) - 1} expected")
+        fct = number(field(sc, "factor", w), f"{w}.factor")
+        Lv = field(sc, "L", w)
+        cols = len(Lv[0]) if isinstance(Lv, list) and Lv and isinstance(Lv[0], list) and Lv[0] else 0
+        if not cols:
+            raise Malformed(f"{w}.L: a nonempty {d} x m matrix expected")
+        L = matrix(Lv, d, cols, f"{w}.L")
+        if fct < 0:
+            raise NotProved(f"{w}: factor {fct} is negative")
+        if ("schur", i) not in cache:
+            cache["schur", i] = schur_cohn(*data[i])
+        H = cache["schur", i]
+        for a in range(d):
+            for b in range(d):
+                z = fct * sum((L[a][j] * L[b][j] for j in range(cols)), Fraction(0))
+                if z:
+                    _padd(total, H[a][b], z)
+    left = sorted(m for m, x in total.items() if m and x)
+    if left:
+        raise NotProved(f"{where}: the identity fails (the coefficient of the monomial "
+                        f"{' '.join(f'K[{x // d}][{x % d}]' for x in left[0])} is {total[left[0]]}, not 0)")
+    if total.get((), Fraction(0)) != c:
+        raise NotProved(f"{where}: the identity's constant is {total.get((), Fraction(0))}, not c = {c}")
+    return None if br is None else (v, at, side)
+
+
+def check_moment(ref: dict, d: int, k: int, names: list[str], data: list) -> str:
+    pieces = field(ref, "pieces", "refutation")
+    if k > 2 or not isinstance(pieces, list) or len(pieces) not in (1, 2):
+        raise Malformed("refutation.pieces: one piece, or two (a split), for k <= 2")
+    if len(data) * d**4 * (d + 1) ** k > MAX_POLY_WORK:
+        raise NotProved(f"too large for this checker: n d^4 (d + 1)^k exceeds {MAX_POLY_WORK}")
+    cache: dict = {}
+    branches = [_moment_piece(pc, f"refutation.pieces[{n}]", d, k, data, cache)
+                for n, pc in enumerate(pieces)]
+    if len(pieces) == 1 and branches[0] is not None:
+        raise NotProved("refutation: the single piece covers only a half-space")
+    how = ""
+    if len(pieces) == 2:
+        b0, b1 = branches
+        if b0 is None or b1 is None or b0[:2] != b1[:2] or {b0[2], b1[2]} != {1, -1}:
+            raise NotProved("refutation: the two pieces are not the two sides of one hyperplane")
+        how = f" on each side of z_{b0[0]} = {b0[1]}"
+    return (f"no K stabilizes all {len(data)} systems: an SOS polynomial plus nonnegative multiples of "
+            f"constraints every stabilizer satisfies is identically a negative constant{how}")
+
+
 def rank_and_pivots(W: Matrix) -> list[int]:
     """Pivot columns of a row echelon form of ``W`` (as many as its rank)."""
     a = [r[:] for r in W]
@@ -543,7 +704,10 @@ def check_certificate(cert: object) -> str:
             return check_motzkin(ref, d, k, names, data)  # type: ignore[arg-type]
         if kind == "uncontrollable_mode":
             return check_uncontrollable(ref, d, k, names, data)  # type: ignore[arg-type]
-        raise Malformed(f"refutation.kind: expected 'motzkin' or 'uncontrollable_mode', got {kind!r}")
+        if kind == "moment":
+            return check_moment(ref, d, k, names, data)  # type: ignore[arg-type]
+        raise Malformed(f"refutation.kind: expected 'motzkin', 'uncontrollable_mode' or 'moment', "
+                        f"got {kind!r}")
     raise Malformed(f"claim: expected 'common_stabilizer' or 'no_common_stabilizer', got {claim!r}")
 
 

@@ -1,6 +1,6 @@
 """The lifted coefficient-hull refutation (k >= 2) in the standalone checker: its polynomials
 against two independent computations, ``check --certificate`` then ``verify`` on generated sets,
-tampering, the size limit, and the ``moment_sdp`` refutations that have no certificate file."""
+tampering and the size limit (above it, the package's proof stands without a file)."""
 
 from __future__ import annotations
 
@@ -121,24 +121,6 @@ def test_size_limit_says_it_cannot_check(lifted, monkeypatch):
     monkeypatch.setattr(certcheck, "MAX_POLY_WORK", 1000)
     with pytest.raises(certcheck.NotProved, match="too large for this checker"):
         certcheck.check_certificate(doc)
-
-
-def test_moment_refutation_is_proved_but_writes_no_certificate(tmp_path, capsys):
-    """(3, 2), 4 systems, seed 1: refuted by moment_sdp; proved by the package's exact re-check,
-    which the standalone checker cannot redo: one note line, no file, exit status 1."""
-    sys_path, cert, out = tmp_path / "g.json", tmp_path / "c.json", tmp_path / "check.json"
-    assert main(["generate", "--dim", "3", "--inputs", "2", "--systems", "4", "--spread", "1", "--no-rescale",
-                 "--nominal-rho", "1.5", "--seed", "1", "-o", str(sys_path)]) == 0
-    capsys.readouterr()
-    assert main(["check", str(sys_path), "--quick", "--certificate", str(cert), "--json", str(out)]) == 1
-    io = capsys.readouterr()
-    data = json.loads(out.read_text())
-    assert data["decided_by"] == "moment_sdp" and data["proof"]["verdict"] == "proved"
-    assert "Positivstellensatz" in data["proof"]["reason"]
-    assert "not checkable by the standalone checker" in io.out.splitlines()[0]
-    notes = [ln for ln in io.err.splitlines() if "no certificate written" in ln]
-    assert len(notes) == 1 and "not checkable by the standalone checker" in notes[0]
-    assert not cert.exists()
 
 
 def test_above_the_checker_limit_the_package_proof_stands_without_a_file(lifted, monkeypatch):

@@ -79,6 +79,7 @@ __all__ = [
     "stabilizer_constraints",
     "moment_relaxation",
     "check_certificate",
+    "checker_piece",
     "RANK_TOL",
     "MARGIN",
     "PRODUCTS",
@@ -94,11 +95,20 @@ READ_STATUSES = ("optimal", "optimal_inaccurate")
 
 @dataclass(frozen=True)
 class ZConstraint:
-    """``G(z) >= 0`` (PSD if ``m > 1``; ``= 0`` if ``kind == "pluecker"``): exact entries."""
+    """``G(z) >= 0`` (PSD if ``m > 1``; ``= 0`` if ``kind == "pluecker"``): exact entries.
+
+    ``source`` names it for the standalone checker, which rebuilds it from the data in
+    ``vec(K)``: ``("hull", i, j)`` (``lambda_j`` of system ``i``), ``("product", (i, j), (i2,
+    j2))``, ``("schur_cohn", i)``, ``("branch",)``, ``("branch_hull", i, j)`` (the branch row
+    times a hull row) or ``("pluecker",)``; the entries are the rebuilt polynomial divided by
+    ``scale`` (a power of two, :func:`_normalized`).
+    """
 
     label: str
     kind: str
     entries: tuple[tuple[XPoly, ...], ...]
+    source: tuple = ()
+    scale: Fraction = Fraction(1)
 
     @property
     def m(self) -> int:
@@ -169,14 +179,15 @@ def pluecker_relations(d: int) -> list[ZConstraint]:
         rel = padd(padd(pmul(p(i, j), p(k, l)), pmul(p(i, k), p(j, l)), -1), pmul(p(i, l), p(j, k)))
         if rel:
             out.append(ZConstraint(f"Pluecker p{i}{j} p{k}{l} - p{i}{k} p{j}{l} + p{i}{l} p{j}{k} = 0",
-                                   "pluecker", ((rel,),)))
+                                   "pluecker", ((rel,),), ("pluecker",)))
     return out
 
 
 def _normalized(g: ZConstraint) -> ZConstraint:
     big = max(abs(v) for row in g.entries for p in row for v in p.values())
     s = Fraction(2) ** round(float(np.log2(float(big))))
-    return ZConstraint(g.label, g.kind, tuple(tuple(pscale(p, 1 / s) for p in row) for row in g.entries))
+    return ZConstraint(g.label, g.kind, tuple(tuple(pscale(p, 1 / s) for p in row) for row in g.entries),
+                       g.source, g.scale * s)
 
 
 #: Which products of hull rows :func:`stabilizer_constraints` adds: within each system, or all pairs.
@@ -198,18 +209,21 @@ def stabilizer_constraints(systems, products: str = "system") -> list[ZConstrain
     zp = [to_z(p, d, k) for p in polys]
     if products not in PRODUCTS:
         raise ValueError(f"products must be one of {PRODUCTS}, got {products!r}")
-    out = [ZConstraint(lab, "hull", ((p,),)) for p, lab in zip(zp, labels, strict=True)]
+    row = [divmod(a, d + 1) for a in range(len(zp))]  # (system, j), system-major
+    out = [ZConstraint(lab, "hull", ((p,),), ("hull", *row[a]))
+           for a, (p, lab) in enumerate(zip(zp, labels, strict=True))]
     for a, b in combinations_with_replacement(range(len(zp)), 2):
         if products == "all" or a // (d + 1) == b // (d + 1):
-            out.append(ZConstraint(f"({labels[a]}) * ({labels[b]})", "product", ((pmul(zp[a], zp[b]),),)))
-    for s in systems:
+            out.append(ZConstraint(f"({labels[a]}) * ({labels[b]})", "product", ((pmul(zp[a], zp[b]),),),
+                                   ("product", row[a], row[b])))
+    for i, s in enumerate(systems):
         C = closed_loop_coefficients(s.A, s.B)
         a_: list[XPoly] = [to_z({mono: v[d - j - 1] for mono, v in C.items() if v[d - j - 1]}, d, k)
                            for j in range(d)]  # a_j (coefficient of z^j) = c_{d-j}
         a_.append({_unit(nz): Fraction(1)})
         H = schur_cohn_matrix(a_)
         out.append(ZConstraint(f"{s.label}: Schur-Cohn matrix H(K) >= 0", "schur_cohn",
-                               tuple(tuple(r) for r in H)))
+                               tuple(tuple(r) for r in H), ("schur_cohn", i)))
     if k == 2:
         out += pluecker_relations(d)
     return [_normalized(g) for g in out]
@@ -233,8 +247,9 @@ def relaxation_constraints(systems, products: str = "system",
     nz, _ = z_coordinates(systems.d, systems.k)
     ell = {e: c for e, c in ((_unit(nz), -side * s), (_unit(nz, v), Fraction(side))) if c}
     label = f"branch: {'+' if side > 0 else '-'}(z_{v} - {float(s):.6g}) >= 0"
-    out = [ZConstraint(label, "branch", ((ell,),))]
-    out += [ZConstraint(f"({label}) * ({g.label})", "branch", ((pmul(ell, g.entries[0][0]),),))
+    out = [ZConstraint(label, "branch", ((ell,),), ("branch",))]
+    out += [ZConstraint(f"({label}) * ({g.label})", "branch", ((pmul(ell, g.entries[0][0]),),),
+                        ("branch_hull", *g.source[1:]), g.scale)
             for g in cons if g.kind == "hull"]
     return cons + [_normalized(g) for g in out]
 
@@ -573,6 +588,49 @@ def _gram_exact(cons, size, c: Fraction, w, nu, Zs) -> list[list[Fraction]]:
              for b in range(size)] for a in range(size)]
 
 
+def _rational(cert: dict):
+    """The certificate's multipliers as exact rationals: ``c``, ``w`` (clipped at 0), ``nu``, the
+    factors ``L_i`` (rounded scaled eigenvectors of the PSD projection) and ``Z_i = L_i L_i^T``."""
+    cq = Fraction(float(cert["c"]))
+    wq = [Fraction(float(v)) for v in np.clip(np.asarray(cert["w"], dtype=np.float64), 0.0, None)]
+    nq = [Fraction(float(v)) for v in np.asarray(cert["nu"], dtype=np.float64)]
+    Lqs, Zqs = [], []
+    for Z in cert["Z"]:
+        Lq = [[Fraction(float(v)) for v in row] for row in _psd_factor(np.asarray(Z, dtype=np.float64))]
+        m = len(Lq)
+        Lqs.append(Lq)
+        Zqs.append([[sum((Lq[p][j] * Lq[q][j] for j in range(m)), Fraction(0)) for q in range(m)]
+                    for p in range(m)])
+    return cq, wq, nq, Lqs, Zqs
+
+
+def checker_piece(systems, cert: MomentCertificate) -> dict:
+    """One piece of a ``moment`` refutation for the standalone checker
+    (:func:`lqr_meta_analysis.certcheck.check_moment`; docs/certificate-schema.md).
+
+    The constraints are rebuilt from the data; the exact multipliers of :func:`check_certificate`
+    are divided by each constraint's ``scale``, so they weight the checker's own (unnormalized)
+    polynomials in ``vec(K)``, and ``Z_0`` is the exact Gram matrix forced by the identity (the
+    Pluecker terms vanish identically in ``vec(K)``, so they are not part of the piece)."""
+    cons = relaxation_constraints(systems, cert.products, cert.branch)
+    numbers = {"c": cert.c, "w": cert.w, "nu": cert.nu, "Z": cert.Z}
+    cq, wq, nq, Lqs, Zqs = _rational(numbers)
+    size = z_coordinates(systems.d, systems.k)[0] + 1
+    Gq = _gram_exact(cons, size, cq, wq, nq, Zqs)
+    scal = [g for g in cons if g.m == 1 and g.kind != "pluecker"]
+    mats = [g for g in cons if g.m > 1]
+    rows = [{"source": [list(x) if isinstance(x, tuple) else x for x in g.source],
+             "multiplier": str(wl / g.scale)} for wl, g in zip(wq, scal, strict=True) if wl]
+    schur = [{"system": int(g.source[1]), "factor": str(1 / g.scale), "L": [[str(x) for x in r] for r in L]}
+             for L, g in zip(Lqs, mats, strict=True)]
+    branch = None
+    if cert.branch is not None:
+        v, at, side = cert.branch
+        branch = {"coordinate": int(v), "at": str(Fraction(float(at))), "side": int(side)}
+    return {"branch": branch, "c": str(cq), "gram": [[str(x) for x in r] for r in Gq], "rows": rows,
+            "schur_cohn": schur}
+
+
 def check_certificate(cons: list[ZConstraint], cert: dict, *, exact: bool = True,
                       margin: float = MARGIN) -> dict:
     """Re-check a refutation certificate without the solver (module docstring).
@@ -610,15 +668,7 @@ def check_certificate(cons: list[ZConstraint], cert: dict, *, exact: bool = True
     out: dict[str, Any] = {"numeric": numeric, "exact": None}
     if not exact:
         return out
-    cq = Fraction(c)
-    wq = [Fraction(float(v)) for v in w]
-    nq = [Fraction(float(v)) for v in nu]
-    Zq = []
-    for L in Ls:
-        Lq = [[Fraction(float(v)) for v in row] for row in L]
-        m = len(Lq)
-        Zq.append([[sum((Lq[p][j] * Lq[q][j] for j in range(m)), Fraction(0)) for q in range(m)]
-                   for p in range(m)])
+    cq, wq, nq, _, Zq = _rational(cert)
     Gq = _gram_exact(cons, size, cq, wq, nq, Zq)
     ok, bad = _ldl_positive(Gq)
     out["exact"] = {"ok": bool(ok and cq < 0), "first_bad_pivot": bad,

@@ -16,7 +16,7 @@ from .._atomic import write_json
 from ..systems import as_system_set
 from ._coeff import coeff_hull_system
 from ._lp import MotzkinCertificate
-from ._moment import BranchCertificate, MomentCertificate
+from ._moment import BranchCertificate, MomentCertificate, checker_piece
 from ._recheck import recheck_refutation
 from .exact import (
     PROOF_BUDGET,
@@ -28,7 +28,8 @@ from .exact import (
     prove_uncontrollable_mode,
 )
 
-#: Why a proved Positivstellensatz refutation (``moment_sdp``) has no certificate file.
+#: Why a refutation proved by the package's exact re-check has no certificate file (too large
+#: for the standalone checker's limits).
 NOT_CHECKABLE = "not checkable by the standalone checker"
 
 __all__ = ["NOT_CHECKABLE", "Proof", "prove_verdict", "unproved", "systems_block", "certificate_document",
@@ -41,9 +42,9 @@ class Proof:
     Attributes
     ----------
     verdict : str
-        ``"proved"``: the independent checker accepts the claim block, or (``moment_sdp``, then
-        ``block`` is None) the package's exact re-check accepts the Positivstellensatz identity,
-        which the standalone checker has no rule for (``reason`` says so). Otherwise the evidence is
+        ``"proved"``: the independent checker accepts the claim block, or (a refutation beyond
+        the checker's size limit, then ``block`` is None) the package's exact re-check accepts it
+        (``reason`` says so). Otherwise the evidence is
         floating-point only and ``reason`` says why the exact step did not prove it:
         ``"certified"`` for a stabilizer (numpy re-check with margin), ``"numerical"`` for a
         refutation (e.g. a PBH test on a nearly, not exactly, uncontrollable mode).
@@ -117,7 +118,13 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         block, reason = pbh.block, pbh.reason
         verdict = "proved" if pbh.status == "proved" else "numerical"
     elif isinstance(cert, MomentCertificate | BranchCertificate):
-        return _package_only(S, result.refutation, t0, " (it has no rule for this refutation)")
+        pieces = cert.pieces if isinstance(cert, BranchCertificate) else (cert,)
+        block = {"kind": "moment", "method": method, "pieces": [checker_piece(S, p) for p in pieces]}
+        try:
+            reason = certcheck.check_moment(block, S.d, S.k, [s.label for s in S], exact_systems(S))
+            verdict = "proved"
+        except (certcheck.NotProved, certcheck.Malformed) as exc:
+            return _package_only(S, result.refutation, t0, f" ({exc})")
     else:
         return Proof("numerical", f"the independent checker has no rule for a refutation by {method!r}",
                      "no_common_stabilizer", None, time.perf_counter() - t0)
