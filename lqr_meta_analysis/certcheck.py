@@ -86,7 +86,7 @@ def number(v: object, where: str) -> Fraction:
                     raise ValueError
                 return Fraction(x)
             return Fraction(v)
-        except (ValueError, ZeroDivisionError):
+        except (ValueError, ZeroDivisionError, OverflowError):
             pass
     raise Malformed(f"{where}: expected an exact number (hex float or 'p/q' string), got {v!r}")
 
@@ -550,7 +550,7 @@ def _moment_piece(pc: object, where: str, d: int, k: int, data: list, cache: dic
     ell = None
     if br is not None:
         v, side = field(br, "coordinate", f"{where}.branch"), field(br, "side", f"{where}.branch")
-        if not (type(v) is int and 0 <= v < n - 1 and side in (1, -1)):
+        if not (type(v) is int and 0 <= v < n - 1 and type(side) is int and side in (1, -1)):
             raise Malformed(f"{where}.branch: coordinate in 0..{n - 2} and side +1 or -1 expected")
         at = number(field(br, "at", f"{where}.branch"), f"{where}.branch.at")
         ell = {m: side * x for m, x in basis[1 + v].items()}

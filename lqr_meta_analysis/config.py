@@ -87,8 +87,9 @@ class TrainConfig:
     cost_jump_factor : float
         ZO methods: the probe also flags a task whose mean probe cost at the proposed iterate
         exceeds this many times its mean probe cost at the current one (default 100; 0
-        disables). It catches what the growth test cannot: a nonlinear task whose cost stays
-        bounded once the loop has failed (a pendulum that fell and swings, a saturating state).
+        disables; otherwise at least 1). It catches what the growth test cannot: a nonlinear
+        task whose cost stays bounded once the loop has failed (a pendulum that fell and
+        swings, a saturating state).
     checkpoint_every : int
         Write a checkpoint every this many iterations (10) when an output folder is given.
     record_exact : bool
@@ -169,6 +170,8 @@ class TrainConfig:
             ):
                 raise bad(name, "a finite number > 0" if lo_open else "a finite number >= 0")
             object.__setattr__(self, name, float(v))
+        if 0 < self.cost_jump_factor < 1:
+            raise bad("cost_jump_factor", "0 (off) or a number >= 1")
         for name, allowed in (
             ("method", METHODS),
             ("on_divergence", ON_DIVERGENCE),

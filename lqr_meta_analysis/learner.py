@@ -499,8 +499,9 @@ def _accept_step(
             rollouts += pr.rollouts
             bad = list(pr.flagged)
             if base is not None:
-                bad += [name for name, c, c0 in zip(tasks.names, pr.mean_cost, base.mean_cost, strict=True)
-                        if name not in bad and c > cfg.cost_jump_factor * c0]
+                bad += [f"{name} (probe cost {c / c0:.3g}x the current iterate's)" if c0 > 0 else name
+                        for name, c, c0 in zip(tasks.names, pr.mean_cost, base.mean_cost, strict=True)
+                        if name not in pr.flagged and c > cfg.cost_jump_factor * c0]
             ok, who = not bad, ", ".join(bad)
         else:
             assert reference is not None, "exact methods have a reference"

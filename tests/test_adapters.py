@@ -245,6 +245,27 @@ def test_gym_common_noise_replays_paths_and_stays_unbiased() -> None:
     assert ratio < 0.05, ratio
 
 
+class QuietResetEnv(LinearEnv):
+    """x_0 = 0 at reset (no draws), then N(0, I) noise: initial_state supplies x_0."""
+
+    def reset(self, *, seed=None, options=None):
+        gymnasium.Env.reset(self, seed=seed)
+        self.state, self.t = np.zeros(self.A.shape[0]), 0
+        return self.state.copy(), {}
+
+
+def test_gym_common_noise_initial_states_are_independent_of_the_env_noise() -> None:
+    """Review finding: initial_state's generator on a replayed path was default_rng(seed), which is
+    the environment's own np_random after reset(seed), so x_0 repeated the first step noise (mean
+    cost 1.87 vs exact 1.41 here). With a separate child stream the mean is exact again."""
+    task = adapters.GymTask(gymnasium.vector.SyncVectorEnv([QuietResetEnv for _ in range(50)]), d=2, k=1,
+                            name="quiet", initial_state=lambda rng, n: rng.standard_normal((n, 2)))
+    n = 4000
+    out = task.common_noise_costs(np.broadcast_to(K, (n, 1, 2)), paths=np.arange(n), horizon=3, rng=0)
+    exact = expected_rollout_cost(LQRSystem(A, B), K, 3)
+    assert abs(out.costs.mean() - exact) < N_SE * out.costs.std(ddof=1) / math.sqrt(n)
+
+
 # ---------------------------------------------------------------- training agreement
 #: Scalar systems close to the stability boundary: |dJ/dK| / J ~ 10 at K = 0, so the one-point
 #: estimate's signal-to-noise ratio per sample is ~ r |dJ/dK| / J ~ 2 and three iterations move

@@ -218,6 +218,8 @@ def test_malformed_files_are_named():
                        "items": [{"name": "a", "A": [[0.5]], "B": [["0x1p0"]]}]}}
     with pytest.raises(certcheck.Malformed, match=r"items\[0\].A\[0\]\[0\]: expected an exact number"):
         certcheck.check_certificate(doc)
+    with pytest.raises(certcheck.Malformed, match="expected an exact number"):  # OverflowError inside
+        certcheck.number("0x1p99999", "c")
 
 
 def test_pure_python_fallback_agrees(stab_doc, monkeypatch):

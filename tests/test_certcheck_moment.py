@@ -170,3 +170,46 @@ def test_one_sided_or_mismatched_pieces_prove_nothing(refuted):
     unknown["pieces"][0]["rows"][0]["source"] = ["cubic", 0, 1]
     with pytest.raises(certcheck.Malformed, match="unknown row"):
         certcheck.check_moment(unknown, d, k, names, data)
+
+
+def test_a_float_side_cannot_smuggle_floating_point_into_the_identity():
+    """Review finding: with "side": 1.0 (a JSON float) the branch row was built in floats, and a
+    forged split 'refuted' x+ = a x + 3u (a = 2^60 + 256), which K = a/3 stabilizes exactly.
+    The side must be the integer 1 or -1; the same certificate with side 1 is rejected exactly."""
+    F = Fraction
+    a, b = 2.0**60 + 256, 3.0
+    A, B = [[F(a)]], [[F(b)]]
+    qlo = (F(a) - 1) / 3  # the stabilizers are qlo < K < (a + 1) / 3
+    t = qlo - F(1, 10**6)  # just below them; float(t) rounds above them
+    plus = {"branch": {"coordinate": 0, "at": str(t), "side": 1.0}, "c": "-64",
+            "gram": [["0", "0"], ["0", "0"]], "schur_cohn": [],
+            "rows": [{"source": ["branch"], "multiplier": "5/4"},
+                     {"source": ["hull", 0, 1], "multiplier": "5/6"}]}
+    minus = {"branch": {"coordinate": 0, "at": str(t), "side": -1}, "c": str(t - qlo),
+             "gram": [["0", "0"], ["0", "0"]], "schur_cohn": [],
+             "rows": [{"source": ["branch"], "multiplier": "1"},
+                      {"source": ["hull", 0, 0], "multiplier": "2/3"}]}
+    ref = {"kind": "moment", "pieces": [plus, minus]}
+    with pytest.raises(certcheck.Malformed, match="side"):
+        certcheck.check_moment(ref, 1, 1, ["s0"], [(A, B)])
+    plus["branch"]["side"] = 1
+    with pytest.raises(certcheck.NotProved, match="identity's constant"):
+        certcheck.check_moment(ref, 1, 1, ["s0"], [(A, B)])
+
+
+def test_a_checker_rejection_is_not_reported_as_proved(refuted, monkeypatch):
+    """If the independent checker rejects the package's identity, the verdict is 'numerical'."""
+    from lqr_meta_analysis.certify import certify_common_stabilizer
+    from lqr_meta_analysis.certify.certificate import prove_verdict
+    from lqr_meta_analysis.io import load_systems
+
+    S = load_systems(refuted[0])
+    c = certify_common_stabilizer(S, rng=0, prove=False)
+    assert c.method == "moment_sdp"
+
+    def reject(*args, **kwargs):
+        raise certcheck.NotProved("forced")
+
+    monkeypatch.setattr(certcheck, "check_moment", reject)
+    proof = prove_verdict(S, c)
+    assert proof.verdict == "numerical" and "independent checker rejects" in proof.reason

@@ -289,3 +289,11 @@ def test_history_rows_have_exactly_the_documented_keys() -> None:
     assert set(res.history[0]) == set(HISTORY_FIELDS)
     # estimator + the probes of the current and of the proposed iterate
     assert res.history[0]["rollouts"] == 5 * (10 * 10 + 10) + 2 * 5 * 4
+
+
+def test_cost_jump_factor_is_off_or_at_least_one() -> None:
+    from lqr_meta_analysis.errors import ValidationError
+
+    assert TrainConfig(cost_jump_factor=0).cost_jump_factor == 0
+    with pytest.raises(ValidationError, match="cost_jump_factor = 0.5, expected 0 .off. or a number >= 1"):
+        TrainConfig(cost_jump_factor=0.5)

@@ -17,6 +17,12 @@ from ..tasks import RngLike, Trajectories, check_gains, check_horizon, quadratic
 __all__ = ["GymTask", "set_classic_control_state"]
 
 
+def _initial_rng(seed: int) -> np.random.Generator:
+    """The generator of ``initial_state`` on a replayed path: a child of ``seed``, independent of
+    ``np.random.default_rng(seed)``, the environment's own ``np_random`` after ``reset(seed=seed)``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
+
+
 def set_classic_control_state(env: Any, states: NDArray[np.float64]) -> NDArray[np.float64]:
     """Put each (sub-)environment in the state ``states[i]`` and return the observations.
 
@@ -166,9 +172,10 @@ class GymTask:
         else:
             obs, _ = self.env.reset(seed=int(seeds[0]))
         if self._initial_state is not None:
-            if replay:  # each environment's initial state from its own seed, so paths replay
+            if replay:  # each environment's initial state from its own seed (a stream apart from
+                # the environment's np_random, which Gymnasium seeds with default_rng(seed) itself)
                 states = np.concatenate(
-                    [np.asarray(self._initial_state(np.random.default_rng(int(s)), 1), dtype=np.float64)
+                    [np.asarray(self._initial_state(_initial_rng(int(s)), 1), dtype=np.float64)
                      for s in seeds]
                 )
             else:
@@ -273,11 +280,12 @@ class GymTask:
 
         Common random numbers by replay: path ``p`` resets its environment with a seed drawn
         once per call for ``p`` (and, with ``initial_state``, draws its initial state from a
-        generator with that seed). Rollouts on one path then share ``x_0`` and the noise
-        exactly when the environment's randomness comes only from its ``np_random`` seeded by
-        ``reset(seed=...)``, as the Gymnasium API asks; an environment with other sources of
-        randomness gets correlated instead of common noise (each rollout's cost keeps its
-        distribution, so the estimators stay unbiased either way). Not in the paper.
+        child stream of that seed, independent of the environment's own draws). Rollouts on one
+        path then share ``x_0`` and the noise exactly when the environment's randomness comes
+        only from its ``np_random`` seeded by ``reset(seed=...)``, as the Gymnasium API asks; an
+        environment with other sources of randomness gets correlated instead of common noise
+        (each rollout's cost keeps its distribution, so the estimators stay unbiased either
+        way). Not in the paper.
         """
         rng = np.random.default_rng(rng)
         paths = np.asarray(paths, dtype=np.int64).reshape(-1)

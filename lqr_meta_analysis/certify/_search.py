@@ -194,8 +194,8 @@ class SearchRun:
 
 @dataclass(frozen=True)
 class SearchResult:
-    """Best gain ``K`` found, its ``max_rho`` (not yet re-checked), every run, and the other
-    runs' gains with ``max_rho < 1`` (best first), should ``K`` fail the re-check."""
+    """Best gain ``K`` found, its ``max_rho`` (not yet re-checked), every run, and the best
+    gain of each other run with ``max_rho < 1`` (best first), should ``K`` fail the re-check."""
 
     K: NDArray[np.float64]
     max_rho: float
@@ -243,9 +243,12 @@ def search_common_stabilizer(
         if f2 < f:
             found.append((f2, j, K2))
     found.sort(key=lambda r: r[0])
-    f, _, K = found[0]
-    others = tuple(Kj for fj, _, Kj in found[1:] if fj < 1)
-    return SearchResult(K=K, max_rho=f, runs=tuple(runs), alternatives=others)
+    f, j0, K = found[0]
+    best_of_run: dict[int, NDArray[np.float64]] = {}
+    for fj, j, Kj in found:  # best first: each other run's best stabilizing gain
+        if fj < 1 and j != j0:
+            best_of_run.setdefault(j, Kj)
+    return SearchResult(K=K, max_rho=f, runs=tuple(runs), alternatives=tuple(best_of_run.values()))
 
 
 #: BFGS iterations per witness of :func:`improve_margin` (the bounded margin effort of ``check``).

@@ -118,13 +118,17 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         block, reason = pbh.block, pbh.reason
         verdict = "proved" if pbh.status == "proved" else "numerical"
     elif isinstance(cert, MomentCertificate | BranchCertificate):
+        if work > certcheck.MAX_POLY_WORK:
+            return _package_only(S, result.refutation, t0,
+                                 f" (n d^4 (d + 1)^k = {work} exceeds its limit {certcheck.MAX_POLY_WORK})")
         pieces = cert.pieces if isinstance(cert, BranchCertificate) else (cert,)
         block = {"kind": "moment", "method": method, "pieces": [checker_piece(S, p) for p in pieces]}
         try:
             reason = certcheck.check_moment(block, S.d, S.k, [s.label for s in S], exact_systems(S))
             verdict = "proved"
-        except (certcheck.NotProved, certcheck.Malformed) as exc:
-            return _package_only(S, result.refutation, t0, f" ({exc})")
+        except (certcheck.NotProved, certcheck.Malformed) as exc:  # the package and the checker disagree
+            reason = f"the independent checker rejects the Positivstellensatz identity: {exc}"
+            verdict = "numerical"
     else:
         return Proof("numerical", f"the independent checker has no rule for a refutation by {method!r}",
                      "no_common_stabilizer", None, time.perf_counter() - t0)

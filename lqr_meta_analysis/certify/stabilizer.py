@@ -624,18 +624,28 @@ def _search(ctx: StageContext) -> StageOutcome:
     return _searched(ctx, "search", found, f"BFGS search ({len(found.runs)} starts)")
 
 
+#: Other runs' stabilizing gains a search stage proposes when its best gain fails the re-check.
+ALTERNATIVES = 3
+
+
 def _searched(ctx: StageContext, method: str, found: SearchResult, what: str) -> StageOutcome:
-    """The outcome of a search stage: its best gain proposed (then the other runs' stabilizing
-    gains, best first, while the re-check fails), or inconclusive with the best max rho."""
+    """The outcome of a search stage: its best gain proposed (then up to :data:`ALTERNATIVES`
+    other runs' stabilizing gains, best first, while the re-check fails), or inconclusive with
+    the best max rho."""
     if not found.max_rho < 1:
         return StageOutcome(status="inconclusive", message=f"{what}: best max rho = {found.max_rho:.6g} >= 1",
                             evidence={"runs": found.runs, "best_max_rho": found.max_rho, "K": found.K})
     out = ctx.propose(method, found.K, what)
-    for j, K in enumerate(found.alternatives):
+    tried = 0
+    for j, K in enumerate(found.alternatives[:ALTERNATIVES]):
         if out.status == "certified":
             break
-        alt = ctx.propose(method, K, f"{what}, run with the {_ordinal(j + 2)} smallest max rho")
-        out = alt if alt.status == "certified" else replace(out, message=f"{out.message}; {alt.message}")
+        tried += 1
+        alt = ctx.propose(method, K, f"{what}, the run with the {_ordinal(j + 2)} smallest max rho")
+        if alt.status == "certified":
+            out = alt
+    if out.status != "certified" and tried:
+        out = replace(out, message=f"{out.message}; the next {tried} runs' stabilizing gains failed it too")
     return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
                         evidence={**out.evidence, "runs": found.runs})
 
