@@ -304,7 +304,8 @@ def check_stabilizer(cert: dict, d: int, k: int, names: list[str], data: list) -
         failed = lyapunov_failure(A, B, K, matrix(P, d, d, f"stabilizer.P[{i}]"), g)
         if failed:
             raise NotProved(f"system {i} ({names[i]!r}): {failed} fails")
-    bound = "" if g is None else f"; rho(A_i - B_i K) <= gamma = {g} ~ {float(g):.6g}"
+    approx = "" if g is None or g > 2**1000 else f" ~ {float(g):.6g}"
+    bound = "" if g is None else f"; rho(A_i - B_i K) <= gamma = {g}{approx}"
     return f"K stabilizes all {len(data)} systems (rho(A_i - B_i K) < 1 for every i){bound}"
 
 
@@ -462,6 +463,8 @@ def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> st
         fam, i, row = field(r, "family", where), field(r, "system", where), field(r, "row", where)
         if not (type(i) is int and 0 <= i < len(data)):
             raise Malformed(f"{where}: 'system' must be an index in 0..{len(data) - 1}")
+        if not (isinstance(fam, str) and isinstance(row, str)):
+            raise Malformed(f"{where}: 'family' and 'row' must be strings")
         y = number(field(r, "multiplier", where), f"{where}.multiplier")
         if y < 0:
             raise NotProved(f"{where}: multiplier {y} of {fam} row {row!r} of system {i} is negative")

@@ -222,6 +222,34 @@ def test_malformed_files_are_named():
         certcheck.number("0x1p99999", "c")
 
 
+def test_hostile_values_are_malformed_or_not_proved_never_a_crash(stab_doc, slab_doc):
+    """Fuzzing found a list as a Motzkin row's family (unhashable) and gamma = 1e400 (float
+    overflow in the message) raising other exceptions; each node of both documents, replaced by
+    each hostile value, must give Malformed or NotProved (or still prove)."""
+    import copy
+
+    hostile = [None, True, 1.0, 1e308, "x", "1/0", "0x1p99999", "1e400", [], {}, [[]], 2**70, "nan"]
+    for doc in (stab_doc, slab_doc):
+        block = "stabilizer" if "stabilizer" in doc else "refutation"
+        paths, todo = [], [((), doc[block])]
+        while todo:
+            p, o = todo.pop()
+            paths.append(p)
+            items = o.items() if isinstance(o, dict) else enumerate(o[:2]) if isinstance(o, list) else []
+            todo += [(p + (key,), v) for key, v in items]
+        for p in paths[1:]:
+            for v in hostile:
+                d = copy.deepcopy(doc)
+                o = d[block]
+                for key in p[:-1]:
+                    o = o[key]
+                o[p[-1]] = v
+                try:
+                    certcheck.check_certificate(d)
+                except (certcheck.Malformed, certcheck.NotProved):
+                    pass
+
+
 def test_pure_python_fallback_agrees(stab_doc, monkeypatch):
     monkeypatch.setattr(certcheck, "flint", None)
     assert _verdict(stab_doc) == "proved"
