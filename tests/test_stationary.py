@@ -95,3 +95,25 @@ def test_adapted_gain_failing_the_recheck_is_not_certified(monkeypatch):
     r = check_stationary_point(S, [[0.8]], 0.01, tol=1e-8)
     assert r.status == "inconclusive" and r.grad_norm <= 1e-8
     assert "adapted gain of system 'b' not certified stable" in r.message
+
+
+def test_projected_seconds_extrapolates_the_log_linear_rate() -> None:
+    """From 100 to 10 in 1 s (one decade per second), tol = 1e-6 is 7 decades away: 7 s."""
+    from lqr_meta_analysis.certify.stationary import projected_seconds
+
+    assert projected_seconds(100.0, 10.0, 1e-6, 1.0) == pytest.approx(7.0, rel=1e-12)
+    assert projected_seconds(100.0, 100.0, 1e-6, 1.0) == float("inf")  # no progress
+    assert projected_seconds(100.0, 10.0, 1e-6, 0.0) == float("inf")
+
+
+def test_a_hopeless_descent_stops_early_and_says_why() -> None:
+    """paper-20x10 from the check's witness needs far more than 1 s (||grad L|| ~ 1.3 after 8 s):
+    with a 1 s budget the descent ends inconclusive, early (the projection) or at the budget."""
+    from lqr_meta_analysis import examples
+    from lqr_meta_analysis.certify import certify_common_stabilizer
+
+    S = examples.load("paper-20x10")
+    K = certify_common_stabilizer(S, rng=0, prove=False).K
+    r = check_stationary_point(S, K, 1e-5, time_budget=1.0)
+    assert r.status == "inconclusive"
+    assert "reaching tol would take about" in r.message or "time budget 1 s used up" in r.message

@@ -18,6 +18,11 @@ at which ``K`` or some adapted gain ``K - eta grad J_i(K)`` is not stabilizing i
 undefined there) and the step halved, so every accepted iterate and every adapted gain is
 stabilizing. The result is a *numerical* certificate (``||grad L||_F <= tol`` at a gain re-checked
 to be stabilizing, with stabilizing adapted gains), not a proof of exact stationarity.
+
+With a time budget the descent also stops early when it cannot pay: once
+:data:`EARLY_FRACTION` of the budget is used, the rate so far (the smallest ``||grad L||_F``
+against ``log`` time) is extrapolated (:func:`projected_seconds`), and if reaching ``tol``
+would take more than :data:`EARLY_FACTOR` times the budget left, it stops and says so.
 """
 
 from __future__ import annotations
@@ -36,7 +41,20 @@ from ..maml import meta_gradient, meta_objective
 from ..systems import as_system_set
 from .verify import verify_common_stabilizer
 
-__all__ = ["StationaryPointResult", "check_stationary_point"]
+__all__ = ["StationaryPointResult", "check_stationary_point", "projected_seconds"]
+
+#: Share of the time budget after which the early stop may trigger, and the factor by which the
+#: projected time to ``tol`` must exceed the budget left.
+EARLY_FRACTION = 0.25
+EARLY_FACTOR = 2.0
+
+
+def projected_seconds(g0: float, g_best: float, tol: float, elapsed: float) -> float:
+    """Seconds more to reach ``||grad L||_F <= tol`` at the log-linear rate so far,
+    ``log(g0 / g_best) / elapsed`` (``inf`` without progress). Not in the paper."""
+    if not (g_best < g0 and elapsed > 0):
+        return float("inf")
+    return float(np.log(g_best / tol) / (np.log(g0 / g_best) / elapsed))
 
 #: Armijo sufficient-decrease constant.
 ARMIJO_C = 1e-4
@@ -170,7 +188,8 @@ def check_stationary_point(
     rng : Generator, int or None
         Accepted for interface uniformity; the method is deterministic.
     time_budget : float, optional
-        Seconds after which the descent stops (status inconclusive unless already stationary).
+        Seconds after which the descent stops (status inconclusive unless already stationary);
+        it may stop earlier when the projected time to ``tol`` is far beyond it (module docstring).
 
     Returns
     -------
@@ -215,16 +234,26 @@ def check_stationary_point(
     a = min(1.0, 0.1 / max(g0, 1e-300))
     it = 0
     reason = None
+    g_best = g0
     while True:
         gn = float(np.linalg.norm(G))
+        g_best = min(g_best, gn)
         if gn <= tol:
             break
         if it >= max_iter:
             reason = f"max_iter = {max_iter} reached"
             break
-        if time_budget is not None and time.perf_counter() - t0 > time_budget:
+        elapsed = time.perf_counter() - t0
+        if time_budget is not None and elapsed > time_budget:
             reason = f"time budget {time_budget:g} s used up"
             break
+        if time_budget is not None and elapsed > EARLY_FRACTION * time_budget:
+            need = projected_seconds(g0, g_best, tol, elapsed)
+            if need > EARLY_FACTOR * (time_budget - elapsed):
+                reason = (f"stopped after {elapsed:.2g} s of the {time_budget:g} s budget: at the rate "
+                          f"so far (||grad L||_F {g0:.3g} -> {g_best:.3g}) reaching tol would take "
+                          f"about {need:.2g} s more")
+                break
         accepted = False
         Gt = None
         try:
