@@ -9,6 +9,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from _cert_helpers import verify_tampered
 
 from lqr_meta_analysis import certcheck
 from lqr_meta_analysis.certify._coeff import closed_loop_coefficients
@@ -105,15 +106,7 @@ def _drop(doc):
     (_drop, "NOT PROVED: refutation: sum_j y_j G_j != 0 (the coefficient of "),
 ])
 def test_tampered_lifted_certificates_fail(lifted, tmp_path, capsys, tamper, expect):
-    _, _, doc = lifted
-    doc = json.loads(json.dumps(doc))
-    tamper(doc)
-    path = tmp_path / "t.json"
-    path.write_text(json.dumps(doc))
-    capsys.readouterr()
-    assert main(["verify", str(path)]) == 1
-    out = capsys.readouterr().out
-    assert out.startswith(expect) and len(out.strip().splitlines()) == 1
+    assert verify_tampered(lifted[2], tamper, tmp_path, capsys).startswith(expect)
 
 
 def test_size_limit_says_it_cannot_check(lifted, monkeypatch):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _cert_helpers import verify_tampered
 
 from lqr_meta_analysis import certcheck
 from lqr_meta_analysis.cli import main
@@ -145,15 +146,8 @@ def _half_space(doc):
     (_half_space, "NOT PROVED: refutation: the single piece covers only a half-space"),
 ])
 def test_tampered_moment_certificates_fail_with_one_line(refuted, tmp_path, capsys, tamper, expect):
-    _, doc, _ = refuted
-    doc = json.loads(json.dumps(doc))
-    tamper(doc)
-    path = tmp_path / "t.json"
-    path.write_text(json.dumps(doc))
-    capsys.readouterr()
-    assert main(["verify", str(path)]) == 1
-    out = capsys.readouterr().out
-    assert out.startswith(expect) and len(out.strip().splitlines()) == 1, out
+    out = verify_tampered(refuted[1], tamper, tmp_path, capsys)
+    assert out.startswith(expect), out
 
 
 def test_one_sided_or_mismatched_pieces_prove_nothing(refuted):
