@@ -46,7 +46,7 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     The last resort, only where nothing decided: the multi-start search again with
     :data:`WIDE_STARTS` starts whose random ones are spread :data:`WIDE_SPREADS` times wider
     (the first search mostly starts at LQR gains and misses stabilizing sets far from them),
-    within what is left of the time budget.
+    within what is left of the time budget (at most :data:`WIDE_SECONDS` without one).
 
 Every witness is re-checked by :func:`~.verify.verify_common_stabilizer` (eigenvalues, Cholesky
 of ``P_i - m ||P_i|| I`` and ``P_i - A_K^T P_i A_K - m ||P_i|| I``). A gain with every
@@ -678,6 +678,9 @@ def _dilated_lmi(ctx: StageContext) -> StageOutcome:
 #: within the 30 screening iterations, against 0 of 150 at spread 1.
 WIDE_STARTS = 96
 WIDE_SPREADS = (1.0, 3.0, 10.0)
+#: Seconds the ``wide_search`` stage may take without a time budget (about 1.5 s at (4, 2), where
+#: all 96 starts run; at d >= 20 this bound stops it first).
+WIDE_SECONDS = 10.0
 
 
 def _wide_search(ctx: StageContext) -> StageOutcome:
@@ -685,8 +688,8 @@ def _wide_search(ctx: StageContext) -> StageOutcome:
     left = ctx.remaining()
     if left == 0.0:
         return StageOutcome(status="skipped", message=f"time budget of {ctx.time_budget:g} s used up")
-    found = search_common_stabilizer(ctx.systems, n_starts=WIDE_STARTS, rng=ctx.rng, time_budget=left,
-                                     spreads=WIDE_SPREADS)
+    found = search_common_stabilizer(ctx.systems, n_starts=WIDE_STARTS, rng=ctx.rng,
+                                     time_budget=WIDE_SECONDS if left is None else left, spreads=WIDE_SPREADS)
     spreads = "/".join(f"{x:g}" for x in WIDE_SPREADS)
     return _searched(ctx, "wide_search", found, f"wide search ({len(found.runs)} starts, random ones spread "
                      f"{spreads} x the LQR gain's RMS entry)")
