@@ -202,7 +202,8 @@ def test_certified_json_validates(paper2x2):
     _, r, d = paper2x2
     assert r.verdict == "certified" and r.exit_status == 0
     assert validate_check_json(d) == []
-    assert d["decided_by"] == r.stabilizer.method
+    # K = 0 certifies first (every A_i is Schur); the bounded margin step of search gives the witness
+    assert d["decided_by"] == "zero_gain" and d["witness_method"] == r.stabilizer.method == "search"
     assert [m["method"] for m in d["methods"]] == [a.method for a in r.stabilizer.attempts]
     assert d["provenance"]["versions"]["scipy"] == scipy.__version__  # collected by default
     assert r.to_dict(provenance=False)["provenance"] is None
@@ -555,7 +556,7 @@ def test_non_stabilizable_system_refuted_by_pbh():
     ])
     r = check_meta_learnability(S, quick=True)
     d = json.loads(json.dumps(r.to_dict(provenance=False), allow_nan=False))
-    assert r.verdict == "refuted" and d["decided_by"] == "pbh"
+    assert r.verdict == "refuted" and d["decided_by"] == "pbh" and d["witness_method"] is None
     assert validate_check_json(d) == []
     fine, stuck = d["systems"]
     assert fine["stabilizable"] is True and stuck["stabilizable"] is False

@@ -92,7 +92,7 @@ def test_summary_first_line_and_numbers(capsys):
     code, out, _ = _run(["check", "paper-2x2", "--quick"], capsys)
     assert code == 0
     first = out.splitlines()[0]
-    assert first.startswith("CERTIFIED (decided by ")
+    assert first.startswith("CERTIFIED (decided by zero_gain, witness from search; proved exactly)")
     assert "witness gain K (2 x 2)" in out and "recommended: r = " in out and "J*" in out
     # the J* column shows the optimal costs to 6 significant digits
     for s in examples.load("paper-2x2"):

@@ -306,9 +306,14 @@ class CheckResult(NotebookDisplay):
     verdict : str
         ``"certified"``, ``"refuted"`` or ``"inconclusive"`` (Assumption 1.1).
     decided_by : str
-        The method that decided the verdict (a name of ``certify.stabilizer.METHODS``);
-        ``"numpy_recheck"`` when a claimed certificate failed the independent re-check;
-        ``"none"`` when no method decided (inconclusive).
+        The method that decided the verdict (a name of ``certify.stabilizer.METHODS``): for a
+        certified verdict the first method whose witness passed the re-check; ``"numpy_recheck"``
+        when a claimed certificate failed the independent re-check; ``"none"`` when no method
+        decided (inconclusive).
+    witness_method : str or None
+        Certified only: the method of the witness reported (``witness_gain``); it differs from
+        ``decided_by`` when a later stage improved the margin (the bounded margin step of
+        ``search``, for example).
     message : str
         One paragraph for a person: what was found, and for refuted / inconclusive what was tried
         and what could be changed.
@@ -358,6 +363,7 @@ class CheckResult(NotebookDisplay):
     at_gain: GainEvaluation | None = None
     reasons: Mapping[str, str] = field(default_factory=dict)
     timings: Mapping[str, float] = field(default_factory=dict)
+    witness_method: str | None = None
 
     def __repr__(self) -> str:
         S, K = self.systems, self.witness_gain
@@ -429,6 +435,7 @@ class CheckResult(NotebookDisplay):
             "verdict": self.verdict,
             "proof": self.proof,
             "decided_by": self.decided_by,
+            "witness_method": self.witness_method,
             "message": self.message,
             "inputs": base_inputs,
             "witness_gain": self.witness_gain,
@@ -873,6 +880,10 @@ def check_meta_learnability(
         reasons["counterexample_search"] = "skipped (--quick)" if quick else "skipped (counterexamples=False)"
 
     decided_by = cert.method or "none"
+    witness_method = None
+    if verdict == "certified":  # the first stage whose witness passed the re-check decided
+        witness_method = cert.method
+        decided_by = next((a.method for a in cert.attempts if a.status == "certified"), decided_by)
     if verdict == "inconclusive":
         reasons["proof"] = "the verdict is inconclusive: there is no claim to prove"
     message = _message(verdict, cert, S, candidate)
@@ -886,6 +897,7 @@ def check_meta_learnability(
     return CheckResult(
         verdict=verdict,
         decided_by=decided_by,
+        witness_method=witness_method,
         message=message,
         verification=verification,
         systems=S,

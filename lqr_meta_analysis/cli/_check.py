@@ -261,7 +261,10 @@ def _first_line(data: dict[str, Any]) -> str:
     if data["decided_by"] == "none":
         tried = [m["method"] for m in data.get("methods") or [] if m["status"] != "skipped"]
         return f"{verdict} (no method decided; tried {', '.join(tried) or 'none'}): common stabilizer"
-    return f"{verdict} (decided by {data['decided_by']}{exact}): common stabilizer (Assumption 1.1)"
+    by, witness = data["decided_by"], data.get("witness_method")
+    if witness and witness != by:
+        by += f", witness from {witness}"
+    return f"{verdict} (decided by {by}{exact}): common stabilizer (Assumption 1.1)"
 
 
 def _witness_lines(data: dict[str, Any]) -> list[str]:

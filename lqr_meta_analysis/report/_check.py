@@ -47,7 +47,9 @@ def _headline(r: Mapping[str, Any]) -> str:
         exact = f" ({proof.get('verdict')}: floating point only, not proved exactly)"
     word = VERDICT_WORDS.get(v, str(v).upper())
     by = user(r.get("decided_by") or "n/a")
-    return f"{word}: {phrase}; decided by `{by}`{exact}"
+    witness = r.get("witness_method")
+    also = f" (witness from `{user(witness)}`)" if witness and witness != r.get("decided_by") else ""
+    return f"{word}: {phrase}; decided by `{by}`{also}{exact}"
 
 
 def _proof_rows(r: Mapping[str, Any]) -> list[tuple[str, Any, str | None]]:
@@ -865,6 +867,8 @@ def build_check_document(result: Mapping[str, Any], *, systems: Any = None) -> D
             [
                 ("verdict", r.get("verdict"), "verdict"),
                 ("decided by", r.get("decided_by"), "decided_by"),
+                *([("witness from", r.get("witness_method"), "witness_method")]
+                  if r.get("witness_method") not in (None, r.get("decided_by")) else []),
                 *_proof_rows(r),
                 ("systems", inputs.get("systems"), "inputs.systems"),
                 ("number of systems", inputs.get("n_systems"), "inputs.n_systems"),

@@ -55,6 +55,7 @@ _LABELS = {
     # shared vocabulary of labels for keys (unknown keys are shown by their own name)
     "verdict": "verdict",
     "decided_by": "decided by",
+    "witness_method": "witness from",
     "n_systems": "number of systems",
     "eta": "inner step eta",
     "max_spectral_radius": "max_i rho(A_i - B_i K)",
