@@ -351,6 +351,20 @@ Poly = dict[tuple[int, ...], Fraction]
 MAX_POLY_WORK = 2 * 10**7
 
 
+def _padd(acc: Poly, p: Poly, y: Fraction) -> None:
+    for m, v in p.items():
+        acc[m] = acc.get(m, Fraction(0)) + y * v
+
+
+def _pmul(p: Poly, q: Poly) -> Poly:
+    out: Poly = {}
+    for m1, v1 in p.items():
+        for m2, v2 in q.items():
+            m = tuple(sorted(m1 + m2))
+            out[m] = out.get(m, Fraction(0)) + v1 * v2
+    return out
+
+
 def closed_loop_charpoly(A: Matrix, B: Matrix) -> list[Poly]:
     """``[p_0, ..., p_d]`` with ``det(zI - A + BK) = sum_j p_j(K) z^(d-j)``, polynomials in ``vec(K)``.
 
@@ -472,8 +486,7 @@ def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> st
             cache[fam, i] = row_polynomials(str(fam), *data[i])
         if row not in cache[fam, i]:
             raise Malformed(f"{where}: family {fam!r} has no row {row!r} (rows: {sorted(cache[fam, i])})")
-        for m, v in cache[fam, i][row].items():
-            total[m] = total.get(m, Fraction(0)) + y * v
+        _padd(total, cache[fam, i][row], y)
         positive = positive or y > 0
     if not positive:
         raise NotProved("refutation: every multiplier is zero")
@@ -489,20 +502,6 @@ def check_motzkin(ref: dict, d: int, k: int, names: list[str], data: list) -> st
     shown = str(rhs) if len(str(rhs)) <= 40 else f"{float(rhs):.6g} (exactly a long p/q)"
     return (f"no K stabilizes all {len(data)} systems: the {len(rows)} strict rows weighted by their "
             f"multipliers add up to 0 < {shown}, which is false")
-
-
-def _padd(acc: Poly, p: Poly, y: Fraction) -> None:
-    for m, v in p.items():
-        acc[m] = acc.get(m, Fraction(0)) + y * v
-
-
-def _pmul(p: Poly, q: Poly) -> Poly:
-    out: Poly = {}
-    for m1, v1 in p.items():
-        for m2, v2 in q.items():
-            m = tuple(sorted(m1 + m2))
-            out[m] = out.get(m, Fraction(0)) + v1 * v2
-    return out
 
 
 def schur_cohn(A: Matrix, B: Matrix) -> list[list[Poly]]:

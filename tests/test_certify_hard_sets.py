@@ -69,3 +69,24 @@ def test_wide_search_finds_the_stabilizer_the_first_search_misses():
     assert c.attempts[0].evidence["best_max_rho"] > 1.05
     assert status["wide_search"] == "certified" and c.method == "wide_search"
     assert c.max_rho < 0.99 and verify_common_stabilizer(S, c.K, c.P, gamma=c.decay_rate).ok
+
+
+def test_log_trace_P_gradient_matches_central_differences():
+    """d/dK log sum_i tr P_i, P_i = A_Ki^T P_i A_Ki + I: the closed form -2 B_i^T P_i A_Ki Sigma_i
+    (divided by the sum) against central differences at a stabilizing K of two random systems."""
+    from lqr_meta_analysis.certify._search import _log_trace_P
+
+    rng = np.random.default_rng(4)
+    Ms = [rng.standard_normal((3, 3)) for _ in range(2)]
+    As = [0.7 * M / max(abs(np.linalg.eigvals(M))) for M in Ms]
+    Bs = [rng.standard_normal((3, 2)) for _ in range(2)]
+    K = 0.02 * rng.standard_normal((2, 3))
+    f, G = _log_trace_P(As, Bs, K)
+    systems = [LQRSystem(A, B) for A, B in zip(As, Bs, strict=True)]
+    assert np.isfinite(f) and f == pytest.approx(np.log(_trace_P(systems, K)), rel=1e-10)
+    h, fd = 1e-6, np.zeros_like(K)
+    for idx in np.ndindex(K.shape):
+        E = np.zeros_like(K)
+        E[idx] = h
+        fd[idx] = (_log_trace_P(As, Bs, K + E)[0] - _log_trace_P(As, Bs, K - E)[0]) / (2 * h)
+    np.testing.assert_allclose(G, fd, rtol=1e-6, atol=1e-9)

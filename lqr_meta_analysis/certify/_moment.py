@@ -54,7 +54,6 @@ row gives a candidate ``K`` that the caller re-checks with
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass
 from fractions import Fraction
 from itertools import combinations, combinations_with_replacement
@@ -65,6 +64,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._coeff import Polynomial, closed_loop_coefficients, coeff_hull_polynomials
+from ._lmi import _solve
 from ._result import to_jsonable
 from ._schur import XPoly, padd, pmul, pscale, schur_cohn_matrix
 
@@ -410,16 +410,6 @@ class MomentResult:
                 ("sizes", "solver_status", "t", "K", "certificate")}
 
 
-def _solve(cp, prob) -> str:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            prob.solve(solver=cp.CLARABEL)
-        except cp.error.SolverError as exc:
-            return f"solver error: {exc}"
-    return str(prob.status)
-
-
 def moment_relaxation(
     systems, *, exact: bool = True, products: str = "system", branch: Branch | None = None,
     constraints: list[ZConstraint] | None = None,
@@ -456,7 +446,7 @@ def moment_relaxation(
     Hs = [H_of(Gm) for Gm in GH]
     cl = [Y[0, 0] == 1, Y >> 0, GS @ vY >= t] + ([GP @ vY == 0] if plk else [])
     cl += [0.5 * (H + H.T) - t * np.eye(H.shape[0]) >> 0 for H in Hs]
-    status = _solve(cp, cp.Problem(cp.Maximize(t), cl))
+    status, _ = _solve(cp.Problem(cp.Maximize(t), cl))
     base: dict[str, Any] = {"sizes": sizes, "solver_status": status}
     if status not in READ_STATUSES or t.value is None:
         return MomentResult("inconclusive", f"moment relaxation: Clarabel status {status!r}",
@@ -516,7 +506,7 @@ def _dual_certificate(cp, size: int, GS, GP, GH, tv: float) -> dict:
     L = cp.reshape(lhs, (size, size), order="F")
     cons = [0.5 * (L + L.T) == c * E, trace == 1, Z0 - s * np.eye(size) >> 0, s <= 1]
     cons += [Z >> 0 for Z in Zs]
-    status = _solve(cp, cp.Problem(cp.Maximize(s), cons))
+    status, _ = _solve(cp.Problem(cp.Maximize(s), cons))
     out: dict[str, Any] = {"solver_status": status, "c": c, "Z0": None}
     if status in READ_STATUSES and Z0.value is not None:
         out.update(Z0=0.5 * (Z0.value + Z0.value.T), s=float(s.value),

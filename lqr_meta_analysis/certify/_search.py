@@ -27,6 +27,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from .._linalg import SteinSolver, spectral_radius_of
+
 __all__ = [
     "SearchRun", "SearchResult", "max_rho_and_gradient", "bfgs_max_rho", "search_common_stabilizer",
     "improve_margin", "condition_witness",
@@ -285,11 +287,11 @@ def _log_trace_P(As, Bs, K: NDArray[np.float64]) -> tuple[float, NDArray[np.floa
     total, G = 0.0, np.zeros_like(K)
     for A, B in zip(As, Bs, strict=True):
         AK = A - B @ K
-        if not np.max(np.abs(np.linalg.eigvals(AK))) < 1:
+        if not spectral_radius_of(AK) < 1:
             return np.inf, G
         I = np.eye(AK.shape[0])
-        P = scipy.linalg.solve_discrete_lyapunov(AK.T, I)
-        Sig = scipy.linalg.solve_discrete_lyapunov(AK, I)
+        stein = SteinSolver(AK)  # one factorization for both equations
+        P, Sig = stein.solve(I, transpose=True), stein.solve(I)
         total += float(np.trace(P))
         G += -2.0 * B.T @ P @ AK @ Sig
     if not (np.isfinite(total) and total > 0):
