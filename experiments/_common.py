@@ -25,8 +25,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from lqr_meta_analysis import provenance  # noqa: E402
-from lqr_meta_analysis._atomic import atomic_path, write_json  # noqa: E402
+from lqr_meta_analysis import provenance
+from lqr_meta_analysis._core.atomic import atomic_path, write_json
 from lqr_meta_analysis.sweep import to_jsonable  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -154,12 +154,12 @@ def learning_curve(history: list[dict[str, Any]], final: dict[str, Any]) -> list
 
 
 def train_run(config: dict[str, Any], rng: Any, *, method: str) -> tuple[Any, Any]:
-    """One :func:`lqr_meta_analysis.learner.train` run of a sweep task on the bundled set
+    """One :func:`lqr_meta_analysis.learning.trainer.train` run of a sweep task on the bundled set
     ``config["systems"]`` with ``config``'s ``iterations, alpha, eta`` and :data:`ZO_KEYS`;
     the trainer's seed is drawn from the task's stream ``rng``.
     Returns ``(TrainConfig, result of train)``."""
     from lqr_meta_analysis import examples
-    from lqr_meta_analysis.learner import TrainConfig, train
+    from lqr_meta_analysis.learning.trainer import TrainConfig, train
 
     S = examples.load(config["systems"])
     cfg = TrainConfig(

@@ -27,7 +27,7 @@ import scipy.linalg
 
 import lqr_meta_analysis as lm
 from lqr_meta_analysis import examples
-from lqr_meta_analysis._atomic import write_json
+from lqr_meta_analysis._core.atomic import write_json
 
 TARGETS = {"gradient": 1e-3, "meta_gradient": 1e-2, "hessian": 0.3}
 

@@ -40,8 +40,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from lqr_meta_analysis import examples, provenance  # noqa: E402
-from lqr_meta_analysis._atomic import write_json  # noqa: E402
+from lqr_meta_analysis import examples, provenance
+from lqr_meta_analysis._core.atomic import write_json
 from lqr_meta_analysis.certify import certify_common_stabilizer, to_jsonable, verify_common_stabilizer  # noqa: E402
 from lqr_meta_analysis.generate import perturbed_family, similar_systems  # noqa: E402
 from lqr_meta_analysis.lqr import evaluate  # noqa: E402

@@ -291,7 +291,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"load average after: {result['load_average_after']}")
     sys.path.insert(0, str(REPO))
     from lqr_meta_analysis import provenance
-    from lqr_meta_analysis._atomic import write_json
+    from lqr_meta_analysis._core.atomic import write_json
 
     result["provenance"] = provenance.collect(command=[sys.executable, *sys.argv])
     path = args.out / "bench_check_speed.json"

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from lqr_meta_analysis import provenance
-from lqr_meta_analysis._atomic import write_json
+from lqr_meta_analysis._core.atomic import write_json
 
 REPO = Path(__file__).resolve().parent.parent
 TARGET_SECONDS = {"paper-2x2": 3.0}

@@ -41,7 +41,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from experiments import fig_phase_diagram as PD
     from lqr_meta_analysis import provenance
-    from lqr_meta_analysis._atomic import write_json
+    from lqr_meta_analysis._core.atomic import write_json
     from lqr_meta_analysis.certify import _lmi
     from lqr_meta_analysis.certify.stabilizer import certify_common_stabilizer
     from lqr_meta_analysis.sweep import to_jsonable

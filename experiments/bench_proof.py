@@ -2,14 +2,14 @@
 
 For each set, in the same run and process (wall seconds, ``--repeats`` runs, medians):
 
-* ``check``: :func:`~lqr_meta_analysis.certify.check.check_meta_learnability` with
+* ``check``: :func:`~lqr_meta_analysis.certify.meta_learnability.check_meta_learnability` with
   ``prove=False``, the floating-point check (the reference of the issue-9 target), and
   ``check_proved``: the default ``check``, exact step included;
 * ``certify``: :func:`~lqr_meta_analysis.certify.certify_common_stabilizer` alone (``prove=False``);
 * ``prove``: :func:`~lqr_meta_analysis.certify.certificate.prove_verdict` on that verdict
   (rounding ``K``, ``P_i``, ``gamma`` to short dyadics and the exact checker), with python-flint
   integer products and with the pure-Python fallback;
-* ``verify``: :func:`lqr_meta_analysis.certcheck.check_certificate` on the written document
+* ``verify``: :func:`lqr_meta_analysis.certify.standalone.check_certificate` on the written document
   (what ``lqr-meta verify`` and the standalone script do, JSON parsing included).
 
 ``check_proved - check`` is also printed, but it includes the run-to-run noise of the whole
@@ -40,11 +40,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from threadpoolctl import threadpool_limits  # noqa: E402
 
 from experiments.bench_check import unstable_set  # noqa: E402
-from lqr_meta_analysis import certcheck, examples, provenance  # noqa: E402
-from lqr_meta_analysis._atomic import write_json  # noqa: E402
-from lqr_meta_analysis.certify import certify_common_stabilizer, to_jsonable  # noqa: E402
+from lqr_meta_analysis import examples, provenance
+from lqr_meta_analysis._core.atomic import write_json
+from lqr_meta_analysis.certify import certify_common_stabilizer, standalone as certcheck, to_jsonable  # noqa: E402
 from lqr_meta_analysis.certify.certificate import certificate_document, prove_verdict  # noqa: E402
-from lqr_meta_analysis.certify.check import check_meta_learnability  # noqa: E402
+from lqr_meta_analysis.certify.meta_learnability import check_meta_learnability
 
 
 def timed(fn: Callable[[], object], repeats: int) -> tuple[list[float], object]:

@@ -5,15 +5,15 @@ Sigma0), ``N`` gains ``K_n = U_n`` on the sphere of radius 0.05 (as the estimato
 horizon ``l = 50``, it times in the same run, interleaved, each path ``--repeats`` times:
 
 ``kernel``
-    :func:`lqr_meta_analysis.simulate.rollout_costs` on the ``LQRSystem`` (the compiled kernel,
+    :func:`lqr_meta_analysis.tasks.simulator.rollout_costs` on the ``LQRSystem`` (the compiled kernel,
     called directly: the reference);
 ``dispatch``
-    :func:`lqr_meta_analysis.estimators.query_costs` with the ``rollout`` oracle on the same
-    ``LQRSystem``, i.e. through :func:`lqr_meta_analysis.tasks.rollout_costs` and
+    :func:`lqr_meta_analysis.learning.estimators.query_costs` with the ``rollout`` oracle on the same
+    ``LQRSystem``, i.e. through :func:`lqr_meta_analysis.tasks.run_rollouts` and
     :class:`~lqr_meta_analysis.tasks.LQRTask`: the built-in path after the task protocol
     (target: ratio to ``kernel`` ~ 1, "not slower than before");
 ``step``
-    a :class:`~lqr_meta_analysis.adapters.StepFunctionTask` whose step is the numpy function
+    a :class:`~lqr_meta_analysis.tasks.adapters.StepFunctionTask` whose step is the numpy function
     ``x @ A.T + u @ B.T`` (vectorized over rollouts), with the same Gaussian noise ``Psi``
     added by the adapter and the quadratic cost (target: at most 3x ``kernel`` per rollout
     step).
@@ -38,11 +38,12 @@ from typing import Any
 
 import numpy as np
 
-from lqr_meta_analysis import examples, simulate
-from lqr_meta_analysis._atomic import write_json
-from lqr_meta_analysis.adapters import StepFunctionTask
-from lqr_meta_analysis.estimators import query_costs, sample_sphere
+from lqr_meta_analysis import examples
+from lqr_meta_analysis._core.atomic import write_json
+from lqr_meta_analysis.learning.estimators import query_costs, sample_sphere
 from lqr_meta_analysis.provenance import collect
+from lqr_meta_analysis.tasks import simulator as simulate
+from lqr_meta_analysis.tasks.adapters import StepFunctionTask
 
 SIZES = ((2, 2), (20, 10))
 #: The adapter's budget per rollout step, relative to the compiled kernel.

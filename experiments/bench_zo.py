@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 
 from lqr_meta_analysis import examples
-from lqr_meta_analysis._atomic import write_json
-from lqr_meta_analysis.estimators import estimate_meta_gradient, sample_sphere
+from lqr_meta_analysis._core.atomic import write_json
+from lqr_meta_analysis.learning.estimators import estimate_meta_gradient, sample_sphere
 from lqr_meta_analysis.maml import meta_gradient
 from lqr_meta_analysis.provenance import collect
 

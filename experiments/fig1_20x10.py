@@ -87,7 +87,7 @@ def meta_samples(cfg: dict[str, Any]) -> int:
 
 
 def train_configs(cfg: dict[str, Any], steps: dict[str, Any]) -> dict[str, Any]:
-    from lqr_meta_analysis.config import TrainConfig
+    from lqr_meta_analysis.learning.config import TrainConfig
 
     common = {"iterations": cfg["iterations"], "alpha": steps["alpha"], "eta": steps["eta"]}
     zo = TrainConfig(
@@ -113,7 +113,7 @@ def run_all(cfg: dict[str, Any], steps: dict[str, Any], out: Path) -> None:
     import json
 
     from lqr_meta_analysis import examples
-    from lqr_meta_analysis.learner import train
+    from lqr_meta_analysis.learning.trainer import train
 
     S = examples.load(cfg["systems"])
     cfgs = train_configs(cfg, steps)

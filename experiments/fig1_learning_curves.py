@@ -2,7 +2,7 @@
 
 For (d, k) = (1, 1), (2, 2), (20, 10) on the bundled sets ``paper-1x1``, ``paper-2x2``,
 ``paper-20x10`` (the Section VI recipe, |S| = 5) the script runs
-:func:`lqr_meta_analysis.learner.train` with ``method="zo"`` (Algorithm 3 with the one-point
+:func:`lqr_meta_analysis.learning.trainer.train` with ``method="zo"`` (Algorithm 3 with the one-point
 Algorithm 2 estimate) and the caption's hyperparameters: alpha = 1e-3, eta = 1e-5
 (alpha = 1e-5, eta = 1e-7 for (20, 10)), D = M = 100, r = 0.05, l = 50, starting at K = 0
 (every paper set is open-loop stable). Several training seeds per set; the plot shows the median
@@ -21,7 +21,7 @@ The paper does not give its iteration counts; the ones used are in ``FULL`` belo
 the time budget; the per-iteration wall time is recorded in the JSON).
 
 Beside Algorithm 3 as printed, each panel shows the update of the authors' public code
-(``method="authors"``, :func:`lqr_meta_analysis.estimators.estimate_authors_direction`: two
+(``method="authors"``, :func:`lqr_meta_analysis.learning.authors.estimate_authors_direction`: two
 sampled systems, inner ZO gradients clipped to norm 10, step along ``(2/|S|)(1/D)`` x the last
 outer sample's inner gradient) with the caption's hyperparameters; at (20, 10) also without
 the clip, and at (2, 2) with the code's default ``--d 3`` outer samples. The grey line in the

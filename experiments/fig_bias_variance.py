@@ -1,7 +1,7 @@
 """(b) Bias and variance of the zeroth-order meta-gradient against D, M, r and l.
 
 Reference: the exact meta-gradient :func:`lqr_meta_analysis.maml.meta_gradient` (eq.
-(refinedgrad)). The estimator is :func:`lqr_meta_analysis.estimators.estimate_meta_gradient`
+(refinedgrad)). The estimator is :func:`lqr_meta_analysis.learning.estimators.estimate_meta_gradient`
 (Algorithm 2) with one parameter varied at a time around the paper's D = M = 100, r = 0.05,
 l = 50, under three cost oracles that separate the error sources:
 
@@ -71,7 +71,7 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
     import numpy as np
 
     from lqr_meta_analysis import examples
-    from lqr_meta_analysis.estimators import estimate_meta_gradient
+    from lqr_meta_analysis.learning.estimators import estimate_meta_gradient
 
     S = examples.load(config["systems"])
     K = np.zeros((S.k, S.d))

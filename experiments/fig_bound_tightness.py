@@ -27,7 +27,7 @@ if not __package__:  # run as a script: make the `experiments` package importabl
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from experiments import _common as C  # noqa: E402
-from lqr_meta_analysis._values import ratio  # noqa: E402
+from lqr_meta_analysis._core.values import ratio
 
 NAME = "fig_bound_tightness"
 FULL = {"dims": [[1, 1], [2, 1], [2, 2], [4, 2], [6, 3]], "systems_per_dim": 25, "spread": 0.25}

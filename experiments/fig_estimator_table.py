@@ -3,7 +3,7 @@ rollout budgets, at (d, k) = (2, 2) and (20, 10).
 
 For each bundled set (``paper-2x2``, ``paper-20x10``; K = 0, the caption's eta = 1e-5 and
 1e-7, r = 0.05, l = 50, rollout oracle) and each estimator of
-:func:`lqr_meta_analysis.estimators.estimate_meta_gradient` (options in ``ESTIMATORS``) the
+:func:`lqr_meta_analysis.learning.estimators.estimate_meta_gradient` (options in ``ESTIMATORS``) the
 script draws one estimate per seed at several budgets and records, against the exact
 meta-gradient :func:`lqr_meta_analysis.maml.meta_gradient` (eq. (refinedgrad)):
 
@@ -173,7 +173,7 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
     import numpy as np
 
     from lqr_meta_analysis import examples
-    from lqr_meta_analysis.estimators import estimate_meta_gradient
+    from lqr_meta_analysis.learning.estimators import estimate_meta_gradient
     from lqr_meta_analysis.maml import meta_gradient
 
     S = examples.load(config["systems"])

@@ -1,7 +1,7 @@
 """(a) The estimators side by side: one-point ZO, two-point ZO, exact MAML, first-order MAML and
 the no-adaptation baseline, cost ratio against iterations, wall time and rollouts used.
 
-All five are :func:`lqr_meta_analysis.learner.train` with ``TrainConfig.method`` in
+All five are :func:`lqr_meta_analysis.learning.trainer.train` with ``TrainConfig.method`` in
 ``zo, zo2, maml, fomaml, baseline`` and otherwise the paper's (2, 2) hyperparameters (alpha =
 1e-3, eta = 1e-5, D = M = 100, r = 0.05, l = 50) on ``paper-2x2`` from K = 0. The y axis is the
 paper's metric (``history[n]["cost_ratio"]``, exact). Wall time is the trainer's per-iteration

@@ -93,7 +93,7 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
     from lqr_meta_analysis.certify.lemma1 import safe_step_sizes
     from lqr_meta_analysis.certify.stabilizer import certify_common_stabilizer
     from lqr_meta_analysis.certify.stationary import check_stationary_point
-    from lqr_meta_analysis.learner import evaluate_adaptation
+    from lqr_meta_analysis.learning.evaluate import evaluate_adaptation
     from lqr_meta_analysis.lqr import hessian_norm, is_stabilizing
     from lqr_meta_analysis.systems import SystemSet
 

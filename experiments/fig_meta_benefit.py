@@ -3,9 +3,9 @@
 For ``paper-2x2`` (the paper's recipe, ``similar_systems``) and ``boeing747-family`` the
 held-out systems are further draws of the same generator (:func:`fig_heldout.train_and_heldout`).
 Three gains, each adapted on every held-out system by 0, 1 and 3 exact steps
-``K <- K - eta grad J_i(K)`` (:func:`lqr_meta_analysis.learner.evaluate_adaptation`):
+``K <- K - eta grad J_i(K)`` (:func:`lqr_meta_analysis.learning.evaluate.evaluate_adaptation`):
 
-* **ZO meta-gain**: model-free training (:func:`lqr_meta_analysis.learner.train`, one-point
+* **ZO meta-gain**: model-free training (:func:`lqr_meta_analysis.learning.trainer.train`, one-point
   with baseline, common random numbers and orthogonal directions, the paper's D = M = 100, the
   certified radius and alpha) for ``iterations`` steps, one run per seed (M stays 100: with an
   eta that matters the inner estimate must be accurate);
@@ -82,8 +82,9 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
     """One (set, eta choice, seed): the three gains and their held-out adaptation."""
     from lqr_meta_analysis.certify import safe_step_sizes
     from lqr_meta_analysis.certify.stationary import check_stationary_point
-    from lqr_meta_analysis.config import TrainConfig
-    from lqr_meta_analysis.learner import evaluate_adaptation, train
+    from lqr_meta_analysis.learning.config import TrainConfig
+    from lqr_meta_analysis.learning.evaluate import evaluate_adaptation
+    from lqr_meta_analysis.learning.trainer import train
     from lqr_meta_analysis.lqr import is_stabilizing
 
     S, H = train_and_heldout(config["systems"], config["n_heldout"])
@@ -135,7 +136,7 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     import numpy as np
 
-    from lqr_meta_analysis.learner import evaluate_adaptation
+    from lqr_meta_analysis.learning.evaluate import evaluate_adaptation
     from lqr_meta_analysis.lqr import is_stabilizing
     from lqr_meta_analysis.sweep import run_sweep
     from lqr_meta_analysis.systems import SystemSet

@@ -89,9 +89,9 @@ def training_stage(cfg: dict[str, Any], train_t: list[Any], rng_k0: Any, rng_tra
 
     import numpy as np
 
-    from lqr_meta_analysis._atomic import write_json
+    from lqr_meta_analysis._core.atomic import write_json
     from lqr_meta_analysis.examples import pendulum_study as st
-    from lqr_meta_analysis.learner import TrainConfig
+    from lqr_meta_analysis.learning.trainer import TrainConfig
     from lqr_meta_analysis.sweep import to_jsonable
 
     key = {k: cfg[k] for k in TRAIN_KEYS}
@@ -121,7 +121,7 @@ def compute(cfg: dict[str, Any], seed: int, cache: Path | None = None) -> dict[s
     from lqr_meta_analysis import lqr
     from lqr_meta_analysis.certify.robust import certify_robust_stabilizer, robust_margins
     from lqr_meta_analysis.examples import pendulum as pd, pendulum_study as st
-    from lqr_meta_analysis.sysid import identify_tasks
+    from lqr_meta_analysis.sysid.experiment import identify_tasks
 
     rng_k0, rng_train, rng_sim, rng_id, rng_cert = np.random.SeedSequence(seed).spawn(5)
     train_p, held_p = pd.TRAIN[: cfg["n_train"]], pd.HELDOUT[: cfg["n_heldout"]]

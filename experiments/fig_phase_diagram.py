@@ -5,7 +5,7 @@ For each cell (state dimension ``d``, spread ``s``) the script draws ``n_sets`` 
 whether one gain stabilizes them all (Assumption 1.1). The figure shows the fraction of sets in
 each verdict. Rows (d, k): (1, 1), (2, 1), (3, 1), (4, 1), (3, 2), (4, 2), (5, 2), (6, 3), so that
 dimension and inputs are separated. Every refutation is re-checked from the data alone
-(:func:`lqr_meta_analysis.certify._recheck.recheck_refutation`: Motzkin multipliers on rebuilt
+(:func:`lqr_meta_analysis.certify._refutation.recheck_refutation`: Motzkin multipliers on rebuilt
 rows, or the Positivstellensatz identity of ``moment_sdp`` in exact arithmetic); the JSON keeps,
 per cell, the deciding methods, the per-set seconds and the re-check results.
 
@@ -62,10 +62,10 @@ def unstable_similar_set(d: int, k: int, n_systems: int, spread: float, rho_open
 
 def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
     """One cell of the grid: ``n_sets`` sets, one certificate each; every refutation is re-checked
-    from the data (:func:`lqr_meta_analysis.certify._recheck.recheck_refutation`)."""
+    from the data (:func:`lqr_meta_analysis.certify._refutation.recheck_refutation`)."""
     import time
 
-    from lqr_meta_analysis.certify._recheck import recheck_refutation
+    from lqr_meta_analysis.certify._refutation import recheck_refutation
     from lqr_meta_analysis.certify.stabilizer import certify_common_stabilizer
 
     counts = dict.fromkeys(VERDICTS, 0)

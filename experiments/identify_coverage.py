@@ -36,8 +36,8 @@ def coverage(cfg: dict[str, Any], seed: int) -> list[dict[str, Any]]:
     import scipy.stats
 
     from lqr_meta_analysis import LQRSystem
-    from lqr_meta_analysis.identify import identify
-    from lqr_meta_analysis.tasks import as_task
+    from lqr_meta_analysis.sysid.least_squares import identify
+    from lqr_meta_analysis.tasks.task_set import as_task
 
     task = as_task(LQRSystem(A, B, Psi=PSI, Sigma0=0.09 * np.eye(2), name="plant"))
     Theta = np.hstack([np.array(A), np.array(B)])

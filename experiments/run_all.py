@@ -58,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows.append({"figure": name, "command": cmd, "seconds": seconds, "status": status})
         print(f"{name:24s} {seconds:8.1f} s   {cmd}", flush=True)
     from lqr_meta_analysis import provenance
-    from lqr_meta_analysis._atomic import write_json
+    from lqr_meta_analysis._core.atomic import write_json
 
     write_json(
         Path(args.out) / f"timings{'-quick' if args.quick else ''}.json",

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import scipy
 
-from lqr_meta_analysis._atomic import write_json
-from lqr_meta_analysis._values import to_jsonable
+from lqr_meta_analysis._core.atomic import write_json
+from lqr_meta_analysis._core.values import to_jsonable
 from lqr_meta_analysis.certify.hessian_bounds import search_counterexamples
 
 

@@ -5,11 +5,25 @@ Meta-Learning of Ergodic Linear Quadratic Regulators".
 
 Importing the package loads numpy and scipy only; certificates (cvxpy) live in
 :mod:`lqr_meta_analysis.certify` and plots in :mod:`lqr_meta_analysis.report`.
+
+The folders say the role, and each imports only from its own layer or below:
+
+======================================  ===============================================================
+layer (bottom to top)                   modules
+======================================  ===============================================================
+plumbing                                ``errors``, ``_core/`` (atomic files, JSON values, validation)
+model maths                             ``systems``, ``lqr``, ``maml``, ``generate``, ``io``,
+                                        ``provenance``, ``sysid.least_squares``, ``examples``
+tasks                                   ``tasks/`` (protocol, simulator, Python loop, ``adapters/``)
+learning, identification, certificates  ``learning/``, ``sysid.experiment``, ``certify/``
+orchestration and output                ``sweep``, ``report/``, ``cli/``
+======================================  ===============================================================
 """
 
 from __future__ import annotations
 
-from . import errors as errors, examples as examples, tasks as tasks
+from . import _deprecated, errors as errors, examples as examples, tasks as tasks
+from ._core import display as _display
 from .errors import (
     DefinitenessError as DefinitenessError,
     FileFormatError as FileFormatError,
@@ -21,11 +35,6 @@ from .errors import (
     TaskError as TaskError,
     ValidationError as ValidationError,
 )
-from .estimators import (
-    estimate_gradient as estimate_gradient,
-    estimate_meta_gradient as estimate_meta_gradient,
-    sample_sphere as sample_sphere,
-)
 from .generate import perturbed_family as perturbed_family, similar_systems as similar_systems
 from .io import (
     from_statespace as from_statespace,
@@ -35,7 +44,13 @@ from .io import (
     save_systems as save_systems,
     to_statespace as to_statespace,
 )
-from .learner import TrainConfig as TrainConfig, evaluate_adaptation as evaluate_adaptation, train as train
+from .learning.estimators import (
+    estimate_gradient as estimate_gradient,
+    estimate_meta_gradient as estimate_meta_gradient,
+    sample_sphere as sample_sphere,
+)
+from .learning.evaluate import evaluate_adaptation as evaluate_adaptation
+from .learning.trainer import TrainConfig as TrainConfig, train as train
 from .lqr import (
     ClosedLoop as ClosedLoop,
     cost as cost,
@@ -58,11 +73,21 @@ from .maml import (
     meta_objective as meta_objective,
     optimal_costs as optimal_costs,
 )
-from .simulate import rollout_costs as rollout_costs
 from .systems import LQRSystem as LQRSystem, SystemSet as SystemSet
-from .tasks import Task as Task, TaskSet as TaskSet, as_task as as_task, as_task_set as as_task_set
+from .tasks.protocol import Task as Task
+from .tasks.simulator import rollout_costs as rollout_costs
+from .tasks.task_set import TaskSet as TaskSet, as_task as as_task, as_task_set as as_task_set
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
+
+
+def _load_notebook_renderers() -> None:
+    """Register the report layer's notebook renderers (jinja2; imported on first display only)."""
+    from .report import _notebook  # noqa: F401
+
+
+_display.add_loader(_load_notebook_renderers)
+_deprecated.install()
 
 __all__ = [
     "DefinitenessError",

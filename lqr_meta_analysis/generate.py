@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._linalg import spectral_radius_of
+from ._core.linalg import spectral_radius_of
 from .systems import LQRSystem, SystemSet
 
 __all__ = ["similar_systems", "perturbed_family", "rescale_stable", "nearest_spd"]

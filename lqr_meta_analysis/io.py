@@ -27,7 +27,7 @@ by the other readers) records how an identified system's ``A, B`` were estimated
 
 ``eps`` (>= 0), ``confidence`` (in (0, 1)) and ``samples`` (a positive integer) are required:
 ``||[A_hat - A, B_hat - B]||_2 <= eps`` with probability ``confidence``
-(:mod:`lqr_meta_analysis.identify`). The others are optional; numbers in ``diagnostics`` may be
+(:mod:`lqr_meta_analysis.sysid.least_squares`). The others are optional; numbers in ``diagnostics`` may be
 ``null`` (not computed). Unknown keys are errors here too. Numbers are written as Python's shortest round-trip
 ``repr`` (up to 17 significant digits), so a round trip is bit-exact.
 
@@ -68,9 +68,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._atomic import atomic_path, write_text
+from ._core.atomic import atomic_path, write_text
 from .errors import FileFormatError, NonFiniteError, ShapeError, ValidationError
-from .identify import IdentificationRecord, ResidualDiagnostics
+from .sysid.least_squares import IdentificationRecord, ResidualDiagnostics
 from .systems import LQRSystem, SystemSet, as_system_set
 
 __all__ = [
@@ -317,7 +317,7 @@ def _identification_from_json(value: Any, where: str, d: int) -> IdentificationR
 
 
 def identification_to_dict(record: IdentificationRecord) -> dict[str, Any]:
-    """The JSON object of an :class:`~lqr_meta_analysis.identify.IdentificationRecord` (NaN -> null)."""
+    """The JSON object of an :class:`~lqr_meta_analysis.sysid.least_squares.IdentificationRecord` (NaN -> null)."""
 
     def num(x: float) -> float | None:
         return None if not math.isfinite(x) else float(x)

@@ -22,8 +22,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from ._linalg import SteinSolver, spectral_radius_of
-from ._validation import as_gain
+from ._core.linalg import SteinSolver, spectral_radius_of
+from ._core.validation import as_gain
 from .errors import NotStabilizableError, NotStabilizingError, ShapeError
 from .systems import LQRSystem
 

@@ -21,7 +21,7 @@ from collections.abc import Iterable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._validation import as_gain
+from ._core.validation import as_gain
 from .lqr import ClosedLoop, _hvp, evaluate, optimal_cost
 from .systems import LQRSystem, SystemSet, as_system_set
 

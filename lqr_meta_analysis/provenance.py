@@ -183,7 +183,7 @@ def canonical_systems_json(systems: Any) -> str:
     systems : SystemSet, LQRSystem or iterable of LQRSystem
         Anything :func:`lqr_meta_analysis.systems.as_system_set` accepts.
     """
-    from .systems import as_system_set  # numpy; imported only when hashing systems
+    from .systems import as_system_set
 
     S = as_system_set(systems)
     obj = {

@@ -44,8 +44,8 @@ from typing import Any
 
 import numpy as np
 
-from ._atomic import write_json
-from ._values import to_jsonable
+from ._core.atomic import write_json
+from ._core.values import to_jsonable
 
 __all__ = [
     "Task",
@@ -286,7 +286,7 @@ def compact_results(out: str | os.PathLike[str]) -> int:
     records = read_results(path)
     keep = [records[t] for t in manifest["task_ids"] if t in records]
     text = "".join(_jsonl_line(r) for r in keep)
-    from ._atomic import write_text
+    from ._core.atomic import write_text
 
     write_text(path, text)
     return n_lines - len(keep)

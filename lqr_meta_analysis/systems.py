@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING, cast, overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._display import NotebookDisplay
-from ._validation import as_matrix, check_definite, check_symmetric
+from ._core.display import NotebookDisplay
+from ._core.validation import as_matrix, check_definite, check_symmetric
 from .errors import ShapeError, ValidationError
 
 __all__ = ["LQRSystem", "SystemSet"]

@@ -1,4 +1,4 @@
-"""Adapters (lqr_meta_analysis.adapters) against the exact LQR answer on linear cases.
+"""Adapters (lqr_meta_analysis.tasks.adapters) against the exact LQR answer on linear cases.
 
 Two checks per adapter:
 - rollout cost means within N_SE standard errors of ``lqr.expected_rollout_cost`` (N rollouts
@@ -18,13 +18,14 @@ import sys
 import numpy as np
 import pytest
 
-from lqr_meta_analysis import adapters, run_folder, tasks
-from lqr_meta_analysis.config import TrainConfig
 from lqr_meta_analysis.errors import ValidationError
-from lqr_meta_analysis.learner import train
+from lqr_meta_analysis.learning import run_folder
+from lqr_meta_analysis.learning.config import TrainConfig
+from lqr_meta_analysis.learning.trainer import train
 from lqr_meta_analysis.lqr import expected_rollout_cost
 from lqr_meta_analysis.systems import LQRSystem, SystemSet
-from lqr_meta_analysis.tasks import has_model, rollout_costs
+from lqr_meta_analysis.tasks import adapters, task_set as tasks
+from lqr_meta_analysis.tasks.task_set import has_model, run_rollouts
 
 control = pytest.importorskip("control")
 
@@ -36,7 +37,7 @@ K = np.array([[0.3, 0.1]])
 
 
 def _agrees(task, system: LQRSystem, *, n: int = 20000, horizon: int = 25, gain=K) -> None:
-    out = rollout_costs(task, np.broadcast_to(gain, (n,) + gain.shape), horizon=horizon, rng=1)
+    out = run_rollouts(task, np.broadcast_to(gain, (n,) + gain.shape), horizon=horizon, rng=1)
     assert not out.diverged.any()
     se = out.costs.std(ddof=1) / math.sqrt(n)
     exact = expected_rollout_cost(system, gain, horizon)
@@ -208,13 +209,13 @@ def test_gym_default_state_setter_on_a_classic_control_env() -> None:
 
 def test_gym_termination_flags_divergence_and_truncation_is_an_error() -> None:
     unstable = adapters.GymTask(LinearEnv(A=1.5 * np.eye(2), terminate_above=50.0), d=2, k=1, name="u")
-    out = rollout_costs(unstable, np.zeros((4, 1, 2)), horizon=100, rng=0)
+    out = run_rollouts(unstable, np.zeros((4, 1, 2)), horizon=100, rng=0)
     assert out.diverged.all()
     short = adapters.GymTask(LinearEnv(time_limit=10), d=2, k=1, name="short")
     with pytest.raises(
         ValidationError, match="task 'short': the environment truncated an episode after 10 steps.*needs 21"
     ):
-        rollout_costs(short, np.zeros((1, 1, 2)), horizon=20, rng=0)
+        run_rollouts(short, np.zeros((1, 1, 2)), horizon=20, rng=0)
 
 
 def test_gym_common_noise_replays_paths_and_stays_unbiased() -> None:
@@ -365,7 +366,7 @@ def test_docstring_examples_run(module) -> None:
 
 def test_adapters_import_neither_control_nor_gymnasium() -> None:
     code = (
-        "import sys, lqr_meta_analysis.adapters; "
+        "import sys, lqr_meta_analysis.tasks.adapters; "
         "print(sorted(m for m in ('control', 'gymnasium') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -1,4 +1,4 @@
-"""The independent certificate checker (lqr_meta_analysis/certcheck.py): exact primitives against
+"""The independent certificate checker (lqr_meta_analysis/certify/standalone.py): exact primitives against
 numpy and closed forms, tampered certificates, and the standalone script in a clean interpreter."""
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import lqr_meta_analysis as lm
-from lqr_meta_analysis import LQRSystem, SystemSet, certcheck
-from lqr_meta_analysis.certify import certify_common_stabilizer
+from lqr_meta_analysis import LQRSystem, SystemSet
+from lqr_meta_analysis.certify import certify_common_stabilizer, standalone as certcheck
 from lqr_meta_analysis.certify.certificate import certificate_document, prove_verdict, systems_block
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from _cert_helpers import verify_tampered
 
-from lqr_meta_analysis import certcheck
+from lqr_meta_analysis.certify import standalone as certcheck
 from lqr_meta_analysis.certify._coeff import closed_loop_coefficients
 from lqr_meta_analysis.cli import main
 

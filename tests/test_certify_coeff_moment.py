@@ -26,7 +26,7 @@ from lqr_meta_analysis.certify._moment import (
     to_z,
     z_coordinates,
 )
-from lqr_meta_analysis.certify._recheck import recheck_refutation
+from lqr_meta_analysis.certify._refutation import recheck_refutation
 from lqr_meta_analysis.certify._schur import schur_cohn_matrix
 from lqr_meta_analysis.generate import similar_systems
 

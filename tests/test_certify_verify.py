@@ -106,7 +106,7 @@ def test_to_jsonable_and_method_outcome():
 def test_symmetry_of_a_given_P_is_judged_relative_to_its_size():
     """The test scales with ||P||: at ||P|| ~ 1e8 an asymmetry of 1e-4 (relative 1e-12) passes,
     one of 1e-1 (relative 1e-9 > SYMMETRY_RTOL) is reported, naming the system."""
-    from lqr_meta_analysis._validation import SYMMETRY_RTOL
+    from lqr_meta_analysis._core.validation import SYMMETRY_RTOL
 
     S = [LQRSystem(0.5 * np.eye(2), np.eye(2), name="big")]
     P = 1e8 * np.eye(2)

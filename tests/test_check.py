@@ -17,8 +17,8 @@ import pytest
 import scipy.linalg
 
 from lqr_meta_analysis import LQRSystem, SystemSet, examples, lqr, maml
-from lqr_meta_analysis.certify import check as check_mod, stabilizer as stabilizer_mod
-from lqr_meta_analysis.certify.check import FORMAT, VERSION, check_meta_learnability
+from lqr_meta_analysis.certify import meta_learnability as check_mod, stabilizer as stabilizer_mod
+from lqr_meta_analysis.certify.meta_learnability import FORMAT, VERSION, check_meta_learnability
 from lqr_meta_analysis.errors import ShapeError
 
 #: Spectral radii are recomputed from the same matrices: only eigen-solver rounding may differ.

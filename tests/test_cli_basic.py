@@ -169,7 +169,7 @@ def test_missing_file_exits_66(capsys, tmp_path):
 
 @pytest.mark.parametrize(
     ("suffix", "target"),
-    [(".json", "lqr_meta_analysis._atomic.os.fsync"), (".npz", "lqr_meta_analysis.io.np.savez")],
+    [(".json", "lqr_meta_analysis._core.atomic.os.fsync"), (".npz", "lqr_meta_analysis.io.np.savez")],
 )
 def test_crash_during_write_leaves_no_partial_file(capsys, tmp_path, monkeypatch, suffix, target):
     """A failure in the middle of writing (after the temporary file received data) leaves the

@@ -8,7 +8,8 @@ from fractions import Fraction
 
 import pytest
 
-from lqr_meta_analysis import certcheck, examples
+from lqr_meta_analysis import examples
+from lqr_meta_analysis.certify import standalone as certcheck
 from lqr_meta_analysis.cli import main
 
 #: Documented exit status of ``check`` per bundled example (0 certified, 1 refuted).

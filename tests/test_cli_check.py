@@ -236,7 +236,7 @@ def test_missing_gain_file_exit_66(tmp_path, capsys):
 
 def test_interrupted_write_leaves_no_partial_file(monkeypatch, tmp_path, capsys):
     """Ctrl-C while the JSON is being written: exit 130, the old file untouched, no temp file left."""
-    import lqr_meta_analysis._atomic as atomic
+    import lqr_meta_analysis._core.atomic as atomic
 
     target = tmp_path / "out.json"
     target.write_text("old content")
@@ -252,7 +252,7 @@ def test_interrupted_write_leaves_no_partial_file(monkeypatch, tmp_path, capsys)
 
 
 def test_interrupted_check_writes_nothing(monkeypatch, tmp_path, capsys):
-    from lqr_meta_analysis.certify import check as check_mod
+    from lqr_meta_analysis.certify import meta_learnability as check_mod
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

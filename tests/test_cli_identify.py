@@ -14,7 +14,7 @@ from lqr_meta_analysis.io import load_identified, load_systems, save_gain
 
 PLANTS = '''
 import lqr_meta_analysis as lm
-from lqr_meta_analysis.simulate import RolloutCosts
+from lqr_meta_analysis.tasks.protocol import RolloutCosts
 import numpy as np
 
 

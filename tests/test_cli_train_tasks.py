@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from lqr_meta_analysis.cli import main
-from lqr_meta_analysis.learner import EXACT_FIELDS
+from lqr_meta_analysis.learning.diagnostics import EXACT_FIELDS
 
 MODULE = """
 import numpy as np
 from lqr_meta_analysis import examples
-from lqr_meta_analysis.adapters import StepFunctionTask
+from lqr_meta_analysis.tasks.adapters import StepFunctionTask
 
 def make_tasks():
     return [

@@ -34,9 +34,9 @@ import numpy as np
 import pytest
 
 from lqr_meta_analysis import examples, lqr, maml
-from lqr_meta_analysis.estimators import estimate_gradient, estimate_meta_gradient, sample_sphere
-from lqr_meta_analysis.simulate import expected_costs
+from lqr_meta_analysis.learning.estimators import estimate_gradient, estimate_meta_gradient, sample_sphere
 from lqr_meta_analysis.systems import LQRSystem
+from lqr_meta_analysis.tasks.simulator import expected_costs
 
 Z_SIGMA = 4.0
 B = 10
@@ -161,7 +161,7 @@ def test_common_noise_gradient_is_unbiased_for_the_smoothed_finite_horizon_gradi
     """Algorithm 1 with rollouts and common random numbers (G = 200 noise paths shared by the
     M queries of an estimate, so the spread of the path gradients is averaged): the mean is
     ``grad`` of the smoothed finite-horizon mean cost (Stein's
-    identity per noise path, module docstring of :mod:`~lqr_meta_analysis.estimators`); the
+    identity per noise path, module docstring of :mod:`~lqr_meta_analysis.learning.estimators`); the
     target is the ball average of exact finite-difference gradients of ``expected_costs``
     (l = 50), the tolerance that of the module docstring with B = 10 estimates of M samples."""
     opts, M, _ = OPTIONS[option]

@@ -12,11 +12,7 @@ import numpy as np
 import pytest
 
 from lqr_meta_analysis import examples, lqr, maml
-from lqr_meta_analysis.estimators import (
-    estimate_gradient,
-    estimate_meta_gradient,
-    sample_sphere,
-)
+from lqr_meta_analysis.learning.estimators import estimate_gradient, estimate_meta_gradient, sample_sphere
 from lqr_meta_analysis.systems import LQRSystem, SystemSet
 
 Z_SIGMA = 5.0

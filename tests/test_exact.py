@@ -9,10 +9,10 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 import lqr_meta_analysis as lm
-from lqr_meta_analysis import LQRSystem, SystemSet, certcheck
-from lqr_meta_analysis.certify import certify_common_stabilizer
+from lqr_meta_analysis import LQRSystem, SystemSet
+from lqr_meta_analysis.certify import certify_common_stabilizer, standalone as certcheck
 from lqr_meta_analysis.certify.certificate import certificate_document, prove_verdict
-from lqr_meta_analysis.certify.exact import prove_common_stabilizer, prove_uncontrollable_mode
+from lqr_meta_analysis.certify.proof import prove_common_stabilizer, prove_uncontrollable_mode
 
 
 def _accepts(S, proof) -> bool:
@@ -199,7 +199,7 @@ def test_coeff_hull_refutation_is_named_and_proved():
     coefficient-hull LP does) that is infeasible: its rows are identified by value as
     ``coeff_hull`` rows and the refutation is proved."""
     from lqr_meta_analysis.certify._lp import StrictSystem, solve_strict
-    from lqr_meta_analysis.certify.exact import exact_systems
+    from lqr_meta_analysis.certify.proof import exact_systems
     from lqr_meta_analysis.certify.stabilizer import Refutation, StabilizerCertificate
 
     rng = np.random.default_rng(5)

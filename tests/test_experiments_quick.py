@@ -54,7 +54,7 @@ def task_rng(mod, config: dict, *, seed_index: int = 0, root_seed: int = 0, sche
 def test_bias_variance_matches_exact_meta_gradient(tmp_path):
     from experiments import fig_bias_variance as mod
     from lqr_meta_analysis import examples
-    from lqr_meta_analysis.estimators import estimate_meta_gradient
+    from lqr_meta_analysis.learning.estimators import estimate_meta_gradient
     from lqr_meta_analysis.maml import meta_gradient
 
     rec = run("fig_bias_variance", tmp_path)
@@ -225,7 +225,7 @@ def test_fig1_curves_are_the_package_cost_ratios(tmp_path, monkeypatch):
 
 def test_estimators_exact_methods_reproduce_and_count_no_rollouts(tmp_path):
     from lqr_meta_analysis import examples
-    from lqr_meta_analysis.learner import TrainConfig, train
+    from lqr_meta_analysis.learning.trainer import TrainConfig, train
 
     rec = run("fig_estimators", tmp_path)
     cfg, series = rec["config"], rec["data"]["series"]
@@ -255,7 +255,7 @@ def test_estimators_exact_methods_reproduce_and_count_no_rollouts(tmp_path):
 
 def test_heldout_recomputes_adaptation(tmp_path, monkeypatch):
     from experiments import fig_heldout as mod
-    from lqr_meta_analysis.learner import evaluate_adaptation
+    from lqr_meta_analysis.learning.evaluate import evaluate_adaptation
     from lqr_meta_analysis.maml import meta_gradient
     from lqr_meta_analysis.systems import SystemSet
 
@@ -315,7 +315,7 @@ def test_identify_coverage_counts(tmp_path):
 def test_estimator_table_recomputes_errors_from_the_package(tmp_path):
     from experiments import fig_estimator_table as mod
     from lqr_meta_analysis import examples
-    from lqr_meta_analysis.estimators import estimate_meta_gradient
+    from lqr_meta_analysis.learning.estimators import estimate_meta_gradient
     from lqr_meta_analysis.maml import meta_gradient
 
     rec = run("fig_estimator_table", tmp_path)
@@ -381,7 +381,7 @@ def test_fig1_20x10_steps_are_certified_and_curves_are_exact_ratios(tmp_path):
 def test_meta_benefit_rows_are_the_package_adaptation_ratios(tmp_path):
     from experiments.fig_heldout import train_and_heldout
     from lqr_meta_analysis.certify import safe_step_sizes
-    from lqr_meta_analysis.learner import evaluate_adaptation
+    from lqr_meta_analysis.learning.evaluate import evaluate_adaptation
     from lqr_meta_analysis.systems import SystemSet
 
     rec = run("fig_meta_benefit", tmp_path)

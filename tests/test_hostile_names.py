@@ -17,7 +17,7 @@ import pytest
 from _report_fixtures import markdown_tables, parse_html
 
 import lqr_meta_analysis as lm
-from lqr_meta_analysis import _escape
+from lqr_meta_analysis._core import escape as _escape
 from lqr_meta_analysis.certify import audit_policy, check_meta_learnability
 from lqr_meta_analysis.report import render_audit, render_check
 

@@ -1,4 +1,4 @@
-"""Least-squares identification and its high-probability bound (lqr_meta_analysis.identify).
+"""Least-squares identification and its high-probability bound (lqr_meta_analysis.sysid.least_squares).
 
 The coverage tests are statistical: over ``SEEDS`` independent data sets the true error may
 exceed the bound at most as often as a Binomial(SEEDS, delta) count exceeds its
@@ -14,7 +14,7 @@ import pytest
 import scipy.stats
 
 from lqr_meta_analysis.errors import ShapeError, ValidationError
-from lqr_meta_analysis.identify import LAMBDA_GRID, identification_bound, identify
+from lqr_meta_analysis.sysid.least_squares import LAMBDA_GRID, identification_bound, identify
 
 SEEDS = 200
 ALLOWANCE_P = 1e-6

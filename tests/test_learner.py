@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from lqr_meta_analysis import examples, lqr, maml
-from lqr_meta_analysis.config import TrainConfig
 from lqr_meta_analysis.errors import NotStabilizingError, ValidationError
-from lqr_meta_analysis.learner import evaluate_adaptation, probe_stability, train
+from lqr_meta_analysis.learning.config import TrainConfig
+from lqr_meta_analysis.learning.evaluate import evaluate_adaptation
+from lqr_meta_analysis.learning.trainer import probe_stability, train
 from lqr_meta_analysis.systems import LQRSystem, SystemSet
 
 SMALL = {"num_meta_samples": 10, "num_inner_samples": 10, "probe_rollouts": 4, "probe_horizon": 100}
@@ -225,7 +226,7 @@ def test_probe_flags_geometric_growth_before_any_rollout_diverges() -> None:
     flag it. The reported growth is the documented statistic, recomputed from the same rollouts
     (same child stream): mean second-half stage cost / mean first-half stage cost; its exact
     expectation ratio (``expected_costs``) is ~ 57 here, far above ``growth_factor`` = 10."""
-    from lqr_meta_analysis.simulate import expected_costs, rollout_costs
+    from lqr_meta_analysis.tasks.simulator import expected_costs, rollout_costs
 
     s = SCALAR[0]
     K = np.array([[-0.22]])
@@ -283,7 +284,7 @@ def test_all_samples_diverged_is_not_mistaken_for_convergence() -> None:
 
 
 def test_history_rows_have_exactly_the_documented_keys() -> None:
-    from lqr_meta_analysis.learner import HISTORY_FIELDS
+    from lqr_meta_analysis.learning.trainer import HISTORY_FIELDS
 
     res = train(examples.load("paper-2x2"), TrainConfig(iterations=1, **SMALL), progress=False)
     assert set(res.history[0]) == set(HISTORY_FIELDS)

@@ -10,23 +10,16 @@ import numpy as np
 import pytest
 
 from lqr_meta_analysis import examples
-from lqr_meta_analysis.adapters import StepFunctionTask
-from lqr_meta_analysis.config import TrainConfig
 from lqr_meta_analysis.errors import NotStabilizingError, ValidationError
-from lqr_meta_analysis.learner import (
-    EXACT_FIELDS,
-    HISTORY_FIELDS,
-    TrainState,
-    evaluate_adaptation,
-    exact_reference,
-    iteration_rng,
-    meta_step,
-    train,
-)
+from lqr_meta_analysis.learning.config import TrainConfig
+from lqr_meta_analysis.learning.diagnostics import EXACT_FIELDS, exact_reference
+from lqr_meta_analysis.learning.evaluate import evaluate_adaptation
+from lqr_meta_analysis.learning.run_folder import RunFolder
+from lqr_meta_analysis.learning.trainer import HISTORY_FIELDS, TrainState, iteration_rng, meta_step, train
 from lqr_meta_analysis.lqr import expected_rollout_cost
-from lqr_meta_analysis.run_folder import RunFolder
 from lqr_meta_analysis.systems import LQRSystem
-from lqr_meta_analysis.tasks import as_task_set
+from lqr_meta_analysis.tasks.adapters import StepFunctionTask
+from lqr_meta_analysis.tasks.task_set import as_task_set
 
 SMALL = {"num_meta_samples": 10, "num_inner_samples": 10, "probe_rollouts": 4, "probe_horizon": 50}
 N_SE = 4.0
@@ -172,10 +165,10 @@ def test_probe_flags_a_cost_jump_on_a_bounded_nonlinear_task() -> None:
     test passes it), while its mean cost is ~1e3 times that at K = 0.7 (a - bK = 0.5): the
     cost-jump test flags it, the step is halved until the iterate stabilizes (K = 0.275 after two
     halvings: -0.15 still fails), and without the test the full step is accepted."""
-    from lqr_meta_analysis.adapters import StepFunctionTask
-    from lqr_meta_analysis.config import TrainConfig
-    from lqr_meta_analysis.learner import _accept_step, probe_stability
-    from lqr_meta_analysis.tasks import as_task_set
+    from lqr_meta_analysis.learning.config import TrainConfig
+    from lqr_meta_analysis.learning.trainer import _accept_step, probe_stability
+    from lqr_meta_analysis.tasks.adapters import StepFunctionTask
+    from lqr_meta_analysis.tasks.task_set import as_task_set
 
     task = StepFunctionTask(lambda x, u, rng: np.clip(1.2 * x + u, -1.0, 1.0), d=1, k=1, name="sat",
                             Psi=[[1e-4]], Sigma0=[[1e-4]])

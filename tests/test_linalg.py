@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from lqr_meta_analysis._linalg import SteinSolver, spectral_radius_of, stein
+from lqr_meta_analysis._core.linalg import SteinSolver, spectral_radius_of, stein
 
 #: Relative residual ||X - F X F^T - C|| / (||X|| + ||C||) accepted: a few ulps times d.
 RESIDUAL_RTOL = 1e-13

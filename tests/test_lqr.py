@@ -23,7 +23,7 @@ from lqr_meta_analysis import (
     optimal_gain,
     spectral_radius,
 )
-from lqr_meta_analysis._linalg import stein
+from lqr_meta_analysis._core.linalg import stein
 from lqr_meta_analysis.lqr import _hvp
 
 #: Relative error allowed between an exact derivative and its central finite difference

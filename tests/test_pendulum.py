@@ -9,7 +9,7 @@ gymnasium = pytest.importorskip("gymnasium")
 
 import lqr_meta_analysis as lm  # noqa: E402
 from lqr_meta_analysis.examples import pendulum as pd, pendulum_study as st  # noqa: E402
-from lqr_meta_analysis.sysid import identify_tasks  # noqa: E402
+from lqr_meta_analysis.sysid.experiment import identify_tasks  # noqa: E402
 
 P = pd.TRAIN[0]
 K_GOOD = np.array([[18.0, 5.0]])

@@ -33,7 +33,7 @@ from _report_fixtures import (
 from lqr_meta_analysis import examples, optimal_cost
 from lqr_meta_analysis.errors import FileFormatError
 from lqr_meta_analysis.report import fmt_num, render_audit, render_check, render_run, systems_from_inputs
-from lqr_meta_analysis.report._check import _interval
+from lqr_meta_analysis.report._meta_learnability import _interval
 from lqr_meta_analysis.report._run import history_rows_shown, load_run
 
 # --------------------------------------------------------------------------------------------

@@ -88,7 +88,7 @@ def test_flagged_is_not_certified():
 
 def test_end_to_end_identified_pair_is_stabilized():
     """Identify two unstable scalar plants, certify, and check the true plants."""
-    from lqr_meta_analysis.identify import identify
+    from lqr_meta_analysis.sysid.least_squares import identify
 
     true = [(1.05, 1.0), (1.1, 0.8)]
     models, eps, conf = [], [], []

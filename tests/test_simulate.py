@@ -1,4 +1,4 @@
-"""Tests of the batched simulator and the batched exact oracles (lqr_meta_analysis.simulate)."""
+"""Tests of the batched simulator and the batched exact oracles (lqr_meta_analysis.tasks.simulator)."""
 
 from __future__ import annotations
 
@@ -8,14 +8,10 @@ import numpy as np
 import pytest
 
 from lqr_meta_analysis import lqr
-from lqr_meta_analysis._kernels import HAVE_NUMBA
 from lqr_meta_analysis.errors import ShapeError
-from lqr_meta_analysis.simulate import (
-    ergodic_costs,
-    expected_costs,
-    rollout_costs,
-)
 from lqr_meta_analysis.systems import LQRSystem
+from lqr_meta_analysis.tasks._lqr_kernels import HAVE_NUMBA
+from lqr_meta_analysis.tasks.simulator import ergodic_costs, expected_costs, rollout_costs
 
 #: Number of standard deviations of a CLT bound (two-sided p ~ 6e-7 per test).
 Z_SIGMA = 5.0
@@ -164,7 +160,7 @@ def test_memory_is_bounded_by_chunking(monkeypatch: pytest.MonkeyPatch) -> None:
     """20 000 rollouts of a 4-state system for 50 steps need 33 MB of noise in one piece; with
     ``CHUNK_BYTES`` set to 1 MiB the chunked simulator's peak stays below two noise chunks plus
     its outputs (12 times less than one piece), and its costs equal those of one piece."""
-    from lqr_meta_analysis import simulate
+    from lqr_meta_analysis.tasks import simulator as simulate
 
     s = LQRSystem(0.5 * np.eye(4), np.eye(4)[:, :1])
     N, horizon = 20_000, 50
@@ -219,8 +215,8 @@ def test_bad_backend_is_rejected() -> None:
 @pytest.mark.parametrize("d", [2, 5])
 def test_all_kernel_variants_are_bit_identical(d: int) -> None:
     """Parallel/serial and per-rollout/lane kernels run the same operations per rollout."""
-    from lqr_meta_analysis import _kernels
-    from lqr_meta_analysis.simulate import _whiten
+    from lqr_meta_analysis.tasks import _lqr_kernels as _kernels
+    from lqr_meta_analysis.tasks.simulator import _whiten
 
     rng = np.random.default_rng(d)
     A = 0.3 * rng.standard_normal((d, d))

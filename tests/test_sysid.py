@@ -11,8 +11,8 @@ import pytest
 import lqr_meta_analysis as lm
 from lqr_meta_analysis.errors import FileFormatError, TaskError, ValidationError
 from lqr_meta_analysis.io import load_identified, load_systems, save_systems
-from lqr_meta_analysis.simulate import RolloutCosts
-from lqr_meta_analysis.sysid import identify_tasks
+from lqr_meta_analysis.sysid.experiment import identify_tasks
+from lqr_meta_analysis.tasks.protocol import RolloutCosts
 
 
 @pytest.fixture(scope="module")

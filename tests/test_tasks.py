@@ -5,22 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lqr_meta_analysis import examples, simulate
+from lqr_meta_analysis import examples
 from lqr_meta_analysis.errors import ShapeError, TaskError, ValidationError
-from lqr_meta_analysis.estimators import estimate_gradient, estimate_meta_gradient, query_costs
+from lqr_meta_analysis.learning.estimators import estimate_gradient, estimate_meta_gradient, query_costs
 from lqr_meta_analysis.lqr import expected_rollout_cost
 from lqr_meta_analysis.systems import LQRSystem
-from lqr_meta_analysis.tasks import (
+from lqr_meta_analysis.tasks import simulator as simulate
+from lqr_meta_analysis.tasks.loop import closed_loop_costs, quadratic_cost
+from lqr_meta_analysis.tasks.protocol import SupportsTrajectories, Task
+from lqr_meta_analysis.tasks.task_set import (
     LQRTask,
-    SupportsTrajectories,
-    Task,
     TaskSet,
     as_task,
     as_task_set,
-    closed_loop_costs,
     has_model,
-    quadratic_cost,
-    rollout_costs,
+    run_rollouts,
     task_model,
 )
 
@@ -59,7 +58,7 @@ def test_lqr_system_is_a_task_on_the_kernel_bit_for_bit() -> None:
     assert isinstance(task, LQRTask) and isinstance(task, Task) and isinstance(task, SupportsTrajectories)
     assert task_model(task) is s and has_model(s) and (task.name, task.d, task.k) == ("S0", 2, 2)
     K = np.zeros((300, 2, 2))
-    a = rollout_costs(task, K, horizon=30, rng=5)
+    a = run_rollouts(task, K, horizon=30, rng=5)
     b = simulate.rollout_costs(s, K, horizon=30, rng=5)
     assert np.array_equal(a.costs, b.costs) and np.array_equal(a.late_costs, b.late_costs)
 
@@ -70,14 +69,14 @@ def test_model_free_task_rollout_mean_matches_the_exact_finite_horizon_cost() ->
     K = np.array([[0.3, 0.1]])
     task = LinearTask(s)
     assert isinstance(task, Task) and not has_model(task)
-    out = rollout_costs(task, np.broadcast_to(K, (20000, 1, 2)), horizon=25, rng=1)
+    out = run_rollouts(task, np.broadcast_to(K, (20000, 1, 2)), horizon=25, rng=1)
     se = out.costs.std(ddof=1) / np.sqrt(out.costs.size)
     assert abs(out.costs.mean() - expected_rollout_cost(s, K, 25)) < N_SE * se
 
 
 def test_closed_loop_flags_divergence_like_the_kernel() -> None:
     s = LQRSystem([[1.5]], [[1.0]], name="u")
-    out = rollout_costs(LinearTask(s), np.zeros((8, 1, 1)), horizon=200, rng=0, divergence_bound=1e6)
+    out = run_rollouts(LinearTask(s), np.zeros((8, 1, 1)), horizon=200, rng=0, divergence_bound=1e6)
     ref = simulate.rollout_costs(s, np.zeros((8, 1, 1)), horizon=200, rng=0, divergence_bound=1e6)
     assert out.diverged.all() and ref.diverged.all() and np.isinf(out.costs).all()
 
@@ -109,14 +108,14 @@ def test_exact_oracles_need_a_model() -> None:
 def test_a_task_that_raises_becomes_a_task_error_naming_it() -> None:
     task = RaisingTask(LQRSystem([[0.5]], [[1.0]]), name="boom")
     with pytest.raises(TaskError, match="task 'boom': rollout_costs raised ZeroDivisionError: simulator"):
-        rollout_costs(task, np.zeros((2, 1, 1)), horizon=5, rng=0)
+        run_rollouts(task, np.zeros((2, 1, 1)), horizon=5, rng=0)
 
     class Checked(LinearTask):  # an adapter's own validation error is bad data, passed unchanged
         def rollout_costs(self, K, *, horizon, rng, divergence_bound=1e12):
             raise ValidationError("task 'chk': time limit too short")
 
     with pytest.raises(ValidationError, match="^task 'chk': time limit too short$"):
-        rollout_costs(Checked(LQRSystem([[0.5]], [[1.0]]), name="chk"), np.zeros((2, 1, 1)), horizon=5, rng=0)
+        run_rollouts(Checked(LQRSystem([[0.5]], [[1.0]]), name="chk"), np.zeros((2, 1, 1)), horizon=5, rng=0)
 
 
 def test_a_task_returning_the_wrong_shape_is_a_task_error() -> None:
@@ -125,7 +124,7 @@ def test_a_task_returning_the_wrong_shape_is_a_task_error() -> None:
             return simulate.RolloutCosts(np.zeros(1), np.zeros(1, bool), np.zeros(1), horizon)
 
     with pytest.raises(TaskError, match=r"costs of shape \(1,\), expected \(3,\)"):
-        rollout_costs(Short(LQRSystem([[0.5]], [[1.0]])), np.zeros((3, 1, 1)), horizon=5, rng=0)
+        run_rollouts(Short(LQRSystem([[0.5]], [[1.0]])), np.zeros((3, 1, 1)), horizon=5, rng=0)
 
 
 def test_nan_costs_are_flagged_diverged() -> None:
@@ -134,7 +133,7 @@ def test_nan_costs_are_flagged_diverged() -> None:
             c = np.array([1.0, np.nan])
             return simulate.RolloutCosts(c, np.zeros(2, bool), c.copy(), horizon)
 
-    out = rollout_costs(Nan(LQRSystem([[0.5]], [[1.0]])), np.zeros((2, 1, 1)), horizon=5, rng=0)
+    out = run_rollouts(Nan(LQRSystem([[0.5]], [[1.0]])), np.zeros((2, 1, 1)), horizon=5, rng=0)
     assert out.diverged.tolist() == [False, True] and out.costs[1] == np.inf
 
 

@@ -9,9 +9,10 @@ import pytest
 
 from lqr_meta_analysis import examples, lqr, maml
 from lqr_meta_analysis.errors import ValidationError
-from lqr_meta_analysis.estimators import estimate_gradient, estimate_meta_gradient, sample_directions
-from lqr_meta_analysis.simulate import RolloutCosts, rollout_costs
+from lqr_meta_analysis.learning.estimators import estimate_gradient, estimate_meta_gradient, sample_directions
 from lqr_meta_analysis.systems import LQRSystem
+from lqr_meta_analysis.tasks.protocol import RolloutCosts
+from lqr_meta_analysis.tasks.simulator import rollout_costs
 
 SCALAR = LQRSystem([[0.8]], [[1.0]], [[2.0]], [[0.5]], [[1.0]], [[1.0]], name="scalar")
 
@@ -161,7 +162,8 @@ def test_authors_direction_is_the_clipped_last_inner_gradient_scaled_by_2_over_S
     """Rebuilt from the same streams: floor(5/2) = 2 systems drawn uniformly with replacement,
     each a one-point Algorithm 1 estimate at ``K + U`` clipped to norm ``clip``, weighted
     ``2 / (|S| D)`` (legacy/mamllqr.py lines 82, 122-123, 134-137)."""
-    from lqr_meta_analysis.estimators import estimate_authors_direction, sample_sphere
+    from lqr_meta_analysis.learning.authors import estimate_authors_direction
+    from lqr_meta_analysis.learning.estimators import sample_sphere
 
     S = examples.load("paper-2x2")
     K = np.zeros((2, 2))
@@ -205,9 +207,9 @@ def test_a_checkpoint_without_the_new_fields_resumes(tmp_path) -> None:
     existed resumes (missing fields had their defaults); a changed field is still refused."""
     import json
 
-    from lqr_meta_analysis.config import TrainConfig
     from lqr_meta_analysis.errors import ValidationError as VE
-    from lqr_meta_analysis.learner import train
+    from lqr_meta_analysis.learning.config import TrainConfig
+    from lqr_meta_analysis.learning.trainer import train
 
     S = examples.load("paper-1x1")
     cfg = TrainConfig(iterations=2, num_meta_samples=4, num_inner_samples=4, horizon=10, checkpoint_every=1)

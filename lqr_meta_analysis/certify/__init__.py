@@ -2,13 +2,13 @@
 
 Results are values (frozen dataclasses with ``status``, ``method``, ``message`` and evidence),
 re-checked in numpy, and proved in exact rational arithmetic where the data allow (``proof``;
-the independent checker is :mod:`lqr_meta_analysis.certcheck`). cvxpy is imported only inside
+the independent checker is :mod:`lqr_meta_analysis.certify.standalone`). cvxpy is imported only inside
 the functions that solve an SDP/LMI, so ``import lqr_meta_analysis.certify`` does not load it.
 """
 
 from __future__ import annotations
 
-from .._values import to_jsonable as to_jsonable
+from .._core.values import to_jsonable as to_jsonable
 from ._result import MethodOutcome as MethodOutcome
 from .audit import (
     PolicyAudit as PolicyAudit,
@@ -21,18 +21,6 @@ from .certificate import (
     prove_verdict as prove_verdict,
     write_certificate as write_certificate,
 )
-from .check import (
-    CandidateGain as CandidateGain,
-    CheckResult as CheckResult,
-    GainEvaluation as GainEvaluation,
-    GainSystemCheck as GainSystemCheck,
-    Recommended as Recommended,
-    SetLemma1 as SetLemma1,
-    SystemCheck as SystemCheck,
-    WitnessVerification as WitnessVerification,
-    check_meta_learnability as check_meta_learnability,
-)
-from .exact import ExactProof as ExactProof, prove_common_stabilizer as prove_common_stabilizer
 from .hessian_bounds import (
     CounterexampleSearch as CounterexampleSearch,
     Lemma3Check as Lemma3Check,
@@ -47,6 +35,18 @@ from .lemma1 import (
     safe_step_sizes as safe_step_sizes,
     step_radii as step_radii,
 )
+from .meta_learnability import (
+    CandidateGain as CandidateGain,
+    CheckResult as CheckResult,
+    GainEvaluation as GainEvaluation,
+    GainSystemCheck as GainSystemCheck,
+    Recommended as Recommended,
+    SetLemma1 as SetLemma1,
+    SystemCheck as SystemCheck,
+    WitnessVerification as WitnessVerification,
+    check_meta_learnability as check_meta_learnability,
+)
+from .proof import ExactProof as ExactProof, prove_common_stabilizer as prove_common_stabilizer
 from .stabilizer import (
     METHODS as METHODS,
     STAGES as STAGES,

@@ -42,8 +42,8 @@ from fractions import Fraction
 from itertools import product
 from math import lcm
 
-from ._exact import FMatrix, frac_matrix
 from ._lp import StrictSystem
+from ._rational import FMatrix, frac_matrix
 
 __all__ = [
     "Monomial",

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._exact import affine_det_coefficients, frac_matrix, nullspace
+from ._rational import affine_det_coefficients, frac_matrix, nullspace
 
 __all__ = [
     "LPResult",

@@ -596,7 +596,7 @@ def _rational(cert: dict):
 
 def checker_piece(systems, cert: MomentCertificate) -> dict:
     """One piece of a ``moment`` refutation for the standalone checker
-    (:func:`lqr_meta_analysis.certcheck.check_moment`; docs/certificate-schema.md).
+    (:func:`lqr_meta_analysis.certify.standalone.check_moment`; docs/certificate-schema.md).
 
     The constraints are rebuilt from the data; the exact multipliers of :func:`check_certificate`
     are divided by each constraint's ``scale``, so they weight the checker's own (unnormalized)

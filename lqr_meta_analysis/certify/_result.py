@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from .._values import to_jsonable
+from .._core.values import to_jsonable
 
 __all__ = ["MethodOutcome", "STATUSES"]
 

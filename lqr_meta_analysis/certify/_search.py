@@ -27,7 +27,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from .._linalg import SteinSolver, spectral_radius_of
+from .._core.linalg import SteinSolver, spectral_radius_of
 
 __all__ = [
     "SearchRun", "SearchResult", "max_rho_and_gradient", "bfgs_max_rho", "search_common_stabilizer",

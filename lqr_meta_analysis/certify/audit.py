@@ -22,9 +22,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import lqr
-from .._display import NotebookDisplay
-from .._linalg import SteinSolver
-from .._values import fields_jsonable, to_jsonable
+from .._core.display import NotebookDisplay
+from .._core.linalg import SteinSolver
+from .._core.values import fields_jsonable, to_jsonable
 from ..errors import NotStabilizableError, NotStabilizingError
 from ..systems import LQRSystem, as_system_set
 

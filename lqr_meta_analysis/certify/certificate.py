@@ -2,7 +2,7 @@
 
 :func:`prove_verdict` turns a verdict of :func:`~.stabilizer.certify_common_stabilizer` into the
 claim block of a certificate and proves it with the independent checker
-(:mod:`lqr_meta_analysis.certcheck`); :func:`certificate_document` assembles the file
+(:mod:`lqr_meta_analysis.certify.standalone`); :func:`certificate_document` assembles the file
 (docs/certificate-schema.md), :func:`write_certificate` writes it atomically.
 """
 
@@ -11,14 +11,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from .. import certcheck
-from .._atomic import write_json
+from .._core.atomic import write_json
 from ..systems import as_system_set
+from . import standalone as certcheck
 from ._coeff import coeff_hull_system
 from ._lp import MotzkinCertificate
 from ._moment import BranchCertificate, MomentCertificate, checker_piece
-from ._recheck import recheck_refutation
-from .exact import (
+from ._refutation import recheck_refutation
+from .proof import (
     PROOF_BUDGET,
     ExactProof,
     exact_systems,
@@ -136,7 +136,7 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
 
 
 def _package_only(S, refutation, t0: float, why: str = "") -> Proof:
-    """A refutation proved by the package's exact re-check (:func:`~._recheck.recheck_refutation`:
+    """A refutation proved by the package's exact re-check (:func:`~._refutation.recheck_refutation`:
     rows or constraints rebuilt from the data) that the standalone checker cannot take."""
     ok, how = recheck_refutation(S, refutation)
     if not ok:

@@ -57,7 +57,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import lqr
-from .._values import fields_jsonable
+from .._core.values import fields_jsonable
 from ..errors import NotStabilizingError
 from ..maml import meta_gradient
 from ..systems import LQRSystem, as_system_set
@@ -79,7 +79,7 @@ _NAN = float("nan")
 
 def _bound_ratio(a: float, b: float) -> float:
     """``exact / bound`` for a violation test: ``0 / 0 = 0`` (a zero gradient under a zero bound
-    does not violate it) and ``a / 0 = inf`` (unlike :func:`lqr_meta_analysis._values.ratio`,
+    does not violate it) and ``a / 0 = inf`` (unlike :func:`lqr_meta_analysis._core.values.ratio`,
     which reports an undefined quotient as NaN)."""
     if b == 0:
         return 0.0 if a == 0 else math.inf
@@ -91,7 +91,7 @@ def _holds(ratio: float) -> bool | None:
 
 
 class _AsDict:
-    """``to_dict()`` of the result dataclasses below (:func:`~lqr_meta_analysis._values.fields_jsonable`)."""
+    """``to_dict()`` of the result dataclasses below (:func:`~lqr_meta_analysis._core.values.fields_jsonable`)."""
 
     def to_dict(self) -> dict:
         return fields_jsonable(self)

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import lqr
-from .._values import fields_jsonable, ratio
+from .._core.values import fields_jsonable, ratio
 from ..errors import NotStabilizingError, ShapeError
 from ..maml import meta_gradient
 from ..systems import LQRSystem, as_system_set

@@ -2,7 +2,7 @@
 
 Each system ``i`` is known only as an identified model ``(A_hat_i, B_hat_i)`` with a bound
 ``||[A_i - A_hat_i, B_i - B_hat_i]||_2 <= eps_i`` holding with probability ``c_i``
-(:mod:`lqr_meta_analysis.identify`). With ``Delta_i = [A_i - A_hat_i, B_i - B_hat_i]`` and
+(:mod:`lqr_meta_analysis.sysid.least_squares`). With ``Delta_i = [A_i - A_hat_i, B_i - B_hat_i]`` and
 ``M = [I; -K]``, the true closed loop is ``A_i - B_i K = A_hat_Ki + Delta_i M``
 (``A_hat_Ki = A_hat_i - B_hat_i K``): a feedback of ``A_hat_Ki`` through ``Delta_i``. By the
 small-gain theorem (``det(zI - A_hat_Ki - Delta_i M) = det(zI - A_hat_Ki)
@@ -55,8 +55,8 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
-from .._linalg import spectral_radius_of
-from .._validation import as_gain
+from .._core.linalg import spectral_radius_of
+from .._core.validation import as_gain
 from ..errors import ShapeError, ValidationError
 from ..systems import SystemSet, as_system_set
 from ._radii import hinf_norm

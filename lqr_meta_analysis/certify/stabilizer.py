@@ -80,9 +80,9 @@ witness exists (as for the LMIs). A new kind of refutation certificate joins the
 
 The exact step
 --------------
-A certified or refuted verdict is then proved in exact rational arithmetic (:mod:`.exact`,
+A certified or refuted verdict is then proved in exact rational arithmetic (:mod:`.proof`,
 :mod:`.certificate`): the claim becomes the evidence block of an ``lqr-meta/certificate`` and is
-accepted by the independent checker :mod:`lqr_meta_analysis.certcheck` (``proof.verdict ==
+accepted by the independent checker :mod:`lqr_meta_analysis.certify.standalone` (``proof.verdict ==
 "proved"``), or the verdict stays floating-point with the reason (``"certified"`` /
 ``"numerical"``). The ``pbh`` stage settles every flagged mode exactly before it refutes: a mode
 that is uncontrollable in exact arithmetic but inside the unit disk (a float PBH test with its
@@ -99,8 +99,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._validation import as_gain
-from .._values import to_jsonable
+from .._core.validation import as_gain
+from .._core.values import to_jsonable
 from ..systems import SystemSet, as_system_set
 from ._coeff import MAX_MONOMIALS, coeff_hull_system
 from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_system, slab_system, solve_strict
@@ -115,7 +115,7 @@ from ._search import (
     search_common_stabilizer,
 )
 from .certificate import Proof, prove_verdict, unproved
-from .exact import PROOF_BUDGET, prove_uncontrollable_mode
+from .proof import PROOF_BUDGET, prove_uncontrollable_mode
 from .verify import Verification, lyapunov_certificates, verify_common_stabilizer
 
 __all__ = [
@@ -209,7 +209,7 @@ class StabilizerCertificate:
         :func:`verify_common_stabilizer` of ``(K, P)``.
     proof : Proof or None
         The exact step (:mod:`.certificate`): ``proof.verdict`` is ``"proved"`` when the
-        independent checker :mod:`lqr_meta_analysis.certcheck` accepts the claim in exact
+        independent checker :mod:`lqr_meta_analysis.certify.standalone` accepts the claim in exact
         rational arithmetic, else ``"certified"`` (a stabilizer) or ``"numerical"`` (a
         refutation) with ``proof.reason`` (skipped, time budget used up, an inequality that
         failed). None when inconclusive.
@@ -412,7 +412,7 @@ class Stage:
 
 def _pbh(ctx: StageContext) -> StageOutcome:
     """Float PBH on every system; a flagged mode is then settled exactly
-    (:func:`~.exact.prove_uncontrollable_mode`): exactly stable uncontrollable modes do not refute."""
+    (:func:`~.proof.prove_uncontrollable_mode`): exactly stable uncontrollable modes do not refute."""
     res = [pbh_test(s) for s in ctx.systems]
     names = [s.label for s in ctx.systems]
     cleared = []

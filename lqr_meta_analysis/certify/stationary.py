@@ -33,8 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._validation import as_gain
-from .._values import fields_jsonable
+from .._core.validation import as_gain
+from .._core.values import fields_jsonable
 from ..errors import NotStabilizingError
 from ..lqr import evaluate, hessian_vector_product
 from ..maml import meta_gradient, meta_objective

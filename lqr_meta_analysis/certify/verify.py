@@ -24,9 +24,9 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._linalg import SteinSolver
-from .._validation import as_gain, as_matrix, check_symmetric
-from .._values import fields_jsonable, to_jsonable
+from .._core.linalg import SteinSolver
+from .._core.validation import as_gain, as_matrix, check_symmetric
+from .._core.values import fields_jsonable, to_jsonable
 from ..errors import SymmetryError
 from ..systems import as_system_set
 
@@ -193,7 +193,7 @@ def verify_common_stabilizer(
     Verification
         ``ok``, ``max_rho``, ``margin``, ``gamma``, ``reasons`` (failures) and one
         :class:`SystemVerification` per system. A given ``P_i`` that is not symmetric (relative
-        test of :func:`~lqr_meta_analysis._validation.check_symmetric`) is a failure reason.
+        test of :func:`~lqr_meta_analysis._core.validation.check_symmetric`) is a failure reason.
 
     Examples
     --------

@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _fail(code: int, message: str) -> int:
-    from .._escape import terminal_text
+    from .._core.escape import terminal_text
 
     print(f"error: {terminal_text(message)}", file=sys.stderr)  # one line, whatever names it quotes
     return code

@@ -16,7 +16,7 @@ import argparse
 import math
 from typing import Any
 
-from .._escape import terminal_table, terminal_text
+from .._core.escape import terminal_table, terminal_text
 from ._common import EXIT_OK, command_of, emit, load_inputs, nonneg_float, report_renderer
 
 

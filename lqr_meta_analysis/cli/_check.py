@@ -12,7 +12,7 @@ import argparse
 import math
 from typing import Any
 
-from .._escape import terminal_table, terminal_text
+from .._core.escape import terminal_table, terminal_text
 from ._common import (
     EXIT_INCONCLUSIVE,
     EXIT_OK,
@@ -166,7 +166,7 @@ def run_tasks(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..certify.check import check_meta_learnability
+    from ..certify.meta_learnability import check_meta_learnability
     from ..provenance import collect
 
     if args.tasks is not None:

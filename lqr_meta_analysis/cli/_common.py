@@ -90,7 +90,7 @@ def emit(data: dict, summary: str, *, json_path: str | None, renderer: Any, syst
 
     A closed standard output (``lqr-meta check ... | head``) does not stop the files from being
     written: see :func:`print_summary`."""
-    from .._atomic import write_json
+    from .._core.atomic import write_json
 
     print_summary(summary)
     if json_path is not None:
@@ -170,7 +170,7 @@ def load_tasks_arg(spec: str):  # type: ignore[no-untyped-def]
     import sys
 
     from ..errors import TaskError, ValidationError
-    from ..tasks import as_task_set
+    from ..tasks.task_set import as_task_set
 
     module_name, sep, attr = spec.partition(":")
     if not sep or not module_name or not attr:
@@ -252,7 +252,7 @@ def identify_from_args(args: argparse.Namespace, candidate_file: str | None = No
     import sys
 
     from ..io import load_gain
-    from ..sysid import identify_tasks
+    from ..sysid.experiment import identify_tasks
 
     tasks = load_tasks_arg(args.tasks)
     K = None if args.excite_gain is None else load_gain(args.excite_gain, tasks.k, tasks.d)

@@ -21,7 +21,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .._escape import terminal_table, terminal_text
+    from .._core.escape import terminal_table, terminal_text
     from ..report._systems import system_rows
     from ._common import load_systems_arg
 

@@ -5,7 +5,7 @@ callable returning the tasks (:func:`._common.load_tasks_arg`; exit 64 for a bad
 65 if it returns something else than a sequence of tasks of one ``(d, k)``, 69 if it or a
 task raises).
 
-Run folder ``--out DIR`` (:mod:`lqr_meta_analysis.run_folder`):
+Run folder ``--out DIR`` (:mod:`lqr_meta_analysis.learning.run_folder`):
 
 ``config.toml`` / ``config.json``  the configuration used (after command-line overrides)
 ``history.jsonl``                  one JSON object per iteration (keys: ``learner.HISTORY_FIELDS``)
@@ -22,12 +22,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .._escape import terminal_text
+from .._core.escape import terminal_text
 from ._common import UsageError, command_of, positive_int
 
 
 def register(sub: Any) -> None:
-    from ..config import METHODS
+    from ..learning.config import METHODS
 
     p = sub.add_parser(
         "train",
@@ -82,7 +82,7 @@ def register(sub: Any) -> None:
 
 
 def _config(args: argparse.Namespace) -> Any:
-    from ..config import TrainConfig
+    from ..learning.config import TrainConfig
 
     out = Path(args.out)
     if args.config is not None:
@@ -128,7 +128,7 @@ def _tasks(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..learner import train
+    from ..learning.trainer import train
     from ..provenance import sha256_file
 
     S, inputs = _tasks(args)

@@ -20,7 +20,7 @@ def register(sub: Any) -> None:
         "verify",
         help="re-check an lqr-meta/certificate file exactly (independent checker)",
         description="Re-check a certificate written by `lqr-meta check --certificate` with the "
-        "standalone checker lqr_meta_analysis/certcheck.py (exact rational arithmetic, standard "
+        "standalone checker lqr_meta_analysis/certify/standalone.py (exact rational arithmetic, standard "
         "library only). With SYSTEMS, also check that the certificate is about exactly those systems. "
         "Exit 0: proved; 1: not proved or a mismatch; 65: malformed file; 66: unreadable file.",
     )
@@ -32,7 +32,7 @@ def register(sub: Any) -> None:
 
 def mismatch(doc: dict, S: Any) -> str | None:
     """First difference between the certificate's systems and ``S`` (one line), or None."""
-    from .. import certcheck
+    from ..certify import standalone as certcheck
 
     d, k, names, data = certcheck.read_systems(doc)
     if (d, k) != (S.d, S.k):
@@ -50,7 +50,7 @@ def mismatch(doc: dict, S: Any) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .. import certcheck
+    from ..certify import standalone as certcheck
 
     try:
         with open(args.certificate, encoding="utf-8") as f:
@@ -82,5 +82,5 @@ def run(args: argparse.Namespace) -> int:
     about = f"{block.get('name') or 'systems'} ({len(block['items'])} systems, sha256 {block['sha256'][:12]})"
     same = f"; they are the systems of {args.systems}" if args.systems is not None else ""
     print(f"PROVED: {statement}")
-    print(f"  about {about}{same}; checked exactly by lqr_meta_analysis/certcheck.py")
+    print(f"  about {about}{same}; checked exactly by lqr_meta_analysis/certify/standalone.py")
     return EXIT_OK

@@ -1,7 +1,7 @@
 """A family of Gymnasium pendulums balanced upright: a real external task set (needs gymnasium).
 
 Each task is Gymnasium's ``Pendulum-v1`` with its mass ``m``, length ``l`` and gravity ``g``
-changed, rolled out only through ``env.step`` (:class:`~lqr_meta_analysis.adapters.gym.GymTask`
+changed, rolled out only through ``env.step`` (:class:`~lqr_meta_analysis.tasks.adapters.gym.GymTask`
 on a ``SyncVectorEnv``), with the linear policy ``u = -K x`` on the state
 ``x = [theta, thetadot]`` (``theta = 0`` upright) recovered from the observation
 ``[cos theta, sin theta, thetadot]`` as ``theta = atan2(sin, cos)``. The stage cost is the
@@ -175,11 +175,11 @@ def NearUpright(p: PendulumParams) -> Any:
 
 
 def make_task(p: PendulumParams, *, num_envs: int = NUM_ENVS) -> Any:
-    """The pendulum ``p`` as a task: :class:`~lqr_meta_analysis.adapters.gym.GymTask` on a
+    """The pendulum ``p`` as a task: :class:`~lqr_meta_analysis.tasks.adapters.gym.GymTask` on a
     ``SyncVectorEnv`` of ``num_envs`` copies; cost = the negative reward."""
     gymnasium = _gymnasium()
 
-    from ..adapters.gym import GymTask
+    from ..tasks.adapters.gym import GymTask
 
     env = gymnasium.vector.SyncVectorEnv([lambda: NearUpright(p) for _ in range(num_envs)])
     return GymTask(env, d=2, k=1, name=p.name, obs_to_state=obs_to_state)

@@ -7,7 +7,7 @@ the family of :mod:`lqr_meta_analysis.examples.pendulum`:
    under which every simulated rollout of every training pendulum stays balanced
    (:func:`simulate_policy`): a model-free stabilizing ``K_0``, which Algorithm 3 needs.
 2. :func:`train_iterates`: Algorithm 3 on the Gymnasium tasks (rollouts only), keeping every
-   iterate (the loop of :func:`lqr_meta_analysis.learner.train`, same seeding, so the same
+   iterate (the loop of :func:`lqr_meta_analysis.learning.trainer.train`, same seeding, so the same
    final gain; tested).
 3. :func:`linearized_ratios`: each iterate's exact ergodic cost on the linearized models
    relative to the per-task LQR optimum (``J_i(K) / J_i^*``), for the training and held-out
@@ -29,8 +29,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import lqr
-from ..learner import TrainConfig, TrainState, initial_gain, iteration_rng, meta_step
-from ..tasks import TaskSet, as_task_set
+from ..learning.trainer import TrainConfig, TrainState, initial_gain, iteration_rng, meta_step
+from ..tasks.task_set import TaskSet, as_task_set
 from . import pendulum as pd
 
 __all__ = [
@@ -130,8 +130,8 @@ def train_iterates(
 ) -> tuple[list[NDArray[np.float64]], list[dict[str, Any]], str]:
     """Algorithm 3 on ``tasks`` keeping every iterate: ``(K_0..K_n, history rows, stop reason)``.
 
-    The loop of :func:`lqr_meta_analysis.learner.train` without the run folder, with its
-    seeding (:func:`~lqr_meta_analysis.learner.iteration_rng`), so the iterates are ``train``'s.
+    The loop of :func:`lqr_meta_analysis.learning.trainer.train` without the run folder, with its
+    seeding (:func:`~lqr_meta_analysis.learning.trainer.iteration_rng`), so the iterates are ``train``'s.
     """
     T: TaskSet = as_task_set(tasks)
     state = TrainState(K=initial_gain(T, K0, config=config))

@@ -106,8 +106,8 @@ def render_check(
     FileFormatError
         ``result`` is not a ``lqr-meta/check`` version-1 dict.
     """
-    from ._check import build_check_document
     from ._common import require_format
+    from ._meta_learnability import build_check_document
 
     output_format(path, fmt)  # fail on a bad suffix before any work
     require_format(result, "lqr-meta/check")
@@ -145,7 +145,7 @@ def render_run(
     Parameters
     ----------
     run_dir : path
-        Directory written by ``lqr-meta train`` / :func:`lqr_meta_analysis.learner.train`.
+        Directory written by ``lqr-meta train`` / :func:`lqr_meta_analysis.learning.trainer.train`.
     path : path
         Output ``.html`` or ``.md``.
     audit : dict, optional

@@ -8,7 +8,7 @@ from typing import Any, TypeGuard
 
 import numpy as np
 
-from .. import _values
+from .._core import values as _values
 from ..errors import FileFormatError
 from ._format import fmt_value
 from ._model import Cell, Code, Section, Table, num, text
@@ -45,7 +45,7 @@ def is_number(v: Any) -> TypeGuard[int | float]:
 
 
 def ratio(a: Any, b: Any) -> float | None:
-    """:func:`lqr_meta_analysis._values.ratio` of two JSON values, ``None`` (shown as n/a) where
+    """:func:`lqr_meta_analysis._core.values.ratio` of two JSON values, ``None`` (shown as n/a) where
     it is undefined or a value is not a number."""
     q = _values.ratio(a, b) if is_number(a) and is_number(b) else math.nan
     return None if math.isnan(q) else q

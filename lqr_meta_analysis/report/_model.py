@@ -11,7 +11,7 @@ Text of a block (paragraphs, bullets, notes, figure captions, the headline and s
 small markup: `code` spans and **bold**, written by the builders. Anything a user chose (system
 and set names, file names, messages from the result) enters that markup only through
 :func:`user`, which fences it with two private-use characters; each renderer escapes the fenced
-text for its format (``lqr_meta_analysis._escape``) and never reads markup inside it. Table
+text for its format (``lqr_meta_analysis._core.escape``) and never reads markup inside it. Table
 cells, headers, captions and titles are plain text: :func:`text` drops the fences.
 """
 

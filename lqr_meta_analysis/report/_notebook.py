@@ -15,10 +15,16 @@ object                  shown
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from .._core import display
+from ..certify.audit import PolicyAudit
+from ..certify.meta_learnability import CheckResult
+from ..learning.trainer import TrainResult
+from ..systems import SystemSet
 from ._model import Document
 from ._render import to_notebook_html
 
@@ -33,7 +39,7 @@ _CHECK_SECTIONS = {
 
 
 def _check(result: Any) -> tuple[Document, dict[str, Any]]:
-    from ._check import build_check_document
+    from ._meta_learnability import build_check_document
 
     doc = build_check_document(result.to_dict(provenance=False), systems=result.systems)
     return doc, {
@@ -80,19 +86,17 @@ def _systems(S: Any) -> tuple[Document, dict[str, Any]]:
     return build_systems_document(S), {}
 
 
+_BUILDERS: dict[type, Callable[[Any], tuple[Document, dict[str, Any]]]] = {
+    CheckResult: _check,
+    PolicyAudit: _audit,
+    TrainResult: _train,
+    SystemSet: _systems,
+}
+
+
 def document_of(obj: Any) -> tuple[Document, dict[str, Any]]:
     """The report :class:`Document` of ``obj`` and the options of its notebook view."""
-    from ..certify.audit import PolicyAudit
-    from ..certify.check import CheckResult
-    from ..learner import TrainResult
-    from ..systems import SystemSet
-
-    for cls, build in (
-        (CheckResult, _check),
-        (PolicyAudit, _audit),
-        (TrainResult, _train),
-        (SystemSet, _systems),
-    ):
+    for cls, build in _BUILDERS.items():
         if isinstance(obj, cls):
             return build(obj)
     raise TypeError(f"no notebook display for {type(obj).__name__}")
@@ -102,3 +106,7 @@ def notebook_html(obj: Any) -> str:
     """The HTML a notebook shows for ``obj`` (a fragment with a scoped style)."""
     doc, options = document_of(obj)
     return to_notebook_html(doc, **options)
+
+
+for _cls in _BUILDERS:  # the renderers of NotebookDisplay._repr_html_ (lqr_meta_analysis._core.display)
+    display.notebook_html.register(_cls)(notebook_html)

@@ -16,8 +16,8 @@ from typing import Any
 
 import jinja2
 
-from .._atomic import atomic_open, write_text
-from .._escape import html_text, markdown_code, markdown_fence, markdown_text
+from .._core.atomic import atomic_open, write_text
+from .._core.escape import html_text, markdown_code, markdown_fence, markdown_text
 from ._format import fmt_num
 from ._model import Bullets, Cell, Code, Document, Figure, Paragraph, Section, Table, plain, split_user
 
@@ -61,7 +61,7 @@ def _inline_md(s: str, *, in_table: bool = False) -> str:
     """Block markup as Markdown: the builders' markup kept, user text escaped.
 
     User text outside a code span is backslash-escaped; a code span holding user text is
-    re-fenced as a whole (:func:`~lqr_meta_analysis._escape.markdown_code`).
+    re-fenced as a whole (:func:`~lqr_meta_analysis._core.escape.markdown_code`).
     """
     out: list[str] = []
     code: list[str] | None = None  # the pieces of an open code span

@@ -25,7 +25,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure as MplFigure
 
-from .._escape import figure_text
+from .._core.escape import figure_text
 from ._format import fmt_num
 
 if TYPE_CHECKING:

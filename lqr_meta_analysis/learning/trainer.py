@@ -6,7 +6,7 @@ at once (or never start) for any sensible ``epsilon``; we implement the evident 
 **``while ||grad_hat L(K_n)|| > epsilon``** (and at most ``iterations`` iterations).
 
 The tasks are any sequence of :mod:`~lqr_meta_analysis.tasks` (``LQRSystem``, a python-control
-model, a Gymnasium environment, a step function: :mod:`lqr_meta_analysis.adapters`).
+model, a Gymnasium environment, a step function: :mod:`lqr_meta_analysis.tasks.adapters`).
 
 Methods (``TrainConfig.method``), all on one interface:
 
@@ -22,14 +22,14 @@ Methods (``TrainConfig.method``), all on one interface:
     exact gradient descent on ``sum_i p_i J_i(K)`` (no adaptation);
 ``authors``
     the update of the authors' public code (clipped perturbed-point ZO gradients of two sampled
-    systems, :func:`~lqr_meta_analysis.estimators.estimate_authors_direction`).
+    systems, :func:`~lqr_meta_analysis.learning.authors.estimate_authors_direction`).
 
 The exact methods need every task's model (:func:`~lqr_meta_analysis.tasks.task_model`).
 
 Structure: :func:`meta_step` is one iteration, a pure function of the state, the tasks and the
 iteration's generator, returning the next :class:`TrainState` and the history row;
 :func:`train` loops it and hands rows and states to a
-:class:`~lqr_meta_analysis.run_folder.RunFolder` (files, checkpoints, progress).
+:class:`~lqr_meta_analysis.learning.run_folder.RunFolder` (files, checkpoints, progress).
 
 Reliability: before accepting ``K_{n+1}`` the ZO methods run a *model-free* stability probe
 (:func:`probe_stability`: rollouts only), which flags a task whose rollouts diverge or grow,
@@ -58,50 +58,35 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._display import NotebookDisplay
-from ._linalg import spectral_radius_of
-from ._validation import as_gain
+from .._core.display import NotebookDisplay
+from .._core.linalg import spectral_radius_of
+from .._core.validation import as_gain
+from .._core.values import to_jsonable
+from ..errors import NotStabilizingError, ValidationError
+from ..systems import LQRSystem, SystemSet
+from ..tasks.protocol import Task
+from ..tasks.task_set import TaskSet, as_task_set, run_rollouts, task_model
+from .authors import estimate_authors_direction
 from .config import MODEL_FREE_METHODS, TrainConfig
-from .errors import NotStabilizingError, ValidationError
-from .estimators import estimate_authors_direction, estimate_gradient, estimate_meta_gradient
-from .lqr import _hvp, evaluate
-from .maml import optimal_costs
+from .diagnostics import EXACT_FIELDS, ExactReference, _exact_row, exact_diagnostics, exact_reference
+from .estimators import estimate_meta_gradient
 from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder
-from .sweep import to_jsonable
-from .systems import LQRSystem, SystemSet
-from .tasks import Task, TaskSet, as_task_set, rollout_costs, task_model
 
 __all__ = [
     "HISTORY_FIELDS",
-    "EXACT_FIELDS",
     "CHECKPOINT_FORMAT",
     "SUMMARY_FORMAT",
-    "TrainConfig",
     "TrainResult",
     "TrainState",
-    "ExactReference",
     "StabilityProbe",
     "initial_gain",
-    "exact_reference",
-    "exact_diagnostics",
     "probe_stability",
     "meta_step",
     "iteration_rng",
     "train",
     "run_summary",
-    "evaluate_adaptation",
 ]
 
-#: The exact diagnostics of a row: present only when every task has a model (and
-#: ``record_exact``), absent otherwise.
-EXACT_FIELDS = (
-    "cost_ratio",  # sum p_i (J_i(K_n) - J_i*) / sum p_i J_i*  (paper's metric)
-    "adapted_cost_ratio",  # same at K_n - eta grad J_i(K_n) (one exact adaptation step)
-    "meta_objective",  # L(K_n) = sum p_i J_i(K_n - eta grad J_i(K_n))
-    "exact_grad_norm",  # ||grad L(K_n)|| (exact)
-    "cosine",  # cos(direction, exact grad L)
-    "max_rho",  # max_i rho(A_i - B_i K_n)
-)
 
 #: Keys of each history row (one per iteration, describing the iterate ``K_n`` and the step).
 HISTORY_FIELDS = (
@@ -118,23 +103,6 @@ HISTORY_FIELDS = (
 
 #: Stream of the model-free check of the initial gain (iterations use keys (n,), n < 2**32).
 _INITIAL_PROBE_KEY = 2**32
-
-
-@dataclass(frozen=True, eq=False)
-class ExactReference:
-    """The models of a task set and their optimal costs ``J_i*``: what the exact diagnostics need."""
-
-    systems: SystemSet
-    J_star: NDArray[np.float64]
-
-
-def exact_reference(tasks: TaskSet) -> ExactReference | None:
-    """The :class:`ExactReference` of ``tasks``, or None if some task has no model.
-
-    Paper: the optimal costs ``J_i(K^{i*})`` of the cost ratio of Section VI (Fig. 1).
-    """
-    models = tasks.models()
-    return None if models is None else ExactReference(models, optimal_costs(models))
 
 
 def _probe_rng(seed: int) -> np.random.Generator:
@@ -211,64 +179,6 @@ def initial_gain(
     return np.zeros((S.k, S.d))
 
 
-def exact_diagnostics(
-    systems: SystemSet, K: NDArray[np.float64], eta: float, J_star: NDArray[np.float64]
-) -> dict[str, Any]:
-    """Exact quantities at ``K`` in two Lyapunov evaluations per system.
-
-    Returns a dict with ``cost_ratio``, ``adapted_cost_ratio``, ``meta_objective``,
-    ``meta_gradient`` (exact, eq. (refinedgrad)), ``fo_gradient`` (first-order MAML),
-    ``mean_gradient`` (``sum_i p_i grad J_i(K)``), ``max_rho``, ``stable`` (all systems, at
-    ``K`` and at every adapted gain). Values are NaN where a gain is not stabilizing.
-    """
-    w = systems.weights
-    rho = max(spectral_radius_of(s.A - s.B @ K) for s in systems)
-    nan = float("nan")
-    out: dict[str, Any] = {
-        "max_rho": rho,
-        "stable": False,
-        "cost_ratio": nan,
-        "adapted_cost_ratio": nan,
-        "meta_objective": nan,
-        "meta_gradient": None,
-        "fo_gradient": None,
-        "mean_gradient": None,
-    }
-    if not rho < 1.0:
-        return out
-    J = np.empty(len(systems))
-    Jad = np.empty(len(systems))
-    G = np.zeros_like(K)
-    Gfo = np.zeros_like(K)
-    Gmean = np.zeros_like(K)
-    ok = True
-    for i, (s, p) in enumerate(zip(systems, w, strict=True)):
-        cl = evaluate(s, K)
-        J[i] = cl.cost
-        Gmean += p * cl.gradient
-        try:
-            cla = evaluate(s, K - eta * cl.gradient)
-        except NotStabilizingError:
-            ok = False
-            continue
-        Jad[i] = cla.cost
-        g = cla.gradient
-        Gfo += p * g
-        G += p * (g - eta * _hvp(cl, g) if eta > 0 else g)
-    den = float(w @ J_star)
-    out["cost_ratio"] = float(w @ (J - J_star)) / den
-    out["mean_gradient"] = Gmean
-    if ok:
-        out.update(
-            stable=True,
-            adapted_cost_ratio=float(w @ (Jad - J_star)) / den,
-            meta_objective=float(w @ Jad),
-            meta_gradient=G,
-            fo_gradient=Gfo,
-        )
-    return out
-
-
 @dataclass(frozen=True, eq=False)
 class StabilityProbe:
     """Result of :func:`probe_stability`: ``stable`` and, per task, the evidence."""
@@ -308,7 +218,7 @@ def probe_stability(
     flagged, growth, ndiv, mean = [], [], [], []
     half = horizon // 2
     for task, child in zip(T, rng.spawn(len(T)), strict=True):
-        out = rollout_costs(
+        out = run_rollouts(
             task,
             np.broadcast_to(K, (rollouts,) + K.shape),
             horizon=horizon,
@@ -446,22 +356,6 @@ def _direction(
     if G is None:  # an adapted gain K - eta grad J_i(K) is not stabilizing
         return np.zeros_like(K), 0, 0, False
     return G, 0, 0, True
-
-
-def _exact_row(diag: dict[str, Any], G: NDArray[np.float64]) -> dict[str, Any]:
-    """The :data:`EXACT_FIELDS` of a row from the diagnostics and the direction used."""
-    Gx = diag["meta_gradient"]
-    gnorm = float(np.linalg.norm(G))
-    xnorm = float(np.linalg.norm(Gx)) if Gx is not None else float("nan")
-    cos = float(np.sum(G * Gx) / (gnorm * xnorm)) if Gx is not None and gnorm * xnorm > 0 else float("nan")
-    return {
-        "cost_ratio": diag["cost_ratio"],
-        "adapted_cost_ratio": diag["adapted_cost_ratio"],
-        "meta_objective": diag["meta_objective"],
-        "exact_grad_norm": xnorm,
-        "cosine": cos,
-        "max_rho": diag["max_rho"],
-    }
 
 
 def _accept_step(
@@ -629,7 +523,7 @@ def train(
     K0 : array_like, optional
         Initial gain; default ``0``, checked by :func:`initial_gain`.
     out_dir : path, optional
-        Run folder (:mod:`~lqr_meta_analysis.run_folder`): ``config.toml``, ``config.json``,
+        Run folder (:mod:`~lqr_meta_analysis.learning.run_folder`): ``config.toml``, ``config.json``,
         ``history.jsonl`` and ``checkpoint.json`` (every ``checkpoint_every`` iterations and at
         the end), ``final_gain.json`` and ``summary.json`` (:data:`SUMMARY_FORMAT`). All writes
         are atomic.
@@ -658,7 +552,7 @@ def train(
     FileNotFoundError
         If ``resume`` and there is no checkpoint.
     TaskError
-        A task raised or broke the protocol (:func:`lqr_meta_analysis.tasks.rollout_costs`).
+        A task raised or broke the protocol (:func:`lqr_meta_analysis.tasks.run_rollouts`).
 
     References
     ----------
@@ -721,8 +615,8 @@ def train(
 
 
 def _simulator_info() -> dict[str, Any]:
-    from . import _kernels
-    from .provenance import versions
+    from ..provenance import versions
+    from ..tasks import _lqr_kernels as _kernels
 
     info: dict[str, Any] = {"backend": "numba" if _kernels.HAVE_NUMBA else "numpy"}
     info["numba"] = versions(["numba"]).get("numba")
@@ -750,7 +644,7 @@ def run_summary(
 
     Not in the paper: the record of a run of Algorithm 3.
     """
-    from .provenance import collect, sha256_systems
+    from ..provenance import collect, sha256_systems
 
     T = as_task_set(systems)
     models = T.models()
@@ -795,142 +689,3 @@ def run_summary(
     }
 
 
-def evaluate_adaptation(
-    systems: TaskSet | SystemSet | Sequence[Task | LQRSystem] | Task | LQRSystem,
-    K: ArrayLike,
-    *,
-    eta: float,
-    steps: tuple[int, ...] = (0, 1, 3),
-    mode: str | None = None,
-    num_samples: int = 100,
-    radius: float = 0.05,
-    horizon: int = 50,
-    eval_rollouts: int = 1000,
-    rng: np.random.Generator | int | None = None,
-) -> dict[str, Any]:
-    """Cost after ``0, 1, ...`` adaptation steps ``K <- K - eta grad J_i(K)`` per task.
-
-    For held-out tasks (e.g. drawn from the same generator): how well a meta-learned ``K``
-    adapts.
-
-    ``mode="exact"`` (the default when every task has a model): exact gradients and ergodic
-    costs. Returns ``{"mode": "exact", "steps": [...], "eta": eta, "J_star": [...],
-    "per_system": {name: {"cost": [...], "ratio": [...]}}, "cost_ratio": [...]}`` where ``ratio``
-    is ``(J_i - J_i*) / J_i*`` and ``cost_ratio`` the paper's pooled ratio
-    ``sum_i p_i (J_i - J_i*) / sum_i p_i J_i*`` after each number of steps. An adapted gain that
-    is not stabilizing gives ``inf`` for that system and later steps (convert before writing
-    JSON).
-
-    ``mode="rollout"`` (the default otherwise; model-free): each step uses the Algorithm 1
-    estimate (``num_samples`` perturbations of radius ``radius``, rollouts of length
-    ``horizon``), and the cost is the mean of ``eval_rollouts`` rollouts of length ``horizon``
-    (the finite-horizon cost, not ``J``). Returns ``{"mode": "rollout", "steps", "eta",
-    "per_system": {name: {"cost": [...], "cost_se": [...], "diverged": [...]}},
-    "mean_cost": [...]}`` (``mean_cost`` weighted by ``p``; ``inf`` where a rollout diverged);
-    there is no ``J_star`` or ratio without a model.
-
-    Paper: the inner step ``K - eta grad J_i(K)`` of eq. (obj), exact and repeated.
-    """
-    T = as_task_set(systems)
-    K = as_gain(K, T.k, T.d)
-    eta = float(eta)
-    steps = tuple(sorted({int(s) for s in steps}))
-    if not steps or steps[0] < 0:
-        raise ValueError(f"steps must be nonnegative integers, got {steps!r}")
-    S = T.models()
-    if mode is None:
-        mode = "exact" if S is not None else "rollout"
-    if mode == "rollout":
-        return _evaluate_adaptation_from_rollouts(
-            T,
-            K,
-            eta,
-            steps,
-            num_samples=num_samples,
-            radius=radius,
-            horizon=horizon,
-            eval_rollouts=eval_rollouts,
-            rng=rng,
-        )
-    if mode != "exact":
-        raise ValueError(f"mode must be 'exact' or 'rollout', got {mode!r}")
-    if S is None:
-        raise ValidationError(
-            f"mode 'exact' needs the model of every task, but task "
-            f"{next(t.name for t in T if task_model(t) is None)!r} has none; use mode 'rollout'"
-        )
-    J_star = optimal_costs(S)
-    table = np.full((len(S), len(steps)), np.inf)
-    for i, s in enumerate(S):
-        Ki = K.copy()
-        done = 0
-        for j, target in enumerate(steps):
-            try:
-                while done < target:
-                    Ki = Ki - eta * evaluate(s, Ki).gradient
-                    done += 1
-                table[i, j] = evaluate(s, Ki).cost
-            except NotStabilizingError:
-                break
-    w = S.weights
-    with np.errstate(invalid="ignore"):
-        pooled = (w @ (table - J_star[:, None])) / (w @ J_star)
-    return {
-        "mode": "exact",
-        "steps": list(steps),
-        "eta": eta,
-        "J_star": J_star.tolist(),
-        "per_system": {
-            s.label: {"cost": table[i].tolist(), "ratio": ((table[i] - J_star[i]) / J_star[i]).tolist()}
-            for i, s in enumerate(S)
-        },
-        "cost_ratio": pooled.tolist(),
-    }
-
-
-def _evaluate_adaptation_from_rollouts(
-    T: TaskSet,
-    K: NDArray[np.float64],
-    eta: float,
-    steps: tuple[int, ...],
-    *,
-    num_samples: int,
-    radius: float,
-    horizon: int,
-    eval_rollouts: int,
-    rng: np.random.Generator | int | None,
-) -> dict[str, Any]:
-    """``evaluate_adaptation(mode="rollout")``: ZO adaptation steps, costs from rollouts."""
-    rng = np.random.default_rng(rng)
-    cost = np.full((len(T), len(steps)), np.inf)
-    se = np.full((len(T), len(steps)), np.inf)
-    ndiv = np.zeros((len(T), len(steps)), dtype=int)
-    for i, (task, child) in enumerate(zip(T, rng.spawn(len(T)), strict=True)):
-        Ki = K.copy()
-        done = 0
-        for j, target in enumerate(steps):
-            while done < target:
-                est = estimate_gradient(
-                    task, Ki, num_samples=num_samples, radius=radius, horizon=horizon, rng=child.spawn(1)[0]
-                )
-                Ki = Ki - eta * est.gradient
-                done += 1
-            out = rollout_costs(
-                task, np.broadcast_to(Ki, (eval_rollouts,) + Ki.shape), horizon=horizon, rng=child.spawn(1)[0]
-            )
-            ndiv[i, j] = out.n_diverged
-            if not out.n_diverged:
-                cost[i, j] = float(out.costs.mean())
-                se[i, j] = (
-                    float(out.costs.std(ddof=1) / np.sqrt(eval_rollouts)) if eval_rollouts > 1 else np.inf
-                )
-    return {
-        "mode": "rollout",
-        "steps": list(steps),
-        "eta": eta,
-        "per_system": {
-            t.name: {"cost": cost[i].tolist(), "cost_se": se[i].tolist(), "diverged": ndiv[i].tolist()}
-            for i, t in enumerate(T)
-        },
-        "mean_cost": [float(T.weights @ c) if np.all(np.isfinite(c)) else float("inf") for c in cost.T],
-    }

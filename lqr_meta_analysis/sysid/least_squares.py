@@ -62,8 +62,8 @@ import numpy as np
 import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
-from ._validation import as_matrix, check_definite, check_symmetric
-from .errors import ShapeError, ValidationError
+from .._core.validation import as_matrix, check_definite, check_symmetric
+from ..errors import ShapeError, ValidationError
 
 __all__ = [
     "LAMBDA_GRID",

@@ -16,16 +16,16 @@ sequence of them. Cost oracles (``oracle=``) separate the three error sources of
 estimate:
 
 ``"rollout"`` (default, model-free, any task)
-    one trajectory of length ``l`` per query (:func:`~.tasks.rollout_costs`; the compiled
-    kernel :func:`~.simulate.rollout_costs` for an ``LQRSystem``);
+    one trajectory of length ``l`` per query (:func:`~lqr_meta_analysis.tasks.run_rollouts`; the compiled
+    kernel :func:`~lqr_meta_analysis.tasks.simulator.rollout_costs` for an ``LQRSystem``);
 ``"expected"``
-    the exact mean of that trajectory cost (:func:`~.simulate.expected_costs`): no
+    the exact mean of that trajectory cost (:func:`~lqr_meta_analysis.tasks.simulator.expected_costs`): no
     trajectory noise, still the finite-horizon bias;
 ``"ergodic"``
-    the exact ergodic cost ``J`` (:func:`~.simulate.ergodic_costs`): only ZO smoothing and
+    the exact ergodic cost ``J`` (:func:`~lqr_meta_analysis.tasks.simulator.ergodic_costs`): only ZO smoothing and
     Monte Carlo error remain. Unstable queries are flagged ``diverged``.
 
-``"expected"`` and ``"ergodic"`` need a task with a model (:func:`~.tasks.task_model`).
+``"expected"`` and ``"ergodic"`` need a task with a model (:func:`~lqr_meta_analysis.tasks.task_model`).
 
 Variance reduction (options of both estimators; each keeps the mean ``grad J_r``):
 
@@ -76,11 +76,12 @@ from typing import cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._validation import as_gain
-from .errors import ValidationError
-from .simulate import DIVERGENCE_BOUND, RolloutCosts, ergodic_costs, expected_costs
-from .systems import LQRSystem, SystemSet
-from .tasks import SupportsCommonNoise, Task, TaskSet, as_task, as_task_set, rollout_costs, task_model
+from .._core.validation import as_gain
+from ..errors import ValidationError
+from ..systems import LQRSystem, SystemSet
+from ..tasks.protocol import DIVERGENCE_BOUND, RolloutCosts, SupportsCommonNoise, Task
+from ..tasks.simulator import ergodic_costs, expected_costs
+from ..tasks.task_set import TaskSet, as_task, as_task_set, run_rollouts, task_model
 
 __all__ = [
     "ORACLES",
@@ -92,7 +93,6 @@ __all__ = [
     "query_costs",
     "estimate_gradient",
     "estimate_meta_gradient",
-    "estimate_authors_direction",
 ]
 
 ORACLES = ("rollout", "expected", "ergodic")
@@ -206,14 +206,14 @@ def query_costs(
 
     ``"rollout"`` works on any task; ``"expected"`` and ``"ergodic"`` need its model and raise
     :class:`~lqr_meta_analysis.errors.ValidationError` without one. ``paths``: common random
-    numbers for the rollout oracle (:func:`~.tasks.rollout_costs`); the exact oracles have no
+    numbers for the rollout oracle (:func:`~lqr_meta_analysis.tasks.run_rollouts`); the exact oracles have no
     noise and ignore it. ``precision``: arithmetic of the compiled rollout kernel.
 
     Paper: the cost queries ``J_i(K + U)`` of Algorithms 1 and 2 (rollouts of length ``l``), or their
     exact means.
     """
     if oracle == "rollout":
-        return rollout_costs(
+        return run_rollouts(
             system,
             K,
             horizon=horizon,
@@ -664,7 +664,7 @@ def estimate_meta_gradient(
     rng : Generator, int or None
         Each batch member gets an independent child stream (``rng.spawn``).
     divergence_bound : float
-        See :func:`~lqr_meta_analysis.simulate.rollout_costs`.
+        See :func:`~lqr_meta_analysis.tasks.simulator.rollout_costs`.
 
     Returns
     -------
@@ -738,91 +738,3 @@ def estimate_meta_gradient(
     )
 
 
-def estimate_authors_direction(
-    systems: TaskSet | SystemSet | Sequence[Task | LQRSystem] | Task | LQRSystem,
-    K: ArrayLike,
-    *,
-    num_meta_samples: int = 100,
-    num_inner_samples: int = 100,
-    radius: float = 0.05,
-    horizon: int = 50,
-    clip: float | None = 10.0,
-    rng: np.random.Generator | int | None = None,
-    divergence_bound: float = DIVERGENCE_BOUND,
-) -> MetaGradientEstimate:
-    """The update direction of the authors' public code (``legacy/mamllqr.py`` of
-    github.com/UnionPan/mamllqr, commit 76b9137), which produced the published curves.
-
-    Per iteration it samples ``floor(|S| / 2)`` systems uniformly *with replacement* (line 82,
-    ``np.random.choice(envs_ind, int(args.system_n / 2))``); for each it draws ``D`` outer
-    perturbations ``U_d`` and at each ``K + U_d`` a one-point Algorithm 1 estimate with ``M``
-    inner perturbations (lines 98-115), *clipped to Frobenius norm* ``clip = 10`` (lines
-    122-123; ``clip=None`` disables it). The step direction is ``meta_gradient2`` (lines 134-137):
-
-    .. math:: \\frac{2}{|S|} \\sum_{b \\in \\text{batch}} \\frac{1}{D}\\,
-              \\mathrm{clip}\\big(\\widehat\\nabla J_{i_b}(K + U_D)\\big),
-
-    i.e. only the *last* outer sample's inner gradient enters (the statement sits after the
-    ``d`` loop), scaled by ``1/D``. The ZO meta-gradient of Algorithm 2 (``meta_gradient``,
-    lines 130-135) is computed but never used, and its factor ``dk / args.d * args.r**2`` is
-    ``(dk / D) r^2``, not ``dk / (D r^2)``. So the published iterates are plain (clipped,
-    perturbed-point) zeroth-order gradient descent on ``sum_i J_i`` with the effective step
-    ``alpha (2 / |S|) / D``, not MAML.
-
-    Only the estimate that moves ``K`` is computed here (the other ``D - 1`` outer samples, the
-    adapted costs and Algorithm 2's unused meta-gradient do not change the iterate):
-    ``floor(|S| / 2) M`` rollouts (the authors' code spends ``floor(|S| / 2) (D M + D)``).
-    ``rollouts`` reports the former. Other differences of that code, kept as in this package:
-    ``u = K x`` (sign convention), ``x_0 ~ U[0, 1)^d``, stage costs counted from ``x_0`` and
-    rollouts stopped early once the state covariance settles (``legacy/dynamics.py``, lines
-    64, 68-69, 134).
-
-    Returns
-    -------
-    MetaGradientEstimate
-        ``gradient`` is the direction; ``per_system`` the clipped inner gradients, ``batch``
-        the sampled systems, ``batch_weights`` ``2 / (|S| D)`` each.
-    """
-    rng = np.random.default_rng(rng)
-    S = as_task_set(systems)
-    K = as_gain(K, S.k, S.d)
-    D = _positive_int(num_meta_samples, "num_meta_samples")
-    M = _positive_int(num_inner_samples, "num_inner_samples")
-    r = _positive_float(radius, "radius")
-    bound = np.inf if clip is None else _positive_float(clip, "clip")
-    b = len(S) // 2
-    if b < 1:
-        raise ValueError(f"the authors' procedure samples floor(|S| / 2) systems; |S| = {len(S)} gives none")
-    members = [int(i) for i in rng.choice(len(S), size=b, replace=True)]
-    per = np.empty((b, S.k, S.d))
-    rollouts = diverged = used = 0
-    for j, (i, child) in enumerate(zip(members, rng.spawn(b), strict=True)):
-        rng_u, rng_g = child.spawn(2)
-        U = sample_sphere(1, S.k, S.d, r, rng_u)[0]
-        est = estimate_gradient(
-            S[i],
-            K + U,
-            num_samples=M,
-            radius=r,
-            horizon=horizon,
-            rng=rng_g,
-            divergence_bound=divergence_bound,
-        )
-        g = est.gradient
-        norm = float(np.linalg.norm(g))
-        per[j] = g * (bound / norm) if norm >= bound else g
-        rollouts += est.rollouts
-        diverged += est.diverged
-        used += int(est.diverged < M)
-    weights = np.full(b, 2.0 / (len(S) * D))
-    return MetaGradientEstimate(
-        gradient=np.einsum("b,bij->ij", weights, per),
-        per_system=per,
-        batch=tuple(S[i].name for i in members),
-        batch_weights=weights,
-        rollouts=rollouts,
-        diverged=diverged,
-        inner_diverged=diverged,
-        outer_diverged=0,
-        used=used,
-    )

@@ -8,11 +8,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._policy import linear_policy
-from .._validation import as_matrix
-from ..errors import ValidationError
-from ..simulate import DIVERGENCE_BOUND, RolloutCosts
-from ..tasks import RngLike, Trajectories, check_gains, check_horizon, quadratic_cost
+from ..._core.validation import as_matrix
+from ...errors import ValidationError
+from .._loop_kernels import linear_policy
+from ..loop import quadratic_cost
+from ..protocol import DIVERGENCE_BOUND, RngLike, RolloutCosts, Trajectories, check_gains, check_horizon
 
 __all__ = ["GymTask", "set_classic_control_state"]
 

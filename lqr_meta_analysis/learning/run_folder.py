@@ -3,7 +3,7 @@
 Files (all written atomically):
 
 ``config.toml``, ``config.json``
-    the :class:`~lqr_meta_analysis.config.TrainConfig` used
+    the :class:`~lqr_meta_analysis.learning.config.TrainConfig` used
 ``history.jsonl``
     one JSON object per iteration (``learner.HISTORY_FIELDS``)
 ``checkpoint.json``
@@ -29,11 +29,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _atomic
-from ._validation import as_gain
+from .._core import atomic as _atomic
+from .._core.validation import as_gain
+from .._core.values import to_jsonable
+from ..errors import FileFormatError, ValidationError
 from .config import TrainConfig
-from .errors import FileFormatError, ValidationError
-from .sweep import to_jsonable
 
 __all__ = ["CHECKPOINT_FORMAT", "SUMMARY_FORMAT", "RunFolder"]
 
@@ -140,7 +140,7 @@ class RunFolder:
         """Checkpoint and history, ``final_gain.json`` and ``summary.json``."""
         if self.path is None:
             return
-        from .io import save_gain
+        from ..io import save_gain
 
         self.write_checkpoint(K, iteration)
         save_gain(K, self.path / "final_gain.json", name=f"{self.config.method} after {iteration} iterations")

@@ -8,18 +8,10 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._validation import as_matrix, check_definite, check_symmetric
-from ..errors import ValidationError
-from ..simulate import DIVERGENCE_BOUND, RolloutCosts
-from ..tasks import (
-    CostFunction,
-    RngLike,
-    Trajectories,
-    check_gains,
-    closed_loop_costs,
-    closed_loop_trajectories,
-    quadratic_cost,
-)
+from ..._core.validation import as_matrix, check_definite, check_symmetric
+from ...errors import ValidationError
+from ..loop import CostFunction, closed_loop_costs, closed_loop_trajectories, quadratic_cost
+from ..protocol import DIVERGENCE_BOUND, RngLike, RolloutCosts, Trajectories, check_gains
 
 __all__ = ["StepFunctionTask"]
 

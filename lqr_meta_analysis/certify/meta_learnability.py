@@ -40,10 +40,10 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._display import NotebookDisplay
-from .._linalg import spectral_radius_of
-from .._validation import as_gain
-from .._values import fields_jsonable, ratio, to_jsonable
+from .._core.display import NotebookDisplay
+from .._core.linalg import spectral_radius_of
+from .._core.validation import as_gain
+from .._core.values import fields_jsonable, ratio, to_jsonable
 from ..lqr import ClosedLoop, evaluate, optimal_gain
 from ..systems import LQRSystem, SystemSet, as_system_set
 from .certificate import Proof

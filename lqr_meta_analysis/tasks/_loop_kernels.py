@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._kernels import HAVE_NUMBA
+from ._lqr_kernels import HAVE_NUMBA
 
 __all__ = ["linear_policy", "quadratic_rows"]
 

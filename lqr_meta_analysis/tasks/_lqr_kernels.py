@@ -1,4 +1,4 @@
-"""Compiled rollout kernel (numba) for :mod:`lqr_meta_analysis.simulate`.
+"""Compiled rollout kernel (numba) for :mod:`lqr_meta_analysis.tasks.simulator`.
 
 The kernel simulates many closed loops of one system in *whitened* coordinates
 ``y = L^{-1} x`` with ``Psi = L L^T``: ``y_{t+1} = F_m y_t + z_t`` with ``z_t ~ N(0, I)`` drawn
@@ -23,7 +23,7 @@ A rollout whose stage cost exceeds ``bound`` (or is not finite) stops and is fla
 overflow ever happens.
 
 numba is optional: :data:`HAVE_NUMBA` is False when it is not installed and
-:mod:`~lqr_meta_analysis.simulate` falls back to a vectorized numpy loop over time steps.
+:mod:`~lqr_meta_analysis.tasks.simulator` falls back to a vectorized numpy loop over time steps.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import DefinitenessError, NonFiniteError, ShapeError, SymmetryError
+from ..errors import DefinitenessError, NonFiniteError, ShapeError, SymmetryError
 
 #: Relative tolerance for symmetry, ``||M - M^T||_1 <= SYMMETRY_RTOL * ||M||_1``.
 SYMMETRY_RTOL = 1e-10

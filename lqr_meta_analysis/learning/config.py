@@ -8,14 +8,14 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .errors import ValidationError
+from ..errors import ValidationError
 
 __all__ = ["METHODS", "MODEL_FREE_METHODS", "ON_DIVERGENCE", "TrainConfig"]
 
 #: ``zo``: Algorithm 2 one-point (the paper); ``zo2``: two-point (antithetic) ZO;
 #: ``maml``: exact meta-gradient; ``fomaml``: exact first-order MAML (Hessian term dropped);
 #: ``baseline``: exact gradient of ``sum_i p_i J_i`` (no adaptation); ``authors``: the update of
-#: the authors' public code (:func:`~lqr_meta_analysis.estimators.estimate_authors_direction`).
+#: the authors' public code (:func:`~lqr_meta_analysis.learning.authors.estimate_authors_direction`).
 METHODS = ("zo", "zo2", "maml", "fomaml", "baseline", "authors")
 #: The methods whose iterates only see rollouts.
 MODEL_FREE_METHODS = ("zo", "zo2", "authors")
@@ -26,7 +26,7 @@ _DIRECTIONS = ("iid", "orthogonal", "antithetic")
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Every hyperparameter of :func:`lqr_meta_analysis.learner.train`, paper values as defaults.
+    """Every hyperparameter of :func:`lqr_meta_analysis.learning.trainer.train`, paper values as defaults.
 
     Attributes
     ----------
@@ -53,7 +53,7 @@ class TrainConfig:
         ``"rollout"`` (model-free, default), ``"expected"`` or ``"ergodic"``.
     baseline : bool
         ZO methods: baseline-subtracted one-point estimates ``(J(K + U) - J(K)) U`` at both
-        levels (default False; not with ``zo2``). See :mod:`lqr_meta_analysis.estimators`.
+        levels (default False; not with ``zo2``). See :mod:`lqr_meta_analysis.learning.estimators`.
     directions : str
         ZO methods: ``"iid"`` (default, the paper), ``"orthogonal"`` or ``"antithetic"``
         direction sets (``antithetic`` not with ``zo2``).

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import ValidationError
+from ...errors import ValidationError
 from .step import StepFunctionTask
 
 __all__ = ["nonlinear_task", "rk4_step"]

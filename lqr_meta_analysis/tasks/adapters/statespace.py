@@ -6,7 +6,7 @@ from typing import Any
 
 from numpy.typing import ArrayLike
 
-from ..tasks import LQRTask
+from ..task_set import LQRTask
 
 __all__ = ["statespace_task"]
 
@@ -52,7 +52,7 @@ def statespace_task(
     >>> task.name, task.d, task.k, float(task.model.R[0, 0])
     ('plant', 2, 1, 0.1)
     """
-    from ..io import from_statespace
+    from ...io import from_statespace
 
     label = name if name is not None else getattr(ss, "name", None)
     return LQRTask(from_statespace(ss, Q=Q, R=R, Psi=Psi, Sigma0=Sigma0, name=label))

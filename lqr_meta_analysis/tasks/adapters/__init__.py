@@ -8,7 +8,7 @@
 =====================================  ===========================================================
 
 python-control and gymnasium are imported inside the functions that need them, never by
-``import lqr_meta_analysis`` or ``import lqr_meta_analysis.adapters``.
+``import lqr_meta_analysis`` or ``import lqr_meta_analysis.tasks.adapters``.
 """
 
 from __future__ import annotations

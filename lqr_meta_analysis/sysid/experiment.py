@@ -3,7 +3,7 @@
 Each task that can return trajectories (:class:`~lqr_meta_analysis.tasks.SupportsTrajectories`)
 is rolled out ``rollouts`` times for ``horizon`` steps with ``u_t = -K x_t + s e_t``
 (``e_t ~ N(0, I)``, ``K`` the excitation gain, default 0), and
-:func:`lqr_meta_analysis.identify.identify` estimates ``[A, B]`` with its error bound, the noise
+:func:`lqr_meta_analysis.sysid.least_squares.identify` estimates ``[A, B]`` with its error bound, the noise
 covariance estimated from the residuals. The set's confidence is joint: each of the ``n``
 tasks is identified at ``1 - (1 - confidence) / n``, so all ``n`` bounds hold together with
 probability at least ``confidence`` (union bound).
@@ -11,7 +11,7 @@ probability at least ``confidence`` (union bound).
 The identified model of a task is an :class:`~lqr_meta_analysis.systems.LQRSystem` with
 ``A, B`` the estimates, ``Psi`` the residual covariance, ``Sigma0`` the sample covariance of
 the initial states, and ``Q, R`` fitted to the recorded stage costs
-(:func:`~lqr_meta_analysis.identify.fit_quadratic_cost`). Where the fit is not exact (e.g.
+(:func:`~lqr_meta_analysis.sysid.least_squares.fit_quadratic_cost`). Where the fit is not exact (e.g.
 the environment clips the inputs it charges), a warning gives its residual; where it fails
 (no ``Q >= 0``, ``R > 0``) or a covariance is singular, a documented default is used and a
 warning says so; a task whose residual diagnostics flag it
@@ -26,11 +26,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._validation import as_gain
-from .errors import ShapeError, TaskError, ValidationError
-from .identify import IdentificationRecord, QuadraticCostFit, fit_quadratic_cost, identify
-from .systems import LQRSystem, SystemSet
-from .tasks import SupportsTrajectories, as_task_set
+from .._core.validation import as_gain
+from ..errors import ShapeError, TaskError, ValidationError
+from ..systems import LQRSystem, SystemSet
+from ..tasks.protocol import SupportsTrajectories
+from ..tasks.task_set import as_task_set
+from .least_squares import IdentificationRecord, QuadraticCostFit, fit_quadratic_cost, identify
 
 __all__ = ["COST_FIT_RTOL", "IdentifiedSet", "identify_tasks"]
 
@@ -79,7 +80,7 @@ def _trajectories(task: Any, K: NDArray[np.float64], *, rollouts: int, horizon: 
     gains = np.broadcast_to(K, (rollouts, *K.shape)).copy()
     try:
         tr = task.rollout_trajectories(gains, horizon=horizon, rng=rng, input_noise=input_noise)
-    except ValidationError:  # an adapter's own bad-data error (exit 65), as in tasks.rollout_costs
+    except ValidationError:  # an adapter's own bad-data error (exit 65), as in tasks.run_rollouts
         raise
     except Exception as exc:  # noqa: BLE001 - a failure of user code is reported as the task's
         raise TaskError(

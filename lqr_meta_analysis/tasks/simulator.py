@@ -23,7 +23,7 @@ the peak is bounded whatever the number of rollouts (besides the ``(N,)`` output
 caller's ``(N, k, d)`` gains).
 
 :func:`expected_costs` and :func:`ergodic_costs` are exact, batched oracles with the same
-return type, used by :mod:`~lqr_meta_analysis.estimators` to separate error sources.
+return type, used by :mod:`~lqr_meta_analysis.learning.estimators` to separate error sources.
 """
 
 from __future__ import annotations
@@ -37,22 +37,19 @@ from typing import cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import _kernels
-from .errors import ShapeError
-from .systems import LQRSystem
+from ..errors import ShapeError
+from ..systems import LQRSystem
+from . import _lqr_kernels as _kernels
+from .protocol import DIVERGENCE_BOUND, RolloutCosts
 
 __all__ = [
-    "DIVERGENCE_BOUND",
     "PRECISIONS",
-    "RolloutCosts",
     "rollout_costs",
     "expected_costs",
     "ergodic_costs",
     "noise_block_size",
 ]
 
-#: A rollout is declared diverged (and stopped) when a stage cost ``g_t`` exceeds this value.
-DIVERGENCE_BOUND = 1e12
 #: Arithmetic of the rollout simulation (:func:`rollout_costs`).
 PRECISIONS = ("float64", "float32")
 #: Upper bound on the bytes of one chunk's noise buffer.
@@ -73,34 +70,6 @@ def _pool() -> ThreadPoolExecutor:
     if _POOL is None or _POOL[0] != os.getpid():
         _POOL = (os.getpid(), ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))))
     return _POOL[1]
-
-
-@dataclass(frozen=True, eq=False)
-class RolloutCosts:
-    """Per-rollout results of :func:`rollout_costs` (or of an exact oracle).
-
-    Attributes
-    ----------
-    costs : ndarray, shape (N,)
-        ``(1/l) sum_{t=1}^{l} g_t`` per rollout; ``inf`` where ``diverged``.
-    diverged : ndarray of bool, shape (N,)
-        The rollout's stage cost exceeded ``divergence_bound`` (or, for the ``ergodic``
-        oracle, the gain is not stabilizing).
-    late_costs : ndarray, shape (N,)
-        Mean stage cost over the second half ``t > l // 2`` (``inf`` where diverged); its
-        ratio to ``costs`` is a model-free growth indicator used by the trainer's probe.
-    horizon : int or None
-        ``l`` (None for the ergodic oracle).
-    """
-
-    costs: NDArray[np.float64]
-    diverged: NDArray[np.bool_]
-    late_costs: NDArray[np.float64]
-    horizon: int | None
-
-    @property
-    def n_diverged(self) -> int:
-        return int(np.count_nonzero(self.diverged))
 
 
 def _gains(system: LQRSystem, K: ArrayLike) -> NDArray[np.float64]:

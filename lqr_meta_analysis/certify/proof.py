@@ -4,7 +4,7 @@ The systems' float64 entries are exact dyadic rationals, so "K stabilizes every 
 K does" are statements about rationals that can be settled exactly. This module turns the
 floating-point evidence of :func:`~.stabilizer.certify_common_stabilizer` into the claim part of
 an ``lqr-meta/certificate`` (docs/certificate-schema.md) and proves it with the independent
-checker :mod:`lqr_meta_analysis.certcheck` — so "proved" here means exactly that the standalone
+checker :mod:`lqr_meta_analysis.certify.standalone` — so "proved" here means exactly that the standalone
 checker accepts the certificate.
 
 * **Stabilizer** (:func:`prove_common_stabilizer`): ``K`` and each ``P_i`` are rounded to a short
@@ -36,9 +36,9 @@ from fractions import Fraction
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import certcheck
 from ..systems import as_system_set
-from ._exact import frac_matrix, nullspace
+from . import standalone as certcheck
+from ._rational import frac_matrix, nullspace
 
 __all__ = [
     "ExactProof",

@@ -1,333 +1,54 @@
-"""The task protocol: anything the model-free learner can roll out.
+"""Task sets: tasks of one ``(d, k)`` with sampling weights, and the validated rollout boundary.
 
-Algorithms 1-3 of the paper touch a system only through the empirical cost of a rollout of
-the linear policy ``u = -K x``. A *task* is exactly that contract:
-
-.. code-block:: python
-
-    class Task(Protocol):
-        name: str                  # used in every message about the task
-        d: int                     # state dimension
-        k: int                     # input dimension
-        def rollout_costs(self, K, *, horizon, rng, divergence_bound=DIVERGENCE_BOUND) -> RolloutCosts
-
-``K`` has shape ``(N, k, d)``, one rollout per gain; the result holds, per rollout, Algorithm
-1's average stage cost ``(1/l) sum_{t=1}^{l} g_t`` (the cost of ``x_0`` is not counted), the
-mean over the second half ``t > l // 2`` (``late_costs``, used by the trainer's model-free
-stability probe) and a ``diverged`` flag (a stage cost above ``divergence_bound``; such rollouts
-have cost ``inf`` and are excluded by the estimators). Randomness comes only from ``rng``.
-
-Optional capabilities, checked with ``isinstance``:
-
-- :class:`SupportsTrajectories`: ``rollout_trajectories(K, *, horizon, rng, input_noise=0.0)``
-  returns the states, inputs and stage costs (:class:`Trajectories`), with
-  ``u_t = -K x_t + input_noise * e_t``, ``e_t ~ N(0, I)`` (excitation for identification).
-- :class:`SupportsCommonNoise`: ``common_noise_costs(K, *, paths, horizon, rng,
-  divergence_bound)`` is ``rollout_costs`` where rollouts with the same ``paths[n]`` see the same
-  initial state and disturbance sequence (common random numbers, used by the estimators'
-  ``common_noise`` option). A simulator can replay its noise; a physical plant cannot.
-- a *model*: :func:`task_model` returns the :class:`~lqr_meta_analysis.systems.LQRSystem` of a
-  task that has one (an ``LQRSystem`` itself, or any task with an ``LQRSystem`` attribute
-  ``model``), which the exact oracles (``expected``, ``ergodic``) and the trainer's exact
-  diagnostics need; model-free tasks get neither.
-
-An :class:`~lqr_meta_analysis.systems.LQRSystem` is a task through :func:`as_task`, which wraps
-it in :class:`LQRTask` whose ``rollout_costs`` is the compiled kernel
-(:func:`lqr_meta_analysis.simulate.rollout_costs`), bit for bit. :class:`TaskSet` is a
-sequence of tasks of one ``(d, k)`` with the sampling weights ``p`` (as
-:class:`~lqr_meta_analysis.systems.SystemSet` is for systems). Adapters for python-control,
-Gymnasium and plain step functions are in :mod:`lqr_meta_analysis.adapters`.
+:func:`as_task` makes a task of any supported object (an
+:class:`~lqr_meta_analysis.systems.LQRSystem` becomes an :class:`LQRTask` whose rollouts are
+the compiled kernel :func:`lqr_meta_analysis.tasks.simulator.rollout_costs`, bit for bit);
+:func:`run_rollouts` is ``task.rollout_costs`` with the contract of
+:mod:`~lqr_meta_analysis.tasks.protocol` enforced, which is what the estimators call;
+:class:`TaskSet` is a sequence of tasks of one ``(d, k)`` with the sampling weights ``p`` (as
+:class:`~lqr_meta_analysis.systems.SystemSet` is for systems).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Protocol, cast, overload, runtime_checkable
+from typing import cast, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import simulate
-from ._policy import linear_policy, quadratic_rows
-from .errors import ShapeError, TaskError, ValidationError
-from .simulate import DIVERGENCE_BOUND, RolloutCosts
-from .systems import LQRSystem, SystemSet
+from ..errors import ShapeError, TaskError, ValidationError
+from ..systems import LQRSystem, SystemSet
+from . import simulator as simulate
+from .loop import closed_loop_trajectories, quadratic_cost
+from .protocol import (
+    DIVERGENCE_BOUND,
+    RngLike,
+    RolloutCosts,
+    SupportsCommonNoise,
+    Task,
+    Trajectories,
+    check_gains,
+    check_horizon,
+)
 
 __all__ = [
-    "DIVERGENCE_BOUND",
-    "RolloutCosts",
-    "Task",
-    "SupportsTrajectories",
-    "SupportsCommonNoise",
-    "Trajectories",
     "LQRTask",
     "TaskSet",
     "as_task",
     "as_task_set",
     "has_model",
     "task_model",
-    "rollout_costs",
-    "check_gains",
-    "check_horizon",
-    "closed_loop_costs",
-    "closed_loop_trajectories",
-    "quadratic_cost",
+    "run_rollouts",
 ]
-
-RngLike = np.random.Generator | int | None
-
-
-@runtime_checkable
-class Task(Protocol):
-    """A black-box system that runs batched rollouts of ``u = -K x`` (module docstring)."""
-
-    @property
-    def name(self) -> str: ...
-
-    @property
-    def d(self) -> int: ...
-
-    @property
-    def k(self) -> int: ...
-
-    def rollout_costs(
-        self,
-        K: NDArray[np.float64],
-        *,
-        horizon: int,
-        rng: RngLike,
-        divergence_bound: float = DIVERGENCE_BOUND,
-    ) -> RolloutCosts:
-        """One rollout of length ``horizon`` per gain ``K[n]`` (shape ``(N, k, d)``)."""
-        ...
-
-
-@dataclass(frozen=True, eq=False)
-class Trajectories:
-    """States, inputs and stage costs of ``N`` rollouts (:class:`SupportsTrajectories`).
-
-    Attributes
-    ----------
-    x : ndarray, shape (N, horizon + 1, d)
-        ``x_0 .. x_l``.
-    u : ndarray, shape (N, horizon, k)
-        ``u_0 .. u_{l-1}``, ``u_t = -K x_t + input_noise * e_t``.
-    costs : ndarray, shape (N, horizon)
-        Stage costs ``g(x_t, u_t)``, ``t = 0 .. l-1``.
-    """
-
-    x: NDArray[np.float64]
-    u: NDArray[np.float64]
-    costs: NDArray[np.float64]
-
-    @property
-    def horizon(self) -> int:
-        return int(self.u.shape[1])
-
-
-@runtime_checkable
-class SupportsTrajectories(Task, Protocol):
-    """A task that also returns whole trajectories (used by identification from data)."""
-
-    def rollout_trajectories(
-        self,
-        K: NDArray[np.float64],
-        *,
-        horizon: int,
-        rng: RngLike,
-        input_noise: float = 0.0,
-    ) -> Trajectories:
-        """Rollouts with ``u_t = -K[n] x_t + input_noise * e_t``, ``e_t ~ N(0, I_k)``."""
-        ...
-
-
-@runtime_checkable
-class SupportsCommonNoise(Task, Protocol):
-    """A task that can replay its noise: common random numbers across rollouts."""
-
-    def common_noise_costs(
-        self,
-        K: NDArray[np.float64],
-        *,
-        paths: NDArray[np.int64],
-        horizon: int,
-        rng: RngLike,
-        divergence_bound: float = DIVERGENCE_BOUND,
-    ) -> RolloutCosts:
-        """``rollout_costs`` where rollouts ``n`` with equal ``paths[n]`` share ``x_0, w_0, w_1, ...``."""
-        ...
-
-
-def check_gains(K: ArrayLike, k: int, d: int, *, name: str) -> NDArray[np.float64]:
-    """``K`` as finite float64 gains of shape ``(N, k, d)`` (a single ``(k, d)`` gain gives N = 1)."""
-    K = np.asarray(K, dtype=np.float64)
-    if K.ndim == 2:
-        K = K[None]
-    if K.ndim != 3 or K.shape[1:] != (k, d):
-        raise ShapeError(
-            f"task {name!r}: gains have shape {K.shape}, expected (k, d) or (N, k, d) "
-            f"with (k, d) = ({k}, {d})"
-        )
-    if not np.all(np.isfinite(K)):
-        raise ShapeError(f"task {name!r}: gains (shape {K.shape}) contain NaN or Inf")
-    return K
-
-
-def check_horizon(horizon: int) -> int:
-    """``horizon`` as a positive int (ValueError otherwise)."""
-    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
-        raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
-    return int(horizon)
-
-
-#: ``step(x, u) -> x_next`` and ``cost(x, u) -> g`` on arrays of shape ``(N, d)``, ``(N, k)``.
-StepFunction = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
-CostFunction = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
-
-
-def _closed_loop(
-    step: StepFunction,
-    cost: CostFunction,
-    x0: NDArray[np.float64],
-    K: NDArray[np.float64],
-    *,
-    horizon: int,
-    divergence_bound: float,
-    input_noise: float,
-    rng: RngLike,
-    record: bool,
-) -> RolloutCosts | Trajectories:
-    l = check_horizon(horizon)
-    N, k, d = K.shape
-    if np.shape(x0) != (N, d):
-        raise ShapeError(f"initial states have shape {np.shape(x0)}, expected (N, d) = ({N}, {d})")
-    gen = np.random.default_rng(rng) if input_noise else None
-    half = l // 2
-    total = np.zeros(N)
-    second = np.zeros(N)
-    bad = np.zeros(N, dtype=bool)
-    X = np.empty((N, l + 1, d))
-    U = np.empty((N, l, k))
-    G = np.empty((N, l))
-    x = np.array(x0, dtype=np.float64)
-    bound = float(divergence_bound)
-    with np.errstate(over="ignore", invalid="ignore"):
-        for t in range(l + 1):
-            u = linear_policy(K, x)
-            if gen is not None and t < l:
-                u = u + input_noise * gen.standard_normal((N, k))
-            if record:
-                X[:, t] = x
-                if t == l:
-                    break
-                U[:, t] = u
-                G[:, t] = np.asarray(cost(x, u), dtype=np.float64).reshape(N)
-            elif t >= 1:
-                g = np.asarray(cost(x, u), dtype=np.float64).reshape(N)
-                ok = g <= bound
-                if not ok.all():  # rare: newly diverged rollouts are frozen at x = 0
-                    bad |= ~ok
-                    x = np.where(bad[:, None], 0.0, x)
-                    g = np.where(bad, 0.0, g)
-                total += g
-                if t > half:
-                    second += g
-            if t < l:
-                x = np.asarray(step(x, u), dtype=np.float64)
-                if x.shape != (N, d):
-                    raise ShapeError(f"step function returned shape {x.shape}, expected (N, d) = ({N}, {d})")
-                if not record and bad.any():
-                    x = np.where(bad[:, None], 0.0, x)
-    if record:
-        return Trajectories(X, U, G)
-    return RolloutCosts(np.where(bad, np.inf, total / l), bad, np.where(bad, np.inf, second / (l - half)), l)
-
-
-def closed_loop_costs(
-    step: StepFunction,
-    cost: CostFunction,
-    x0: NDArray[np.float64],
-    K: NDArray[np.float64],
-    *,
-    horizon: int,
-    divergence_bound: float = DIVERGENCE_BOUND,
-) -> RolloutCosts:
-    """Algorithm 1's rollout costs of ``u_t = -K[n] x_t`` through a step function, vectorized over rollouts.
-
-    Parameters
-    ----------
-    step : callable
-        ``step(x, u) -> x_next`` on arrays of shape ``(N, d)``, ``(N, k)`` (process noise is
-        the step function's own: it closes over its generator).
-    cost : callable
-        ``cost(x, u) -> g``, shape ``(N,)``.
-    x0 : ndarray, shape (N, d)
-    K : ndarray, shape (N, k, d)
-    horizon : int
-        ``l``: ``costs`` averages ``g_1 .. g_l`` (``g_t = cost(x_t, u_t)``), ``late_costs``
-        ``g_t`` for ``t > l // 2``, as :func:`lqr_meta_analysis.simulate.rollout_costs`.
-    divergence_bound : float
-        A rollout whose stage cost exceeds it (or is not finite) is flagged diverged, its cost
-        is ``inf`` and its state is frozen at ``x = 0`` from then on.
-    """
-    out = _closed_loop(
-        step,
-        cost,
-        x0,
-        K,
-        horizon=horizon,
-        divergence_bound=divergence_bound,
-        input_noise=0.0,
-        rng=None,
-        record=False,
-    )
-    return cast("RolloutCosts", out)
-
-
-def closed_loop_trajectories(
-    step: StepFunction,
-    cost: CostFunction,
-    x0: NDArray[np.float64],
-    K: NDArray[np.float64],
-    *,
-    horizon: int,
-    input_noise: float = 0.0,
-    rng: RngLike = None,
-) -> Trajectories:
-    """The :class:`Trajectories` of ``u_t = -K[n] x_t + input_noise e_t`` (``e_t ~ N(0, I)`` from
-    ``rng``, drawn before the step at each ``t``) through a step function (see
-    :func:`closed_loop_costs`); no divergence stop."""
-    out = _closed_loop(
-        step,
-        cost,
-        x0,
-        K,
-        horizon=horizon,
-        divergence_bound=np.inf,
-        input_noise=float(input_noise),
-        rng=rng,
-        record=True,
-    )
-    return cast("Trajectories", out)
-
-
-def quadratic_cost(Q: ArrayLike, R: ArrayLike) -> CostFunction:
-    """The stage cost ``g(x, u) = x^T Q x + u^T R u``, row-wise on ``(N, d)``, ``(N, k)`` arrays."""
-    Qm = np.ascontiguousarray(Q, dtype=np.float64)
-    Rm = np.ascontiguousarray(R, dtype=np.float64)
-
-    def cost(x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
-        return quadratic_rows(x, Qm, u, Rm)
-
-    return cost
 
 
 @dataclass(frozen=True, eq=False)
 class LQRTask:
     """An :class:`~lqr_meta_analysis.systems.LQRSystem` as a task (what :func:`as_task` returns for one).
 
-    ``rollout_costs`` is :func:`lqr_meta_analysis.simulate.rollout_costs` (the compiled kernel),
+    ``rollout_costs`` is :func:`lqr_meta_analysis.tasks.simulator.rollout_costs` (the compiled kernel),
     so training on ``LQRTask(s)`` and on ``s`` gives the same iterates bit for bit. ``model``
     is the system itself, so the exact oracles and diagnostics are available.
 
@@ -362,7 +83,7 @@ class LQRTask:
         rng: RngLike = None,
         divergence_bound: float = DIVERGENCE_BOUND,
     ) -> RolloutCosts:
-        """Algorithm 1's rollouts on the compiled kernel (:func:`.simulate.rollout_costs`)."""
+        """Algorithm 1's rollouts on the compiled kernel (:func:`.simulator.rollout_costs`)."""
         return simulate.rollout_costs(
             self.model, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound
         )
@@ -376,7 +97,7 @@ class LQRTask:
         rng: RngLike = None,
         divergence_bound: float = DIVERGENCE_BOUND,
     ) -> RolloutCosts:
-        """Common random numbers on the compiled kernel (``paths`` of :func:`.simulate.rollout_costs`)."""
+        """Common random numbers on the compiled kernel (``paths`` of :func:`.simulator.rollout_costs`)."""
         return simulate.rollout_costs(
             self.model, K, horizon=horizon, rng=rng, divergence_bound=divergence_bound, paths=paths
         )
@@ -458,7 +179,7 @@ def as_task(obj: object) -> Task:
     return obj
 
 
-def rollout_costs(
+def run_rollouts(
     task: Task | LQRSystem,
     K: ArrayLike,
     *,
@@ -471,7 +192,7 @@ def rollout_costs(
     """``task.rollout_costs`` with the contract enforced; what the estimators call.
 
     ``precision`` (``"float64"`` or ``"float32"``) is the arithmetic of the compiled kernel
-    (:func:`.simulate.rollout_costs`) for an ``LQRSystem`` / :class:`LQRTask`; any other task
+    (:func:`.simulator.rollout_costs`) for an ``LQRSystem`` / :class:`LQRTask`; any other task
     simulates in its own precision.
 
     With ``paths`` (common random numbers) the task must be :class:`SupportsCommonNoise`

@@ -1,0 +1,69 @@
+"""Learning: the zeroth-order estimators (Algorithms 1-2), the meta-learner (Algorithm 3) with its
+exact reference methods, evaluation on held-out tasks, and the run folder.
+
+======================  ======================================================================
+module                  what it holds
+======================  ======================================================================
+``config``              :class:`TrainConfig`, the validated hyperparameters
+``estimators``          :func:`estimate_gradient` (Alg. 1), :func:`estimate_meta_gradient` (Alg. 2)
+``authors``             the update of the authors' public code
+``train``               :func:`train` (Alg. 3), :func:`meta_step`, the stability probe
+``diagnostics``         exact diagnostics of an iterate (needs the models)
+``evaluate``            :func:`evaluate_adaptation` on held-out tasks
+``run_folder``          :class:`RunFolder`: config, history, checkpoints, summary
+======================  ======================================================================
+"""
+
+from __future__ import annotations
+
+from .authors import estimate_authors_direction as estimate_authors_direction
+from .config import METHODS as METHODS, MODEL_FREE_METHODS as MODEL_FREE_METHODS, TrainConfig as TrainConfig
+from .diagnostics import (
+    EXACT_FIELDS as EXACT_FIELDS,
+    ExactReference as ExactReference,
+    exact_diagnostics as exact_diagnostics,
+    exact_reference as exact_reference,
+)
+from .estimators import (
+    GradientEstimate as GradientEstimate,
+    MetaGradientEstimate as MetaGradientEstimate,
+    estimate_gradient as estimate_gradient,
+    estimate_meta_gradient as estimate_meta_gradient,
+    sample_sphere as sample_sphere,
+)
+from .evaluate import evaluate_adaptation as evaluate_adaptation
+from .run_folder import RunFolder as RunFolder
+from .trainer import (
+    HISTORY_FIELDS as HISTORY_FIELDS,
+    TrainResult as TrainResult,
+    TrainState as TrainState,
+    initial_gain as initial_gain,
+    iteration_rng as iteration_rng,
+    meta_step as meta_step,
+    train as train,
+)
+
+__all__ = [
+    "METHODS",
+    "MODEL_FREE_METHODS",
+    "TrainConfig",
+    "EXACT_FIELDS",
+    "ExactReference",
+    "exact_diagnostics",
+    "exact_reference",
+    "GradientEstimate",
+    "MetaGradientEstimate",
+    "estimate_gradient",
+    "estimate_meta_gradient",
+    "estimate_authors_direction",
+    "sample_sphere",
+    "evaluate_adaptation",
+    "RunFolder",
+    "HISTORY_FIELDS",
+    "TrainResult",
+    "TrainState",
+    "initial_gain",
+    "iteration_rng",
+    "meta_step",
+    "train",
+]
