@@ -125,9 +125,9 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
         "zo_iterations": res.iterations,
         "gains": gains,
         "stabilized": {k: [s.label for s in H if is_stabilizing(s, K)] for k, K in gains.items()},
-        "train": {k: evaluate_adaptation(S, K, eta=eta, steps=steps)["cost_ratio"] for k, K in gains.items()},
+        "train": {k: evaluate_adaptation(S, K, eta=eta, steps=steps).cost_ratio for k, K in gains.items()},
         "heldout_all": {
-            k: evaluate_adaptation(H, K, eta=eta, steps=steps)["cost_ratio"] for k, K in gains.items()
+            k: evaluate_adaptation(H, K, eta=eta, steps=steps).cost_ratio for k, K in gains.items()
         },
     }
     return out
@@ -171,9 +171,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             vals = (
                 np.array(
                     [
-                        evaluate_adaptation(Hc, np.array(r["gains"][label]), eta=eta, steps=c["steps"])[
-                            "cost_ratio"
-                        ]
+                        evaluate_adaptation(
+                            Hc, np.array(r["gains"][label]), eta=eta, steps=c["steps"]
+                        ).cost_ratio
                         for r in runs
                     ]
                 )

@@ -84,8 +84,13 @@ class _Finder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         )
         module.__targets__ = tuple(importlib.import_module(n) for n in news)  # type: ignore[attr-defined]
         module.__all__ = sorted(  # type: ignore[attr-defined]
-            {n for m in module.__targets__ for n in getattr(m, "__all__", ())}  # type: ignore[attr-defined]
+            {n for m in module.__targets__ for n in _public(m)}  # type: ignore[attr-defined]
         )
+
+
+def _public(module: types.ModuleType) -> list[str]:
+    names = getattr(module, "__all__", None)
+    return list(names) if names is not None else [n for n in vars(module) if not n.startswith("_")]
 
 
 def install() -> None:

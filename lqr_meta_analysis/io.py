@@ -83,6 +83,7 @@ __all__ = [
     "identified_from_dict",
     "load_identified",
     "identification_to_dict",
+    "read_json_lines",
     "load_gain",
     "save_gain",
     "to_statespace",
@@ -132,22 +133,69 @@ def _reject_constant(name: str) -> float:
     raise FileFormatError(f"non-finite number {name} (JSON has no NaN or Infinity)")
 
 
-def _read_json(path: Path) -> Any:
+def _read_text(path: Path) -> str:
     _require_file(path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        return path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as exc:
         raise FileFormatError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+
+
+def _parse_json(text: str, where: str, *, one_line: bool = False) -> Any:
+    """Strict ``json.loads`` (no NaN / Infinity); a FileFormatError naming ``where`` otherwise."""
     try:
         return json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
-        raise FileFormatError(
-            f"{path}: not valid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})"
-        ) from None
+        at = f"column {exc.colno}" if one_line else f"line {exc.lineno}, column {exc.colno}"
+        raise FileFormatError(f"{where}: not valid JSON: {exc.msg} ({at})") from None
     except FileFormatError as exc:
-        raise FileFormatError(f"{path}: {exc}") from None
+        raise FileFormatError(f"{where}: {exc}") from None
     except RecursionError:
-        raise FileFormatError(f"{path}: JSON nested too deeply") from None
+        raise FileFormatError(f"{where}: JSON nested too deeply") from None
+
+
+def _read_json(path: Path) -> Any:
+    return _parse_json(_read_text(path), str(path))
+
+
+def read_json_lines(
+    path: PathLike, *, drop_torn_tail: bool = False
+) -> tuple[list[tuple[int, Any]], int | None]:
+    """Read a JSON-lines file strictly (one JSON value per ``\\n``-terminated line; blank lines
+    are skipped).
+
+    Returns ``(rows, dropped)``: ``rows`` the ``(line number, value)`` of every line, and
+    ``dropped`` the number of a torn last line that was left out (None if there was none). A
+    torn last line (not valid JSON and without its final newline: what a writer that appends
+    leaves when it stops mid-line) is dropped only with ``drop_torn_tail``; otherwise it is an
+    error like any other.
+
+    Raises
+    ------
+    FileNotFoundError
+    FileFormatError
+        A line that is not valid JSON (or a file that is not UTF-8), naming the file and the
+        line: ``"<path>:<line>: not valid JSON: ..."``.
+    """
+    path = Path(path)
+    text = _read_text(path)
+    lines = text.split("\n")
+    complete = lines[-1] == ""  # the text ends with a newline (or is empty)
+    if complete:
+        lines.pop()
+    rows: list[tuple[int, Any]] = []
+    for lineno, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append((lineno, _parse_json(line, f"{path}:{lineno}", one_line=True)))
+        except FileFormatError as exc:
+            if lineno == len(lines) and not complete:
+                if drop_torn_tail:
+                    return rows, lineno
+                raise FileFormatError(f"{exc}; the line is cut off (no final newline)") from None
+            raise
+    return rows, None
 
 
 def _is_number(x: Any) -> bool:
@@ -317,7 +365,7 @@ def _identification_from_json(value: Any, where: str, d: int) -> IdentificationR
 
 
 def identification_to_dict(record: IdentificationRecord) -> dict[str, Any]:
-    """The JSON object of an :class:`~lqr_meta_analysis.sysid.least_squares.IdentificationRecord` (NaN -> null)."""
+    """The JSON object of an :class:`~lqr_meta_analysis.sysid.IdentificationRecord` (NaN -> null)."""
 
     def num(x: float) -> float | None:
         return None if not math.isfinite(x) else float(x)

@@ -48,7 +48,7 @@ from ._core.atomic import write_json
 from ._core.values import to_jsonable
 
 __all__ = [
-    "Task",
+    "SweepTask",
     "SweepError",
     "SweepResult",
     "grid",
@@ -71,7 +71,7 @@ TaskFunction = Callable[[dict[str, Any], np.random.Generator], Any]
 class SweepError(RuntimeError):
     """A task raised (with ``on_error="raise"``); finished tasks are already on disk."""
 
-    def __init__(self, message: str, *, task: Task, remote_traceback: str) -> None:
+    def __init__(self, message: str, *, task: SweepTask, remote_traceback: str) -> None:
         super().__init__(message)
         self.task = task
         self.remote_traceback = remote_traceback
@@ -90,7 +90,7 @@ def _canonical(obj: Any) -> str:
 
 
 @dataclass(frozen=True)
-class Task:
+class SweepTask:
     """One ``(config, seed index)`` pair of a sweep.
 
     Attributes
@@ -182,7 +182,7 @@ def make_tasks(
     root_seed: int,
     function: str = "",
     seed_scheme: str = "common",
-) -> list[Task]:
+) -> list[SweepTask]:
     """All tasks of a sweep, configs outer and seeds inner.
 
     Raises
@@ -197,7 +197,7 @@ def make_tasks(
         raise ValueError(f"sweep: root_seed must be a non-negative integer, got {root_seed!r}")
     if seed_scheme not in SEED_SCHEMES:
         raise ValueError(f"sweep: seed_scheme must be one of {SEED_SCHEMES}, got {seed_scheme!r}")
-    tasks: list[Task] = []
+    tasks: list[SweepTask] = []
     seen: dict[str, int] = {}
     for c, config in enumerate(configs):
         config = dict(config)
@@ -208,11 +208,11 @@ def make_tasks(
                 raise ValueError(f"sweep: configs {first} and {c} are identical: {config!r}")
             seen[tid] = len(tasks)
             key = (s,) if seed_scheme == "common" else (s, _config_key(config))
-            tasks.append(Task(len(tasks), config, s, int(root_seed), key, tid))
+            tasks.append(SweepTask(len(tasks), config, s, int(root_seed), key, tid))
     return tasks
 
 
-def _execute(fn: TaskFunction, task: Task) -> dict[str, Any]:
+def _execute(fn: TaskFunction, task: SweepTask) -> dict[str, Any]:
     """Run one task (in a worker): returns the record written to ``results.jsonl``."""
     t0 = time.perf_counter()
     try:
@@ -316,7 +316,7 @@ class SweepResult:
 
     Attributes
     ----------
-    tasks : tuple of Task
+    tasks : tuple of SweepTask
     records : tuple of dict
         One record per task, in task order (``None`` never appears: unfinished tasks raise).
     ran : tuple of str
@@ -324,7 +324,7 @@ class SweepResult:
     out : Path or None
     """
 
-    tasks: tuple[Task, ...]
+    tasks: tuple[SweepTask, ...]
     records: tuple[dict[str, Any], ...]
     ran: tuple[str, ...] = ()
     out: Path | None = None
@@ -332,7 +332,7 @@ class SweepResult:
     errors: tuple[dict[str, Any], ...] = field(default=())
 
     def results(self) -> list[Any]:
-        """Task results (``None`` for failed tasks), in task order."""
+        """SweepTask results (``None`` for failed tasks), in task order."""
         return [r["result"] for r in self.records]
 
     def by_config(self) -> list[tuple[dict[str, Any], list[Any]]]:
@@ -537,7 +537,7 @@ def _one_blas_thread() -> None:
 
 def _run_pool(
     fn: TaskFunction,
-    todo: list[Task],
+    todo: list[SweepTask],
     max_workers: int | None,
     mp_context: str | None,
     accept: Callable[[dict[str, Any]], None],
@@ -564,7 +564,7 @@ def _run_pool(
 
 def _run_dask(
     fn: TaskFunction,
-    todo: list[Task],
+    todo: list[SweepTask],
     scheduler: Any,
     accept: Callable[[dict[str, Any]], None],
     failed: Callable[[], bool],
@@ -591,3 +591,17 @@ def _run_dask(
     finally:
         if own:
             client.close()
+
+
+def __getattr__(name: str) -> Any:
+    if name == "Task":  # renamed in 0.2.0: not to be confused with lqr_meta_analysis.tasks.Task
+        import warnings
+
+        warnings.warn(
+            "lqr_meta_analysis.sweep.Task is deprecated since 0.2.0 and will be removed in 0.3.0; "
+            "use lqr_meta_analysis.sweep.SweepTask",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return SweepTask
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,7 +1,7 @@
 """Shared helpers of tests/test_report.py and tests/test_cli_report.py.
 
 Real inputs, not mock-ups: check results come from the real checker
-(:func:`lqr_meta_analysis.certify.meta_learnability.check_meta_learnability`, quick mode) on sets whose verdict
+(:func:`lqr_meta_analysis.certify.check_meta_learnability`, quick mode) on sets whose verdict
 is known (the paper's scalar example is refuted by the slab LP; a two-state set has a common
 stabilizer; restricting the methods to necessary conditions leaves it inconclusive); the audit from
 the real ``lqr-meta audit`` body; runs from the real trainer. The parsers below read the HTML

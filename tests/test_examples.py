@@ -103,6 +103,13 @@ def test_boeing747_family_shares_zero_structure_and_has_a_common_stabilizer():
     assert max(spectral_radius(s, K3) for s in S) < 0.95
 
 
+#: Eigen-clipping (nearest_spd) differs by rounding across LAPACK kernels: OpenBLAS 0.3.31 on a
+#: Haswell kernel gives paper-20x10 Psi entries 1.8e-15 (3 ulps of 0.6) from the committed
+#: files, written on another machine; 1e-14 of the largest entry is ~20 ulps, far below any
+#: change of the generator.
+REGEN_ATOL = 1e-14
+
+
 def test_regeneration_reproduces_committed_files(tmp_path):
     """experiments/make_examples.py rerun into a temporary folder gives the committed files
     (every number to 1e-15 relative, names and structure equal): the examples never drift.
@@ -116,6 +123,6 @@ def test_regeneration_reproduces_committed_files(tmp_path):
         assert S_new.names == S_old.names and S_new.name == S_old.name
         for a, b in zip(S_new, S_old, strict=True):
             for f in ("A", "B", "Q", "R", "Psi", "Sigma0"):
-                M = getattr(b, f)  # atol: eigen-clipping (nearest_spd) may differ by rounding across LAPACKs
-                np.testing.assert_allclose(getattr(a, f), M, rtol=1e-15, atol=1e-15 * np.abs(M).max())
+                M = getattr(b, f)
+                np.testing.assert_allclose(getattr(a, f), M, rtol=1e-15, atol=REGEN_ATOL * np.abs(M).max())
         np.testing.assert_allclose(S_new.weights, S_old.weights, rtol=1e-15)

@@ -268,10 +268,10 @@ def test_heldout_recomputes_adaptation(tmp_path, monkeypatch):
         assert len(H) == cfg["n_heldout"] and not set(H.names) & set(S.names)
         K = np.array(r["meta"]["K"])
         ev = evaluate_adaptation(H, K, eta=r["eta"], steps=tuple(cfg["steps"]))
-        np.testing.assert_allclose(r["meta"]["heldout"]["cost_ratio"], ev["cost_ratio"], rtol=RTOL)
+        np.testing.assert_allclose(r["meta"]["heldout"]["cost_ratio"], ev.cost_ratio, rtol=RTOL)
         both = SystemSet([s for s in H if s.label in set(r["heldout_stabilized_by_both"])])
         common = evaluate_adaptation(both, K, eta=r["eta"], steps=tuple(cfg["steps"]))
-        np.testing.assert_allclose(r["meta"]["heldout_common"]["cost_ratio"], common["cost_ratio"], rtol=RTOL)
+        np.testing.assert_allclose(r["meta"]["heldout_common"]["cost_ratio"], common.cost_ratio, rtol=RTOL)
         g = np.linalg.norm(meta_gradient(S, K, r["eta"]))
         assert r["meta"]["grad_norm"] == pytest.approx(g, rel=1e-6)
         assert r["eta"] <= r["eta_one_over_L"] * (1 + RTOL)
@@ -394,4 +394,4 @@ def test_meta_benefit_rows_are_the_package_adaptation_ratios(tmp_path):
         for label, row in t["rows"].items():
             for r, vals in zip(t["runs"], row["per_seed"], strict=True):
                 again = evaluate_adaptation(Hc, np.array(r["gains"][label]), eta=t["eta"], steps=t["steps"])
-                np.testing.assert_allclose(vals, again["cost_ratio"], rtol=RTOL)
+                np.testing.assert_allclose(vals, again.cost_ratio, rtol=RTOL)

@@ -265,11 +265,19 @@ def test_evaluate_adaptation_matches_manual_steps() -> None:
     for _ in range(3):
         Ks.append(Ks[-1] - eta * lqr.gradient(s, Ks[-1]))
     J = [lqr.cost(s, Ks[i]) for i in (0, 1, 3)]
-    np.testing.assert_allclose(out["per_system"][s.label]["cost"], J, rtol=1e-12)
+    i = out.names.index(s.label)
+    np.testing.assert_allclose(out.cost[i], J, rtol=1e-12)
     Js = lqr.optimal_cost(s)
-    np.testing.assert_allclose(out["per_system"][s.label]["ratio"], (np.array(J) - Js) / Js, rtol=1e-10)
-    assert out["cost_ratio"][0] == pytest.approx(maml.average_cost_ratio(S, K), rel=1e-12)
-    assert out["cost_ratio"][2] < out["cost_ratio"][1] < out["cost_ratio"][0]
+    np.testing.assert_allclose(out.ratio[i], (np.array(J) - Js) / Js, rtol=1e-10)
+    assert out.cost_ratio[0] == pytest.approx(maml.average_cost_ratio(S, K), rel=1e-12)
+    assert out.cost_ratio[2] < out.cost_ratio[1] < out.cost_ratio[0]
+    # to_dict() is the JSON object (schema of 0.1), the same numbers
+    d = out.to_dict()
+    assert list(d) == ["mode", "steps", "eta", "J_star", "per_system", "cost_ratio"] and d["mode"] == "exact"
+    assert d["per_system"][s.label] == {"cost": out.cost[i].tolist(), "ratio": out.ratio[i].tolist()}
+    assert d["cost_ratio"] == out.cost_ratio.tolist() and d["steps"] == [0, 1, 3]
+    with pytest.warns(DeprecationWarning, match="use its attributes"):
+        assert out["cost_ratio"] == d["cost_ratio"]
 
 
 def test_all_samples_diverged_is_not_mistaken_for_convergence() -> None:

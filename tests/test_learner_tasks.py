@@ -13,7 +13,7 @@ from lqr_meta_analysis import examples
 from lqr_meta_analysis.errors import NotStabilizingError, ValidationError
 from lqr_meta_analysis.learning.config import TrainConfig
 from lqr_meta_analysis.learning.diagnostics import EXACT_FIELDS, exact_reference
-from lqr_meta_analysis.learning.evaluate import evaluate_adaptation
+from lqr_meta_analysis.learning.evaluate import ExactAdaptation, RolloutAdaptation, evaluate_adaptation
 from lqr_meta_analysis.learning.run_folder import RunFolder
 from lqr_meta_analysis.learning.trainer import HISTORY_FIELDS, TrainState, iteration_rng, meta_step, train
 from lqr_meta_analysis.lqr import expected_rollout_cost
@@ -128,13 +128,17 @@ def test_evaluate_adaptation_from_rollouts() -> None:
         eval_rollouts=4000,
         rng=0,
     )
-    assert out["mode"] == "rollout" and "J_star" not in out
-    per = out["per_system"]["s"]
-    assert abs(per["cost"][0] - expected_rollout_cost(s, [[0.0]], 50)) < N_SE * per["cost_se"][0]
-    assert per["cost"][1] < per["cost"][0] - N_SE * math.hypot(*per["cost_se"])
-    assert out["mean_cost"] == per["cost"]
+    assert isinstance(out, RolloutAdaptation) and out.mode == "rollout" and out.names == ("s",)
+    cost, se = out.cost[0], out.cost_se[0]
+    assert abs(cost[0] - expected_rollout_cost(s, [[0.0]], 50)) < N_SE * se[0]
+    assert cost[1] < cost[0] - N_SE * math.hypot(*se)
+    assert out.mean_cost.tolist() == cost.tolist() and out.diverged.shape == (1, 2)
+    d = out.to_dict()  # the JSON object (schema of 0.1): no J_star or ratio without a model
+    assert list(d) == ["mode", "steps", "eta", "per_system", "mean_cost"] and d["mode"] == "rollout"
+    div = out.diverged[0].tolist()
+    assert d["per_system"] == {"s": {"cost": cost.tolist(), "cost_se": se.tolist(), "diverged": div}}
     exact = evaluate_adaptation([s], [[0.0]], eta=5e-4, steps=(0,))
-    assert exact["mode"] == "exact" and "J_star" in exact
+    assert isinstance(exact, ExactAdaptation) and exact.mode == "exact" and "J_star" in exact.to_dict()
     with pytest.raises(ValidationError, match="mode 'exact' needs the model of every task"):
         evaluate_adaptation([_step_task(s)], [[0.0]], eta=1e-3, mode="exact")
 
@@ -180,9 +184,10 @@ def test_probe_flags_a_cost_jump_on_a_bounded_nonlinear_task() -> None:
     assert blind.mean_cost[0] > 1e3 * good.mean_cost[0]
     G = K - bad  # alpha = 1: the full step lands on `bad`
     cfg = TrainConfig(method="zo", alpha=1.0, max_backtracks=3)
-    cand, step, backtracks, rollouts, msg = _accept_step(T, K, G, cfg, np.random.default_rng(1), None, 0)
-    assert backtracks == 2 and step == 0.25 and abs(1.2 - float(cand[0, 0])) < 1 and msg == ""
-    assert rollouts == (1 + backtracks + 1) * cfg.probe_rollouts
+    out = _accept_step(T, K, G, cfg, np.random.default_rng(1), None, 0)
+    assert out.K is not None and out.backtracks == 2 and out.step == 0.25 and out.message == ""
+    assert abs(1.2 - float(out.K[0, 0])) < 1
+    assert out.rollouts == (1 + out.backtracks + 1) * cfg.probe_rollouts
     off = TrainConfig(method="zo", alpha=1.0, max_backtracks=3, cost_jump_factor=0.0)
-    cand, step, backtracks, _, _ = _accept_step(T, K, G, off, np.random.default_rng(1), None, 0)
-    assert backtracks == 0 and np.array_equal(cand, bad)
+    out = _accept_step(T, K, G, off, np.random.default_rng(1), None, 0)
+    assert out.backtracks == 0 and np.array_equal(out.K, bad)

@@ -17,6 +17,7 @@ from _report_fixtures import lookup, parse_html, same_number
 
 import lqr_meta_analysis as lm
 from lqr_meta_analysis.certify import audit_policy, check_meta_learnability
+from lqr_meta_analysis.learning.trainer import _outcome_summary, run_summary
 
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
@@ -97,8 +98,14 @@ def test_audit_and_training_results_display() -> None:
     assert "cost-ratio" in doc.figures and len(doc.figures) == 1  # the learning curve
     first, last = res.history[0]["cost_ratio"], res.final["cost_ratio"]
     assert last < first
-    data = {"summary": {"initial": res.history[0], "final": res.final, "iterations": res.iterations}}
-    assert _numbers_agree(html, data) >= 10  # iterations, initial and final exact diagnostics
+    # one summary: the notebook shows the entries run_summary writes to summary.json
+    summary = _outcome_summary(res)
+    run = run_summary(S, lm.TrainConfig(method="maml", iterations=3, seed=0), res, 0.0)
+    assert {k: run[k] for k in summary} == summary
+    assert summary["final"]["exact_grad_norm"] == pytest.approx(np.linalg.norm(res.final["meta_gradient"]))
+    assert _numbers_agree(html, {"summary": summary}) >= 12  # iterations, rollouts, initial and final
+    final = {row[0]["text"]: row[2]["text"] for row in doc.tables["initial-final"]["rows"]}
+    assert same_number(final["||grad L(K)||_F (exact)"], summary["final"]["exact_grad_norm"])
     assert "TRAINING RUN" in html and repr(res).startswith("TrainResult(stop_reason='max_iterations'")
 
 

@@ -37,6 +37,7 @@ from .lemma1 import (
 )
 from .meta_learnability import (
     CandidateGain as CandidateGain,
+    CheckOptions as CheckOptions,
     CheckResult as CheckResult,
     GainEvaluation as GainEvaluation,
     GainSystemCheck as GainSystemCheck,
@@ -75,6 +76,7 @@ __all__ = [
     "STAGES",
     "Candidate",
     "CandidateGain",
+    "CheckOptions",
     "CheckResult",
     "CounterexampleSearch",
     "DecayCertificate",

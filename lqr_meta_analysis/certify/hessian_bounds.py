@@ -91,7 +91,8 @@ def _holds(ratio: float) -> bool | None:
 
 
 class _AsDict:
-    """``to_dict()`` of the result dataclasses below (:func:`~lqr_meta_analysis._core.values.fields_jsonable`)."""
+    """``to_dict()`` of the result dataclasses below
+    (:func:`~lqr_meta_analysis._core.values.fields_jsonable`)."""
 
     def to_dict(self) -> dict:
         return fields_jsonable(self)

@@ -18,7 +18,12 @@ JSON, version 1 (documented field by field in ``docs/check-schema.md``):
 4. When the given ``gain`` stabilizes every system (training would start there): the Lemma 1
    radii, Lemma 3, Lemma 4 and the recommended steps at that gain too (:class:`GainEvaluation`,
    the ``at_gain`` entry), beside the witness values.
-5. Unless ``quick``, a short counterexample search for the Lemma 3/4 bounds.
+5. Unless switched off (:attr:`CheckOptions.counterexamples`, off in the ``quick`` preset), a
+   short counterexample search for the Lemma 3/4 bounds.
+
+How hard each stage tries is one :class:`~lqr_meta_analysis.certify.options.CheckOptions` value
+(``CheckOptions()`` a full check, ``CheckOptions.quick()`` the ``--quick`` preset), passed down
+to the stages.
 
 The verdict is the status of Assumption 1.1 only, the part of Assumption 1 that can be proved
 or refuted with a certificate. Assumption 1.2 is reported (``stationary_point``) but does not
@@ -49,12 +54,14 @@ from ..systems import LQRSystem, SystemSet, as_system_set
 from .certificate import Proof
 from .hessian_bounds import CounterexampleSearch, Lemma3Check, Lemma4Check
 from .lemma1 import StepRadii, StepSizeRecommendation
+from .options import CheckOptions
 from .stabilizer import StabilizerCertificate
 from .stationary import StationaryPointResult
 from .verify import Verification
 
 __all__ = [
     "CandidateGain",
+    "CheckOptions",
     "CheckResult",
     "GainEvaluation",
     "GainSystemCheck",
@@ -687,22 +694,22 @@ def _at_witness(
     per_system: Sequence[SystemCheck],
     clock: _Clock,
     reasons: dict[str, str],
-    *,
-    stationary: bool,
-    stationary_budget: float | None,
+    options: CheckOptions,
     rng: np.random.Generator,
 ) -> tuple[SetLemma1, Lemma4Check | None, StationaryPointResult | None, Recommended]:
-    """Set-level Lemma 1 with the recommended steps, Lemma 4 and Assumption 1.2 at ``K``."""
+    """Set-level Lemma 1 with the recommended steps, Lemma 4 and (``options.stationary``)
+    Assumption 1.2 at ``K``."""
     lemma1, recommended, lemma4 = _steps_and_lemma4(
         S, K, eta, [(e.name, e.lemma1) for e in per_system], clock, reasons
     )
     stationary_point = None
-    if stationary:
+    if options.stationary:
         from .stationary import check_stationary_point
 
+        budget = options.stationary_budget
         stationary_point, why = clock.run(
             "stationary_point", lambda: _guard(
-                lambda: check_stationary_point(S, K, eta, rng=rng, time_budget=stationary_budget)
+                lambda: check_stationary_point(S, K, eta, rng=rng, time_budget=budget)
             ),
         )
         if why:
@@ -739,6 +746,7 @@ def check_meta_learnability(
     gain: ArrayLike | None = None,
     eta: float = 1e-5,
     rng: np.random.Generator | int | None = None,
+    options: CheckOptions | None = None,
     quick: bool = False,
     methods: Sequence[str] | None = None,
     search_starts: int | None = None,
@@ -763,9 +771,13 @@ def check_meta_learnability(
         Inner step of the MAML objective (eq. (obj)) for Lemma 4 and Assumption 1.2.
     rng : Generator, int or None
         Seed of the local search and the counterexample search.
+    options : CheckOptions, optional
+        How the check runs, as one value (``CheckOptions.quick()`` for the quick preset); give
+        either ``options`` or the keywords below, which stand for
+        :meth:`CheckOptions.from_keywords` of them (the default: ``CheckOptions()``).
     quick : bool, optional
         Fewer search starts and no counterexample search (``counterexample_search`` is ``None``
-        with the reason).
+        with the reason): :meth:`CheckOptions.quick`.
     methods : sequence of str, optional
         Restrict :func:`certify_common_stabilizer` to these methods (its names).
     search_starts, time_budget, margin, margin_effort :
@@ -789,7 +801,10 @@ def check_meta_learnability(
     Raises
     ------
     ValueError
-        Invalid systems, a gain of the wrong shape, or a negative ``eta``.
+        Invalid systems, a gain of the wrong shape, a negative ``eta`` or an invalid option
+        (:class:`~lqr_meta_analysis.errors.ValidationError`).
+    TypeError
+        Both ``options`` and some of the option keywords given.
 
     References
     ----------
@@ -797,18 +812,22 @@ def check_meta_learnability(
     """
     from .stabilizer import certify_common_stabilizer
 
+    keywords = CheckOptions.from_keywords(
+        quick=quick, methods=methods, search_starts=search_starts, time_budget=time_budget, margin=margin,
+        stationary=stationary, stationary_budget=stationary_budget, counterexamples=counterexamples,
+        prove=prove, margin_effort=margin_effort,
+    )
+    if options is None:
+        options = keywords
+    elif keywords != CheckOptions():
+        raise TypeError("check_meta_learnability: give options= or the option keywords, not both")
     rng = np.random.default_rng(rng)
     rng_search, rng_stationary, rng_counter = rng.spawn(3)
     S = as_system_set(systems)
     eta = float(eta)
     if not (np.isfinite(eta) and eta >= 0):
         raise ValueError(f"inner step eta must be finite and >= 0, got {eta!r}")
-    if counterexamples is None:
-        counterexamples = not quick
-    if search_starts is None:
-        search_starts = 2 if quick else 8
-    if stationary_budget is None:
-        stationary_budget = 0.5 if quick else 1.0
+    opts = options
     clock = _Clock()
     reasons: dict[str, str] = {}
 
@@ -819,17 +838,13 @@ def check_meta_learnability(
         given = K_given
         candidate = clock.run("candidate_gain", lambda: _check_candidate(S, given))
 
-    kwargs: dict[str, Any] = {"rng": rng_search, "margin": margin, "search_starts": search_starts,
-                              "prove": prove, "margin_effort": margin_effort}
-    if methods is not None:
-        kwargs["methods"] = tuple(methods)
-    if time_budget is not None:
-        kwargs["time_budget"] = time_budget
-    if K_given is not None:
-        # Handed over even if it fails: the stabilizer re-checks it ("given_gain") and starts the
-        # local search from it, so a nearly stabilizing guess still helps.
-        kwargs["gain"] = K_given
-    cert = clock.run("stabilizer", lambda: certify_common_stabilizer(S, **kwargs))
+    # K_given is handed over even if it fails: the stabilizer re-checks it ("given_gain") and
+    # starts the local search from it, so a nearly stabilizing guess still helps.
+    cert = clock.run("stabilizer", lambda: certify_common_stabilizer(
+        S, gain=K_given, methods=opts.methods, rng=rng_search, margin=opts.margin,
+        search_starts=opts.search_starts, time_budget=opts.time_budget, prove=opts.prove,
+        margin_effort=opts.margin_effort,
+    ))
 
     verdict = cert.status
     if verdict not in VERDICTS:
@@ -858,8 +873,7 @@ def check_meta_learnability(
             reasons[key] = str(no_witness)
     else:
         lemma1, lemma4, stationary_point, recommended = _at_witness(
-            S, K, eta, per_system, clock, reasons,
-            stationary=stationary, stationary_budget=stationary_budget, rng=rng_stationary,
+            S, K, eta, per_system, clock, reasons, opts, rng_stationary
         )
 
     at_gain = None
@@ -872,12 +886,14 @@ def check_meta_learnability(
         at_gain = clock.run("at_gain", partial(_at_gain, S, candidate.gain, eta))
 
     counter, scope = None, None
-    if counterexamples:
+    if opts.counterexamples:
         counter, scope, why = clock.run("counterexample_search", lambda: _short_search(S, rng_counter))
         if why:
             reasons["counterexample_search"] = why
     else:
-        reasons["counterexample_search"] = "skipped (--quick)" if quick else "skipped (counterexamples=False)"
+        reasons["counterexample_search"] = (
+            "skipped (--quick)" if opts.preset == "quick" else "skipped (counterexamples=False)"
+        )
 
     decided_by = cert.method or "none"
     witness_method = None

@@ -165,15 +165,12 @@ def run_tasks(args: argparse.Namespace) -> int:
     return {"certified": EXIT_OK, "refuted": EXIT_REFUTED}.get(cert.status, EXIT_INCONCLUSIVE)
 
 
-def run(args: argparse.Namespace) -> int:
-    from ..certify.meta_learnability import check_meta_learnability
-    from ..provenance import collect
+def check_options(args: argparse.Namespace) -> Any:
+    """The :class:`~lqr_meta_analysis.certify.options.CheckOptions` of the command line:
+    ``--quick`` selects the preset, ``--methods``, ``--search-starts``, ``--no-proof`` and
+    ``--margin-effort`` change it."""
+    from ..certify.options import CheckOptions
 
-    if args.tasks is not None:
-        return run_tasks(args)
-    if args.systems is None:
-        args.systems = "paper-2x2"
-    renderer = report_renderer("check", args.report)
     methods = None
     if args.methods:
         from ..certify.stabilizer import METHODS
@@ -184,20 +181,29 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(
                 f"--methods: unknown method(s) {bad or [args.methods]}; choose from {', '.join(METHODS)}"
             )
+    options = CheckOptions.quick() if args.quick else CheckOptions()
+    changes: dict[str, Any] = {
+        "methods": methods, "prove": not args.no_proof, "margin_effort": args.margin_effort
+    }
+    if args.search_starts is not None:
+        changes["search_starts"] = args.search_starts
+    return options.replace(**changes)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..certify.meta_learnability import check_meta_learnability
+    from ..provenance import collect
+
+    if args.tasks is not None:
+        return run_tasks(args)
+    if args.systems is None:
+        args.systems = "paper-2x2"
+    renderer = report_renderer("check", args.report)
+    options = check_options(args)
     systems, inputs, K = load_inputs(args.systems, args.gain)
-    result = check_meta_learnability(
-        systems,
-        gain=K,
-        eta=args.eta,
-        rng=args.seed,
-        quick=args.quick,
-        methods=methods,
-        search_starts=args.search_starts,
-        prove=not args.no_proof,
-        margin_effort=args.margin_effort,
-    )
-    inputs.update({"eta": args.eta, "seed": args.seed, "quick": bool(args.quick), "methods": methods,
-                   "margin_effort": args.margin_effort})
+    result = check_meta_learnability(systems, gain=K, eta=args.eta, rng=args.seed, options=options)
+    inputs.update({"eta": args.eta, "seed": args.seed, "quick": bool(args.quick), "methods": options.methods,
+                   "margin_effort": options.margin_effort})
     prov = collect(command=command_of(args))
     data = result.to_dict(inputs=inputs, provenance=prov)
     emit(data, format_summary(data), json_path=args.json, renderer=renderer, systems=systems)

@@ -13,6 +13,11 @@ Run folder ``--out DIR`` (:mod:`lqr_meta_analysis.learning.run_folder`):
                                    "config"}``
 ``final_gain.json``                ``{"format": "lqr-meta/gain", "version": 1, "name", "K"}``
 ``summary.json``                   ``{"format": "lqr-meta/train-summary", "version": 1, ...}`` with provenance
+
+``--resume`` reads the folder with :meth:`~lqr_meta_analysis.learning.run_folder.RunFolder.load`
+(the one reader of a run folder): its configuration (``config.toml``, which may have been edited,
+else ``config.json``) unless ``--config`` is given, and its checkpoint; a torn last history line
+is dropped with a warning when no row before the checkpoint is lost.
 """
 
 from __future__ import annotations
@@ -81,15 +86,18 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _config(args: argparse.Namespace) -> Any:
+def _config(args: argparse.Namespace, run: Any = None) -> Any:
+    """The configuration: ``--config``, else that of the run folder ``run`` being resumed
+    (a :class:`~lqr_meta_analysis.learning.run_folder.RunContents`), else the defaults; with
+    the command-line overrides."""
     from ..learning.config import TrainConfig
 
-    out = Path(args.out)
+    cfg = None
     if args.config is not None:
         cfg = TrainConfig.from_toml(args.config)
-    elif args.resume and (out / "config.toml").exists():
-        cfg = TrainConfig.from_toml(out / "config.toml")
-    else:
+    elif run is not None:
+        cfg = run.train_config()
+    if cfg is None:
         cfg = TrainConfig()
     changes = {
         k: v
@@ -132,9 +140,15 @@ def run(args: argparse.Namespace) -> int:
     from ..provenance import sha256_file
 
     S, inputs = _tasks(args)
-    cfg = _config(args)
     out = Path(args.out)
-    if args.resume and not (out / "checkpoint.json").exists():
+    run = None
+    if args.resume and out.is_dir():
+        from ..learning.run_folder import RunFolder
+
+        # torn_tail="drop": train() reads the folder again and warns about a dropped line
+        run = RunFolder.load(out, torn_tail="drop")
+    cfg = _config(args, run)
+    if args.resume and (run is None or run.checkpoint is None):
         raise FileNotFoundError(2, "no checkpoint to resume from", str(out / "checkpoint.json"))
     K0 = None
     inputs["gain_file"] = args.gain

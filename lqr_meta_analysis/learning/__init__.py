@@ -20,6 +20,7 @@ from .authors import estimate_authors_direction as estimate_authors_direction
 from .config import METHODS as METHODS, MODEL_FREE_METHODS as MODEL_FREE_METHODS, TrainConfig as TrainConfig
 from .diagnostics import (
     EXACT_FIELDS as EXACT_FIELDS,
+    ExactDiagnostics as ExactDiagnostics,
     ExactReference as ExactReference,
     exact_diagnostics as exact_diagnostics,
     exact_reference as exact_reference,
@@ -31,8 +32,14 @@ from .estimators import (
     estimate_meta_gradient as estimate_meta_gradient,
     sample_sphere as sample_sphere,
 )
-from .evaluate import evaluate_adaptation as evaluate_adaptation
-from .run_folder import RunFolder as RunFolder
+from .evaluate import (
+    AdaptationResult as AdaptationResult,
+    ExactAdaptation as ExactAdaptation,
+    RolloutAdaptation as RolloutAdaptation,
+    evaluate_adaptation as evaluate_adaptation,
+)
+from .options import EstimatorOptions as EstimatorOptions
+from .run_folder import RunContents as RunContents, RunFolder as RunFolder
 from .trainer import (
     HISTORY_FIELDS as HISTORY_FIELDS,
     TrainResult as TrainResult,
@@ -48,6 +55,7 @@ __all__ = [
     "MODEL_FREE_METHODS",
     "TrainConfig",
     "EXACT_FIELDS",
+    "ExactDiagnostics",
     "ExactReference",
     "exact_diagnostics",
     "exact_reference",
@@ -57,7 +65,12 @@ __all__ = [
     "estimate_meta_gradient",
     "estimate_authors_direction",
     "sample_sphere",
+    "AdaptationResult",
+    "ExactAdaptation",
+    "RolloutAdaptation",
     "evaluate_adaptation",
+    "EstimatorOptions",
+    "RunContents",
     "RunFolder",
     "HISTORY_FIELDS",
     "TrainResult",

@@ -11,7 +11,8 @@ from .._core.validation import as_gain
 from ..systems import LQRSystem, SystemSet
 from ..tasks.protocol import DIVERGENCE_BOUND, Task
 from ..tasks.task_set import TaskSet, as_task_set
-from .estimators import MetaGradientEstimate, _positive_float, _positive_int, estimate_gradient, sample_sphere
+from .estimators import MetaGradientEstimate, estimate_gradient, sample_sphere
+from .options import EstimatorOptions, _resolve
 
 __all__ = [
     "estimate_authors_direction",
@@ -29,6 +30,7 @@ def estimate_authors_direction(
     clip: float | None = 10.0,
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
+    options: EstimatorOptions | None = None,
 ) -> MetaGradientEstimate:
     """The update direction of the authors' public code (``legacy/mamllqr.py`` of
     github.com/UnionPan/mamllqr, commit 76b9137), which produced the published curves.
@@ -57,6 +59,25 @@ def estimate_authors_direction(
     rollouts stopped early once the state covariance settles (``legacy/dynamics.py``, lines
     64, 68-69, 134).
 
+    Parameters
+    ----------
+    systems : TaskSet, SystemSet, a task or LQRSystem, or a sequence of them
+    K : array_like, shape (k, d)
+    num_meta_samples, num_inner_samples : int
+        ``D`` (it only scales the step) and ``M``.
+    radius, horizon : float, int
+        ``r`` and ``l``.
+    clip : float or None
+        The Frobenius-norm clip of each inner gradient; ``None`` disables it.
+    rng : Generator, int or None
+    divergence_bound : float
+        See :func:`~lqr_meta_analysis.tasks.simulator.rollout_costs`.
+    options : EstimatorOptions, optional
+        The options above as one value; the keywords then keep their defaults. Only those
+        fields are used: the authors' code has one estimator (one-point, i.i.d. directions,
+        rollouts in float64), whatever ``oracle``, ``variant``, ``directions``,
+        ``common_noise``, ``precision`` and ``batch_size`` say.
+
     Returns
     -------
     MetaGradientEstimate
@@ -66,10 +87,22 @@ def estimate_authors_direction(
     rng = np.random.default_rng(rng)
     S = as_task_set(systems)
     K = as_gain(K, S.k, S.d)
-    D = _positive_int(num_meta_samples, "num_meta_samples")
-    M = _positive_int(num_inner_samples, "num_inner_samples")
-    r = _positive_float(radius, "radius")
-    bound = np.inf if clip is None else _positive_float(clip, "clip")
+    opts = _resolve(
+        options,
+        estimate_authors_direction,
+        num_meta_samples=num_meta_samples,
+        num_inner_samples=num_inner_samples,
+        radius=radius,
+        horizon=horizon,
+        clip=clip,
+        divergence_bound=divergence_bound,
+    )
+    D, M, r = opts.num_meta_samples, opts.num_inner_samples, opts.radius
+    bound = np.inf if opts.clip is None else opts.clip
+    # Algorithm 1 as in the authors' code, whatever else ``options`` says
+    inner = EstimatorOptions(
+        num_inner_samples=M, radius=r, horizon=opts.horizon, divergence_bound=opts.divergence_bound
+    )
     b = len(S) // 2
     if b < 1:
         raise ValueError(f"the authors' procedure samples floor(|S| / 2) systems; |S| = {len(S)} gives none")
@@ -79,15 +112,7 @@ def estimate_authors_direction(
     for j, (i, child) in enumerate(zip(members, rng.spawn(b), strict=True)):
         rng_u, rng_g = child.spawn(2)
         U = sample_sphere(1, S.k, S.d, r, rng_u)[0]
-        est = estimate_gradient(
-            S[i],
-            K + U,
-            num_samples=M,
-            radius=r,
-            horizon=horizon,
-            rng=rng_g,
-            divergence_bound=divergence_bound,
-        )
+        est = estimate_gradient(S[i], K + U, options=inner, rng=rng_g)
         g = est.gradient
         norm = float(np.linalg.norm(g))
         per[j] = g * (bound / norm) if norm >= bound else g

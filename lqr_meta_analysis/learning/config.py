@@ -9,19 +9,20 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ValidationError
+from ..tasks.simulator import PRECISIONS
+from .options import DIRECTIONS, ORACLES, EstimatorOptions, variant_of
 
 __all__ = ["METHODS", "MODEL_FREE_METHODS", "ON_DIVERGENCE", "TrainConfig"]
 
 #: ``zo``: Algorithm 2 one-point (the paper); ``zo2``: two-point (antithetic) ZO;
 #: ``maml``: exact meta-gradient; ``fomaml``: exact first-order MAML (Hessian term dropped);
-#: ``baseline``: exact gradient of ``sum_i p_i J_i`` (no adaptation); ``authors``: the update of
-#: the authors' public code (:func:`~lqr_meta_analysis.learning.authors.estimate_authors_direction`).
+#: ``baseline``: exact gradient of ``sum_i p_i J_i`` (no adaptation; not the baseline-subtracted
+#: estimator, which is the field ``baseline``); ``authors``: the update of the authors' public code
+#: (:func:`~lqr_meta_analysis.learning.authors.estimate_authors_direction`).
 METHODS = ("zo", "zo2", "maml", "fomaml", "baseline", "authors")
 #: The methods whose iterates only see rollouts.
 MODEL_FREE_METHODS = ("zo", "zo2", "authors")
 ON_DIVERGENCE = ("backtrack", "stop")
-_ORACLES = ("rollout", "expected", "ergodic")
-_DIRECTIONS = ("iid", "orthogonal", "antithetic")
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,8 @@ class TrainConfig:
         ``"rollout"`` (model-free, default), ``"expected"`` or ``"ergodic"``.
     baseline : bool
         ZO methods: baseline-subtracted one-point estimates ``(J(K + U) - J(K)) U`` at both
-        levels (default False; not with ``zo2``). See :mod:`lqr_meta_analysis.learning.estimators`.
+        levels (the estimator variant ``"baseline_subtracted"``; default False; not with
+        ``zo2``). Not the method ``"baseline"``. See :mod:`lqr_meta_analysis.learning.options`.
     directions : str
         ZO methods: ``"iid"`` (default, the paper), ``"orthogonal"`` or ``"antithetic"``
         direction sets (``antithetic`` not with ``zo2``).
@@ -175,9 +177,9 @@ class TrainConfig:
         for name, allowed in (
             ("method", METHODS),
             ("on_divergence", ON_DIVERGENCE),
-            ("oracle", _ORACLES),
-            ("directions", _DIRECTIONS),
-            ("precision", ("float64", "float32")),
+            ("oracle", ORACLES),
+            ("directions", DIRECTIONS),
+            ("precision", PRECISIONS),
         ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")
@@ -189,6 +191,37 @@ class TrainConfig:
                 "config: method 'zo2' (two-point) takes neither baseline = true nor directions = "
                 "'antithetic' (use method 'zo' with them)"
             )
+
+    def estimator_options(self) -> EstimatorOptions:
+        """The options of the estimators of the ZO methods and of ``authors``.
+
+        The variant is ``"two_point"`` for the method ``zo2``, ``"baseline_subtracted"`` with
+        ``baseline = true`` and ``"one_point"`` otherwise (the method ``"baseline"`` has no
+        estimator and maps to ``"one_point"``); ``clip = 0`` is ``None`` (no clipping). Every
+        other field of :class:`~lqr_meta_analysis.learning.options.EstimatorOptions` is the
+        config field of the same name.
+
+        Examples
+        --------
+        >>> TrainConfig(method="zo2").estimator_options().variant
+        'two_point'
+        >>> TrainConfig(method="baseline").estimator_options().variant
+        'one_point'
+        """
+        return EstimatorOptions(
+            num_meta_samples=self.num_meta_samples,
+            num_inner_samples=self.num_inner_samples,
+            radius=self.radius,
+            horizon=self.horizon,
+            batch_size=self.batch_size,
+            oracle=self.oracle,
+            variant=variant_of(two_point=self.method == "zo2", baseline=self.baseline),
+            directions=self.directions,
+            common_noise=self.common_noise,
+            precision=self.precision,
+            divergence_bound=self.divergence_bound,
+            clip=self.clip or None,
+        )
 
     # ------------------------------------------------------------------ I/O
     @classmethod

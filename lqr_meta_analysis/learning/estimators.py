@@ -22,14 +22,16 @@ estimate:
     the exact mean of that trajectory cost (:func:`~lqr_meta_analysis.tasks.simulator.expected_costs`): no
     trajectory noise, still the finite-horizon bias;
 ``"ergodic"``
-    the exact ergodic cost ``J`` (:func:`~lqr_meta_analysis.tasks.simulator.ergodic_costs`): only ZO smoothing and
-    Monte Carlo error remain. Unstable queries are flagged ``diverged``.
+    the exact ergodic cost ``J`` (:func:`~lqr_meta_analysis.tasks.simulator.ergodic_costs`): only
+    ZO smoothing and Monte Carlo error remain. Unstable queries are flagged ``diverged``.
 
 ``"expected"`` and ``"ergodic"`` need a task with a model (:func:`~lqr_meta_analysis.tasks.task_model`).
 
-Variance reduction (options of both estimators; each keeps the mean ``grad J_r``):
+The options of both estimators are keywords, or one
+:class:`~lqr_meta_analysis.learning.options.EstimatorOptions` value (``options=``), validated
+once and passed down. Variance reduction (each option keeps the mean ``grad J_r``):
 
-``baseline=True`` (one-point only)
+``baseline=True`` (the ``"baseline_subtracted"`` variant; one-point only)
     ``(dk / r^2) (J(K + U) - J(K)) U`` with one extra query at the centre ``K``. Unbiased
     because the centre's cost is independent of ``U`` and ``E U = 0``. With ``J`` smooth,
     ``J(K + U) - J(K) = <grad J, U> + O(r^2)``, so the term's second moment falls from
@@ -82,6 +84,7 @@ from ..systems import LQRSystem, SystemSet
 from ..tasks.protocol import DIVERGENCE_BOUND, RolloutCosts, SupportsCommonNoise, Task
 from ..tasks.simulator import ergodic_costs, expected_costs
 from ..tasks.task_set import TaskSet, as_task, as_task_set, run_rollouts, task_model
+from .options import DIRECTIONS, ORACLES, EstimatorOptions, _resolve
 
 __all__ = [
     "ORACLES",
@@ -95,29 +98,14 @@ __all__ = [
     "estimate_meta_gradient",
 ]
 
-ORACLES = ("rollout", "expected", "ergodic")
-#: Direction sets (module docstring).
-DIRECTIONS = ("iid", "orthogonal", "antithetic")
 #: Upper bound on the number of doubles in one chunk of inner perturbations.
 _INNER_CHUNK_DOUBLES = 2**21
 
 
-def _positive_int(value: int, name: str) -> int:
-    if isinstance(value, bool) or int(value) != value or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
-
-
-def _positive_float(value: float, name: str) -> float:
-    value = float(value)
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return value
-
-
-def _check_oracle(oracle: str, tasks: Sequence[Task] = ()) -> str:
+def _check_oracle(oracle: str, tasks: Sequence[Task] = ()) -> None:
+    """``oracle`` is one of :data:`ORACLES` and, unless ``"rollout"``, every task has a model."""
     if oracle not in ORACLES:
-        raise ValueError(f"oracle must be one of {', '.join(map(repr, ORACLES))}, got {oracle!r}")
+        raise ValidationError(f"oracle must be one of {', '.join(map(repr, ORACLES))}, got {oracle!r}")
     if oracle != "rollout":
         for t in tasks:
             if task_model(t) is None:
@@ -125,7 +113,19 @@ def _check_oracle(oracle: str, tasks: Sequence[Task] = ()) -> str:
                     f"task {t.name!r} has no model: the {oracle!r} oracle needs one (an LQRSystem); "
                     "use oracle='rollout'"
                 )
-    return oracle
+
+
+def _check_tasks(tasks: Sequence[Task], options: EstimatorOptions) -> None:
+    """The checks of ``options`` that depend on the tasks: a model for the exact oracles, a
+    replayable noise for common random numbers on the ``rollout`` oracle."""
+    _check_oracle(options.oracle, tasks)
+    if options.common_noise and options.oracle == "rollout":
+        for t in tasks:
+            if not isinstance(t, LQRSystem) and not isinstance(t, SupportsCommonNoise):
+                raise ValidationError(
+                    f"task {t.name!r} cannot replay its noise (no common_noise_costs): common random "
+                    "numbers need a simulator; use common_noise=0"
+                )
 
 
 def sample_sphere(
@@ -284,26 +284,24 @@ def _inner_gradients(
     Kh: NDArray[np.float64],
     V: NDArray[np.float64],
     *,
-    radius: float,
-    oracle: str,
-    horizon: int,
-    two_point: bool,
-    baseline: bool,
+    options: EstimatorOptions,
     paths: tuple[NDArray[np.int64], int] | None,
     rng: np.random.Generator,
-    divergence_bound: float,
-    precision: str = "float64",
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], int, int]:
     """Algorithm 1 at every row of ``Kh`` (shape (D, k, d)) with perturbations ``V`` (D, M, k, d).
 
-    All ``D * M`` (``2 D M`` two-point, ``D (M + G)`` baseline) queries go to the oracle in one
-    batched call. ``paths = (base, G)``: common noise, query ``m`` of row ``i`` (and the
-    centre differenced with it) uses path ``base[i] min(G, M) + m mod G``; the baseline has one
-    centre query per path used, ``min(G, M)`` (one without common noise).
+    The variant, radius, oracle and rollout options are those of ``options`` (the sample
+    counts are the shape of ``V``). All ``D * M`` (``2 D M`` two-point, ``D (M + G)`` baseline)
+    queries go to the oracle in one batched call. ``paths = (base, G)``: common noise, query
+    ``m`` of row ``i`` (and the centre differenced with it) uses path
+    ``base[i] min(G, M) + m mod G``; the baseline has one centre query per path used,
+    ``min(G, M)`` (one without common noise).
     Returns (gradients (D, k, d), surviving counts (D,), rollouts, diverged).
     """
     Dn, M, k, d = V.shape
-    c = d * k / radius**2
+    c = d * k / options.radius**2
+    two_point = options.variant == "two_point"
+    baseline = options.variant == "baseline_subtracted"
     G = 1 if paths is None else paths[1]
     n_centre = min(G, M)  # the paths the directions use
     parts = [Kh[:, None] + V]
@@ -324,12 +322,12 @@ def _inner_gradients(
     out = query_costs(
         system,
         gains,
-        oracle=oracle,
-        horizon=horizon,
+        oracle=options.oracle,
+        horizon=options.horizon,
         rng=rng,
-        divergence_bound=divergence_bound,
+        divergence_bound=options.divergence_bound,
         paths=query_paths,
-        precision=precision,
+        precision=options.precision,
     )
     J = out.costs.reshape(Dn, q)
     ok = ~out.diverged.reshape(Dn, q)
@@ -341,40 +339,6 @@ def _inner_gradients(
     else:
         g, count = _zo_average(c, V, J, ok)
     return g, count, gains.shape[0], out.n_diverged
-
-
-def _check_options(
-    task_list: Sequence[Task],
-    two_point: bool,
-    baseline: bool,
-    directions: str,
-    common_noise: int,
-    oracle: str,
-) -> int:
-    """Validate the variance-reduction options; returns the number of common noise paths."""
-    if isinstance(common_noise, bool):
-        common_noise = int(common_noise)
-    if not isinstance(common_noise, int | np.integer) or common_noise < 0:
-        raise ValueError(f"common_noise must be an integer >= 0 (noise paths), got {common_noise!r}")
-    if two_point and baseline:
-        raise ValueError(
-            "baseline=True is an option of the one-point estimator; it cannot be combined with two_point"
-        )
-    if directions not in DIRECTIONS:
-        raise ValueError(f"directions must be one of {', '.join(map(repr, DIRECTIONS))}, got {directions!r}")
-    if two_point and directions == "antithetic":
-        raise ValueError(
-            "directions='antithetic' with two_point=True repeats every pair (U and -U give the same "
-            "two-point term); use directions='iid' or 'orthogonal'"
-        )
-    if common_noise and oracle == "rollout":
-        for t in task_list:
-            if not isinstance(t, LQRSystem) and not isinstance(t, SupportsCommonNoise):
-                raise ValidationError(
-                    f"task {t.name!r} cannot replay its noise (no common_noise_costs): common random "
-                    "numbers need a simulator; use common_noise=0"
-                )
-    return int(common_noise)
 
 
 def estimate_gradient(
@@ -392,6 +356,7 @@ def estimate_gradient(
     precision: str = "float64",
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
+    options: EstimatorOptions | None = None,
 ) -> GradientEstimate:
     """Algorithm 1 (Gradient Estimation): ``(dk / r^2) (1/M) sum_m J_hat_m U_m``.
 
@@ -409,10 +374,11 @@ def estimate_gradient(
     oracle : {"rollout", "expected", "ergodic"}
         See the module docstring.
     two_point : bool
-        Antithetic estimator ``(dk / (2 r^2)) (1/M) sum_m (J(K+U_m) - J(K-U_m)) U_m``
-        (``2 M`` queries).
+        The two-point (antithetic) variant
+        ``(dk / (2 r^2)) (1/M) sum_m (J(K+U_m) - J(K-U_m)) U_m`` (``2 M`` queries).
     baseline : bool
-        ``(dk / r^2) (1/M) sum_m (J(K+U_m) - J(K)) U_m`` (``M + 1`` queries; module docstring).
+        The baseline-subtracted variant ``(dk / r^2) (1/M) sum_m (J(K+U_m) - J(K)) U_m``
+        (``M + 1`` queries; module docstring). Not with ``two_point``.
     directions : {"iid", "orthogonal", "antithetic"}
         How the ``M`` directions are drawn (module docstring).
     common_noise : int
@@ -421,6 +387,11 @@ def estimate_gradient(
     precision : {"float64", "float32"}
         Arithmetic of the compiled rollout kernel (``rollout`` oracle on an ``LQRSystem``).
     rng : Generator, int or None
+    divergence_bound : float
+        See :func:`~lqr_meta_analysis.tasks.simulator.rollout_costs`.
+    options : EstimatorOptions, optional
+        All the options above as one value (``num_inner_samples`` is ``M``; the sample counts
+        of Algorithm 2 and ``clip`` are not used); the keywords then keep their defaults.
 
     Returns
     -------
@@ -435,25 +406,31 @@ def estimate_gradient(
     rng = np.random.default_rng(rng)
     system = as_task(system)
     K = as_gain(K, system.k, system.d, system=system.name)
-    M = _positive_int(num_samples, "num_samples")
-    r = _positive_float(radius, "radius")
-    _check_oracle(oracle, [system])
-    G = _check_options([system], two_point, baseline, directions, common_noise, oracle)
+    opts = _resolve(
+        options,
+        estimate_gradient,
+        num_samples=num_samples,
+        radius=radius,
+        horizon=horizon,
+        oracle=oracle,
+        two_point=two_point,
+        baseline=baseline,
+        directions=directions,
+        common_noise=common_noise,
+        precision=precision,
+        divergence_bound=divergence_bound,
+    )
+    _check_tasks([system], opts)
+    G = opts.common_noise
     rng_u, rng_j = rng.spawn(2)
-    V = sample_directions(1, M, system.k, system.d, r, rng_u, directions)
+    V = sample_directions(1, opts.num_inner_samples, system.k, system.d, opts.radius, rng_u, opts.directions)
     g, _, n, nd = _inner_gradients(
         system,
         K[None],
         V,
-        radius=r,
-        oracle=oracle,
-        horizon=horizon,
-        two_point=two_point,
-        baseline=baseline,
+        options=opts,
         paths=(np.zeros(1, dtype=np.int64), G) if G else None,
         rng=rng_j,
-        divergence_bound=divergence_bound,
-        precision=precision,
     )
     return GradientEstimate(g[0], n, nd)
 
@@ -494,25 +471,32 @@ class MetaGradientEstimate:
     used: int
 
 
+@dataclass(frozen=True, eq=False)
+class _MetaTerm:
+    """One batch member's term of Algorithm 2 (:func:`_meta_one`)."""
+
+    gradient: NDArray[np.float64]
+    rollouts: int
+    inner_diverged: int
+    outer_diverged: int
+    used: int
+
+
 def _meta_one(
     system: Task,
     K: NDArray[np.float64],
     *,
     eta: float,
-    D: int,
-    M: int,
-    r: float,
-    horizon: int,
-    oracle: str,
-    two_point: bool,
-    baseline: bool,
-    directions: str,
-    common_noise: int,
+    options: EstimatorOptions,
     rng: np.random.Generator,
-    divergence_bound: float,
-    precision: str = "float64",
-) -> tuple[NDArray[np.float64], int, int, int, int]:
+) -> _MetaTerm:
+    """Algorithm 2 for one system of the batch: its term ``(dk / r^2) (1/D) sum_d J_hat(K_d^i) U_d``
+    (or the two-point / baseline-subtracted variant of ``options``)."""
     k, d = system.k, system.d
+    D, M, r = options.num_meta_samples, options.num_inner_samples, options.radius
+    directions = options.directions
+    two_point = options.variant == "two_point"
+    baseline = options.variant == "baseline_subtracted"
     c = d * k / r**2
     rng_u, rng_out, rng_chunks = rng.spawn(3)
     U = sample_directions(1, D, k, d, r, rng_u, directions)[0]
@@ -522,7 +506,7 @@ def _meta_one(
     Dh = Kh.shape[0]
     # common noise: G inner paths per outer sample (shared by both sides of a pair) and the
     # centre's own, all drawn from one stream whatever the chunking
-    G = common_noise
+    G = options.common_noise
     row_paths = np.arange(Dh, dtype=np.int64) % D if two_point else np.arange(Dh, dtype=np.int64)
     # chunks of meta-samples of a size fixed by (M, k, d, two_point) only: reproducible
     per = M * k * d * (2 if two_point else 1)
@@ -534,23 +518,12 @@ def _meta_one(
     for ci, lo in enumerate(range(0, Dh, step)):
         crng = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(ci,)))
         rng_v, rng_j = crng.spawn(2)
-        if common_noise:
+        if G:
             rng_j = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(2**32,)))
         Kc = Kh[lo : lo + step]
         V = sample_directions(Kc.shape[0], M, k, d, r, rng_v, directions)
         g, count, n, nd = _inner_gradients(
-            system,
-            Kc,
-            V,
-            radius=r,
-            oracle=oracle,
-            horizon=horizon,
-            two_point=two_point,
-            baseline=baseline,
-            paths=(row_paths[lo : lo + step], G) if G else None,
-            rng=rng_j,
-            divergence_bound=divergence_bound,
-            precision=precision,
+            system, Kc, V, options=options, paths=(row_paths[lo : lo + step], G) if G else None, rng=rng_j
         )
         adapted[lo : lo + step] = Kc - eta * g  # eq. (onestepinalgo)
         inner_ok[lo : lo + step] = count > 0
@@ -571,12 +544,12 @@ def _meta_one(
     out = query_costs(
         system,
         queries,
-        oracle=oracle,
-        horizon=horizon,
+        oracle=options.oracle,
+        horizon=options.horizon,
         rng=rng_out,
-        divergence_bound=divergence_bound,
+        divergence_bound=options.divergence_bound,
         paths=outer_paths,
-        precision=precision,
+        precision=options.precision,
     )
     rollouts += queries.shape[0]
     ok = ~out.diverged
@@ -590,7 +563,7 @@ def _meta_one(
         grad, used = _zo_average(c, U, out.costs[:D], ok[:D], out.costs[centre], ok[centre], half=False)
     else:
         grad, used = _zo_average(c, U, out.costs, ok)
-    return grad, rollouts, inner_div, out.n_diverged, int(used)
+    return _MetaTerm(grad, rollouts, inner_div, out.n_diverged, int(used))
 
 
 def estimate_meta_gradient(
@@ -611,6 +584,7 @@ def estimate_meta_gradient(
     precision: str = "float64",
     rng: np.random.Generator | int | None = None,
     divergence_bound: float = DIVERGENCE_BOUND,
+    options: EstimatorOptions | None = None,
 ) -> MetaGradientEstimate:
     """Algorithm 2 (Meta-Gradient Estimation), as written in the paper.
 
@@ -645,14 +619,15 @@ def estimate_meta_gradient(
     oracle : {"rollout", "expected", "ergodic"}
         Cost oracle for every query, inner and outer (module docstring).
     two_point : bool
-        Antithetic variant at both levels: the inner estimates are two-point, and the outer
-        average is ``(dk / (2 r^2)) (J_i((K+U_d)^i) - J_i((K-U_d)^i)) U_d``.
+        The two-point (antithetic) variant at both levels: the inner estimates are two-point,
+        and the outer average is ``(dk / (2 r^2)) (J_i((K+U_d)^i) - J_i((K-U_d)^i)) U_d``.
     baseline : bool
-        Baseline at both levels: the inner estimates are ``(dk / r^2) (J(K_d + V) - J(K_d)) V``
-        and the outer average is ``(dk / r^2) (J_i(K_d^i) - J_i(K^i)) U_d`` with ``K^i`` the
-        centre ``K`` adapted by its own, independent inner estimate (an extra outer sample with
-        ``U = 0``); unbiased since ``K^i`` is independent of ``U_d``. If the centre's query
-        diverged no sample is used (``used = 0``).
+        The baseline-subtracted variant at both levels (not with ``two_point``): the inner
+        estimates are ``(dk / r^2) (J(K_d + V) - J(K_d)) V`` and the outer average is
+        ``(dk / r^2) (J_i(K_d^i) - J_i(K^i)) U_d`` with ``K^i`` the centre ``K`` adapted by its
+        own, independent inner estimate (an extra outer sample with ``U = 0``); unbiased since
+        ``K^i`` is independent of ``U_d``. If the centre's query diverged no sample is used
+        (``used = 0``).
     directions : {"iid", "orthogonal", "antithetic"}
         How the outer ``U_d`` and each outer sample's inner ``V`` are drawn (module docstring).
     common_noise : int
@@ -665,6 +640,9 @@ def estimate_meta_gradient(
         Each batch member gets an independent child stream (``rng.spawn``).
     divergence_bound : float
         See :func:`~lqr_meta_analysis.tasks.simulator.rollout_costs`.
+    options : EstimatorOptions, optional
+        All the options above but ``eta`` and ``rng`` as one value (``clip`` is not used); the
+        keywords then keep their defaults.
 
     Returns
     -------
@@ -685,45 +663,41 @@ def estimate_meta_gradient(
     K = as_gain(K, S.k, S.d)
     eta = float(eta)
     if not (np.isfinite(eta) and eta >= 0):
-        raise ValueError(f"inner step eta must be finite and >= 0, got {eta!r}")
-    D = _positive_int(num_meta_samples, "num_meta_samples")
-    M = _positive_int(num_inner_samples, "num_inner_samples")
-    r = _positive_float(radius, "radius")
-    _check_oracle(oracle, S)
-    n_paths = _check_options(S, two_point, baseline, directions, common_noise, oracle)
-    if batch_size is None:
+        raise ValidationError(f"inner step eta must be finite and >= 0, got {eta!r}")
+    opts = _resolve(
+        options,
+        estimate_meta_gradient,
+        num_meta_samples=num_meta_samples,
+        num_inner_samples=num_inner_samples,
+        radius=radius,
+        horizon=horizon,
+        batch_size=batch_size,
+        oracle=oracle,
+        two_point=two_point,
+        baseline=baseline,
+        directions=directions,
+        common_noise=common_noise,
+        precision=precision,
+        divergence_bound=divergence_bound,
+    )
+    _check_tasks(S, opts)
+    if opts.batch_size is None:
         members = list(range(len(S)))
         weights = np.asarray(S.weights, dtype=np.float64)
     else:
-        b = _positive_int(batch_size, "batch_size")
+        b = opts.batch_size
         members = [int(i) for i in rng.choice(len(S), size=b, replace=True, p=S.weights)]
         weights = np.full(b, 1.0 / b)
     children = rng.spawn(len(members))
     per = np.empty((len(members), S.k, S.d))
     rollouts = inner_div = outer_div = used = 0
     for j, (i, child) in enumerate(zip(members, children, strict=True)):
-        G, n, nd_in, nd_out, u = _meta_one(
-            S[i],
-            K,
-            eta=eta,
-            D=D,
-            M=M,
-            r=r,
-            horizon=horizon,
-            oracle=oracle,
-            two_point=two_point,
-            baseline=baseline,
-            directions=directions,
-            common_noise=n_paths,
-            rng=child,
-            divergence_bound=divergence_bound,
-            precision=precision,
-        )
-        per[j] = G
-        rollouts += n
-        inner_div += nd_in
-        outer_div += nd_out
-        used += u
+        term = _meta_one(S[i], K, eta=eta, options=opts, rng=child)
+        per[j] = term.gradient
+        rollouts += term.rollouts
+        inner_div += term.inner_diverged
+        outer_div += term.outer_diverged
+        used += term.used
     grad = np.einsum("b,bij->ij", weights, per)
     return MetaGradientEstimate(
         gradient=grad,

@@ -15,13 +15,32 @@ Files (all written atomically):
     ``lqr-meta/train-summary`` (``learner.run_summary``)
 
 A :class:`RunFolder` without a path keeps the history in memory and only shows progress.
+
+Reading: :meth:`RunFolder.load` is the one reader of a run folder (used by ``train(resume=True)``,
+``lqr-meta train --resume``, ``lqr-meta report RUN_DIR`` and
+:func:`lqr_meta_analysis.report.render_run`). It reads every file above that exists with the
+strict JSON reader of :mod:`lqr_meta_analysis.io` (no NaN, UTF-8, the ``format`` and ``version``
+of each document checked) into one :class:`RunContents` value, and reports a malformed file or
+history line as one :class:`~lqr_meta_analysis.errors.FileFormatError` naming the file (and the
+line). Folders written by version 0.1 read the same.
+
+A torn last line of ``history.jsonl`` (not valid JSON and without its final newline) is an error
+too, except for resuming (``torn_tail="drop"``): this writer replaces ``history.jsonl``
+atomically, so it never leaves a torn line itself, but a copy or sync cut short, or a writer that
+appends, does. The line can only be the newest row, and resuming rewrites the history at its
+next checkpoint, so it is dropped with a :class:`RuntimeWarning` naming the file and line, and
+only if the rows before it still hold every iteration before the checkpoint (otherwise the
+error). Any other unreadable line stops the resume with the error.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
+import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -35,10 +54,117 @@ from .._core.values import to_jsonable
 from ..errors import FileFormatError, ValidationError
 from .config import TrainConfig
 
-__all__ = ["CHECKPOINT_FORMAT", "SUMMARY_FORMAT", "RunFolder"]
+__all__ = ["CHECKPOINT_FORMAT", "SUMMARY_FORMAT", "TORN_TAIL", "Checkpoint", "RunContents", "RunFolder"]
 
 CHECKPOINT_FORMAT = "lqr-meta/checkpoint"
 SUMMARY_FORMAT = "lqr-meta/train-summary"
+#: What :meth:`RunFolder.load` does with a torn last line of ``history.jsonl``.
+TORN_TAIL = ("error", "drop")
+
+
+@dataclass(frozen=True, eq=False)
+class Checkpoint:
+    """``checkpoint.json``: the iterate ``K`` after ``iteration`` steps and the configuration.
+
+    Attributes
+    ----------
+    iteration : int
+    K : ndarray, shape (k, d)
+    config : dict
+        The :class:`TrainConfig` fields as written (a folder of an older version may lack the
+        fields added since; they had their defaults then).
+    """
+
+    iteration: int
+    K: NDArray[np.float64]
+    config: dict[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class RunContents:
+    """The files of a run folder (:meth:`RunFolder.load`); None for a file that is absent.
+
+    Attributes
+    ----------
+    path : Path or None
+        The folder; None for contents made in memory (the notebook view of a ``TrainResult``).
+    config : dict or None
+        ``config.json`` (the :class:`TrainConfig` fields).
+    history : tuple of dict or None
+        The rows of ``history.jsonl`` (keys ``trainer.HISTORY_FIELDS``; ``null`` for non-finite
+        numbers), in file order.
+    checkpoint : Checkpoint or None
+    final_gain : ndarray or None
+        ``final_gain.json`` (``lqr-meta/gain``).
+    summary : dict or None
+        ``summary.json`` (``lqr-meta/train-summary``).
+    dropped_line : int or None
+        The torn last line of ``history.jsonl`` left out (``torn_tail="drop"``), if any.
+    """
+
+    path: Path | None
+    config: dict[str, Any] | None
+    history: tuple[dict[str, Any], ...] | None
+    checkpoint: Checkpoint | None
+    final_gain: NDArray[np.float64] | None
+    summary: dict[str, Any] | None
+    dropped_line: int | None = None
+
+    def train_config(self) -> TrainConfig | None:
+        """The :class:`TrainConfig` to resume with: ``config.toml`` when it exists (the copy a
+        person may edit; read now, with :meth:`TrainConfig.from_toml`), else ``config.json``;
+        None without either."""
+        if self.path is not None and (self.path / "config.toml").is_file():
+            return TrainConfig.from_toml(self.path / "config.toml")
+        if self.config is None:
+            return None
+        where = "config" if self.path is None else str(self.path / "config.json")
+        return TrainConfig.from_dict(self.config, source=where)
+
+
+def _json_object(doc: Any, where: Path | str, what: str) -> dict[str, Any]:
+    if not isinstance(doc, dict):
+        raise FileFormatError(f"{where}: expected a JSON object ({what}), got {type(doc).__name__}")
+    return doc
+
+
+def _check_format(doc: dict[str, Any], path: Path, fmt: str) -> None:
+    if doc.get("format") != fmt:
+        raise FileFormatError(f"{path}: not a {fmt} file (format {doc.get('format')!r})")
+    version = doc.get("version")
+    if not (isinstance(version, int) and not isinstance(version, bool) and version == 1):
+        raise FileFormatError(f"{path}: {fmt} version {version!r} is not supported (expected 1)")
+
+
+def _read_checkpoint(path: Path) -> Checkpoint:
+    from ..io import _json_matrix, _read_json
+
+    doc = _json_object(_read_json(path), path, CHECKPOINT_FORMAT)
+    _check_format(doc, path, CHECKPOINT_FORMAT)
+    it = doc.get("iteration")
+    if isinstance(it, bool) or not isinstance(it, int) or it < 0:
+        raise FileFormatError(f"{path}: iteration: expected an integer >= 0, got {it!r}")
+    if "K" not in doc:
+        raise FileFormatError(f"{path}: missing required key 'K'")
+    K = _json_matrix(doc["K"], f"{path}: K")
+    config = _json_object(doc.get("config", {}), f"{path}: config", "the TrainConfig fields")
+    return Checkpoint(iteration=it, K=K, config=config)
+
+
+def _read_history(path: Path, torn_tail: str) -> tuple[tuple[dict[str, Any], ...], int | None]:
+    from ..io import read_json_lines
+
+    lines, dropped = read_json_lines(path, drop_torn_tail=torn_tail == "drop")
+    rows = []
+    for lineno, row in lines:
+        where = f"{path}:{lineno}"
+        if not isinstance(row, dict):
+            raise FileFormatError(f"{where}: expected a JSON object per line, got {type(row).__name__}")
+        it = row.get("iteration")
+        if isinstance(it, bool) or not isinstance(it, int):
+            raise FileFormatError(f"{where}: iteration: expected an integer, got {it!r}")
+        rows.append(row)
+    return tuple(rows), dropped
 
 
 class RunFolder:
@@ -63,6 +189,54 @@ class RunFolder:
     (array([[0.]]), 0)
     """
 
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], *, torn_tail: str = "error") -> RunContents:
+        """Read the run folder ``path`` into one :class:`RunContents` (module docstring).
+
+        Parameters
+        ----------
+        path : path
+        torn_tail : {"error", "drop"}
+            A torn last line of ``history.jsonl``: a FileFormatError (default), or left out
+            (``RunContents.dropped_line`` says which; the caller warns).
+
+        Raises
+        ------
+        FileNotFoundError
+            ``path`` is not a directory.
+        FileFormatError
+            A file of the folder is not valid JSON, not an object of its format or version, or
+            a history line is not a JSON object with an integer ``iteration`` (the message
+            names the file, and the line).
+        ValidationError
+            ``final_gain.json`` holds a non-finite gain.
+        """
+        from ..io import _read_json, load_gain
+
+        if torn_tail not in TORN_TAIL:
+            raise ValueError(f"torn_tail must be one of {list(TORN_TAIL)}, got {torn_tail!r}")
+        d = Path(path)
+        if not d.is_dir():
+            raise FileNotFoundError(2, "not a run directory", str(d))
+        files = {name: d / name for name in ("config.json", "history.jsonl", "checkpoint.json",
+                                              "final_gain.json", "summary.json")}
+        present = {name: p for name, p in files.items() if p.is_file()}
+        config = summary = None
+        if "config.json" in present:
+            config = _json_object(_read_json(present["config.json"]), present["config.json"],
+                                  "the TrainConfig fields")
+        if "summary.json" in present:
+            summary = _json_object(_read_json(present["summary.json"]), present["summary.json"],
+                                   SUMMARY_FORMAT)
+            _check_format(summary, present["summary.json"], SUMMARY_FORMAT)
+        history, dropped = None, None
+        if "history.jsonl" in present:
+            history, dropped = _read_history(present["history.jsonl"], torn_tail)
+        checkpoint = _read_checkpoint(present["checkpoint.json"]) if "checkpoint.json" in present else None
+        final_gain = load_gain(present["final_gain.json"]) if "final_gain.json" in present else None
+        return RunContents(path=d, config=config, history=history, checkpoint=checkpoint,
+                           final_gain=final_gain, summary=summary, dropped_line=dropped)
+
     def __init__(self, path: str | Path | None, config: TrainConfig, *, progress: bool | None = None) -> None:
         self.path = Path(path) if path is not None else None
         self.config = config
@@ -81,12 +255,17 @@ class RunFolder:
     def read_checkpoint(self, k: int, d: int) -> tuple[NDArray[np.float64], int]:
         """``(K, iteration)`` of ``checkpoint.json``; loads the history rows before that iteration.
 
+        The folder is read by :meth:`load` with ``torn_tail="drop"`` (module docstring: a torn
+        last history line is dropped with a :class:`RuntimeWarning` when the rows before the
+        checkpoint are all there).
+
         Raises
         ------
         FileNotFoundError
             No checkpoint.
         FileFormatError
-            Not a checkpoint file.
+            A file of the folder is malformed (not a checkpoint file, a history line that is
+            not valid JSON, ...), or a torn history line hides rows before the checkpoint.
         ValidationError
             The configuration differs from the checkpoint's (other than ``iterations`` and
             ``checkpoint_every``), or ``K`` is not ``(k, d)``.
@@ -94,15 +273,13 @@ class RunFolder:
         if self.path is None:
             raise ValidationError("resume=True needs out_dir")
         ck_path = self.path / "checkpoint.json"
-        try:
-            saved = json.loads(ck_path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(f"{ck_path}: not valid JSON ({exc.msg})") from None
-        if not isinstance(saved, dict) or saved.get("format") != CHECKPOINT_FORMAT:
-            raise FileFormatError(f"{ck_path}: not a {CHECKPOINT_FORMAT} file")
+        run = RunFolder.load(self.path, torn_tail="drop")
+        saved = run.checkpoint
+        if saved is None:
+            raise FileNotFoundError(2, "No such file or directory", str(ck_path))
         mine = self.config.to_dict()
         # a field missing from an older checkpoint had its default value then
-        theirs = TrainConfig().to_dict() | dict(saved.get("config", {}))
+        theirs = TrainConfig().to_dict() | dict(saved.config)
         skip = ("iterations", "checkpoint_every")
         diff = sorted(key for key in mine if key not in skip and theirs.get(key) != mine[key])
         if diff:
@@ -110,12 +287,26 @@ class RunFolder:
                 f"{ck_path}: cannot resume, the configuration differs from the checkpoint in {diff} "
                 "(only iterations and checkpoint_every may change)"
             )
-        start = int(saved["iteration"])
-        K = as_gain(saved["K"], k, d, system=str(ck_path))
-        hist_path = self.path / "history.jsonl"
-        if hist_path.exists():
-            rows = [json.loads(line) for line in hist_path.read_text(encoding="utf-8").splitlines() if line]
-            self.history = [r for r in rows if r["iteration"] < start]
+        start = saved.iteration
+        K = as_gain(saved.K, k, d, system=str(ck_path))
+        if run.history is not None:
+            rows = [dict(r) for r in run.history if r["iteration"] < start]
+            if run.dropped_line is not None:
+                hist_path = self.path / "history.jsonl"
+                if [r["iteration"] for r in rows] != list(range(start)):
+                    raise FileFormatError(
+                        f"{hist_path}:{run.dropped_line}: the last line is cut off (not valid JSON, no "
+                        f"final newline), and the rows before it do not hold every iteration before "
+                        f"the checkpoint ({start}); cannot resume"
+                    )
+                warnings.warn(
+                    f"{hist_path}:{run.dropped_line}: dropped the torn last line (not valid JSON, no "
+                    f"final newline); every row before the checkpoint (iteration {start}) is there, "
+                    "and the history is rewritten at the next checkpoint",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            self.history = rows
         self.start = start
         return K, start
 

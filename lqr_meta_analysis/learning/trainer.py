@@ -68,7 +68,14 @@ from ..tasks.protocol import Task
 from ..tasks.task_set import TaskSet, as_task_set, run_rollouts, task_model
 from .authors import estimate_authors_direction
 from .config import MODEL_FREE_METHODS, TrainConfig
-from .diagnostics import EXACT_FIELDS, ExactReference, _exact_row, exact_diagnostics, exact_reference
+from .diagnostics import (
+    EXACT_FIELDS,
+    SUMMARY_FIELDS,
+    ExactDiagnostics,
+    ExactReference,
+    exact_diagnostics,
+    exact_reference,
+)
 from .estimators import estimate_meta_gradient
 from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder
 
@@ -308,54 +315,73 @@ def iteration_rng(seed: int, n: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n,)))
 
 
+@dataclass(frozen=True, eq=False)
+class _Direction:
+    """The update direction of one iteration (:func:`_direction`).
+
+    Attributes
+    ----------
+    gradient : ndarray, shape (k, d)
+        ``grad_hat L(K_n)`` of Algorithm 3 (or the exact direction of a reference method).
+    rollouts, diverged : int
+        Cost queries of the estimate and those that diverged (0 for the exact methods).
+    usable : bool
+        False if every sample diverged (ZO) or an adapted gain is not stabilizing (exact).
+    """
+
+    gradient: NDArray[np.float64]
+    rollouts: int
+    diverged: int
+    usable: bool
+
+
 def _direction(
     tasks: TaskSet,
     K: NDArray[np.float64],
     cfg: TrainConfig,
     rng: np.random.Generator,
-    diag: dict[str, Any] | None,
-) -> tuple[NDArray[np.float64], int, int, bool]:
-    """The update direction of ``cfg.method`` at ``K``: (direction, rollouts, diverged, usable)."""
-    if cfg.method == "authors":
-        est = estimate_authors_direction(
-            tasks,
-            K,
-            num_meta_samples=cfg.num_meta_samples,
-            num_inner_samples=cfg.num_inner_samples,
-            radius=cfg.radius,
-            horizon=cfg.horizon,
-            clip=cfg.clip or None,
-            rng=rng,
-            divergence_bound=cfg.divergence_bound,
-        )
-        return est.gradient, est.rollouts, est.diverged, est.used > 0
+    diag: ExactDiagnostics | None,
+) -> _Direction:
+    """The update direction of ``cfg.method`` at ``K``: Algorithm 2 for ``zo``/``zo2`` with
+    :meth:`TrainConfig.estimator_options`, the authors' update, or the exact direction in ``diag``."""
     if cfg.method in MODEL_FREE_METHODS:
-        est = estimate_meta_gradient(
-            tasks,
-            K,
-            eta=cfg.eta,
-            num_meta_samples=cfg.num_meta_samples,
-            num_inner_samples=cfg.num_inner_samples,
-            radius=cfg.radius,
-            horizon=cfg.horizon,
-            batch_size=cfg.batch_size,
-            oracle=cfg.oracle,
-            two_point=cfg.method == "zo2",
-            baseline=cfg.baseline,
-            directions=cfg.directions,
-            common_noise=cfg.common_noise,
-            precision=cfg.precision,
-            rng=rng,
-            divergence_bound=cfg.divergence_bound,
-        )
-        return est.gradient, est.rollouts, est.diverged, est.used > 0
+        if cfg.method == "authors":
+            est = estimate_authors_direction(tasks, K, options=cfg.estimator_options(), rng=rng)
+        else:
+            est = estimate_meta_gradient(tasks, K, eta=cfg.eta, options=cfg.estimator_options(), rng=rng)
+        return _Direction(est.gradient, est.rollouts, est.diverged, est.used > 0)
     key = {"maml": "meta_gradient", "fomaml": "fo_gradient", "baseline": "mean_gradient"}[cfg.method]
     if diag is None:
         raise AssertionError("exact methods need the diagnostics")  # pragma: no cover
-    G = diag[key]
+    G = getattr(diag, key)
     if G is None:  # an adapted gain K - eta grad J_i(K) is not stabilizing
-        return np.zeros_like(K), 0, 0, False
-    return G, 0, 0, True
+        return _Direction(np.zeros_like(K), 0, 0, False)
+    return _Direction(G, 0, 0, True)
+
+
+@dataclass(frozen=True, eq=False)
+class _Step:
+    """The outcome of the backtracking of one iteration (:func:`_accept_step`).
+
+    Attributes
+    ----------
+    K : ndarray or None
+        The accepted ``K_{n+1} = K_n - step grad_hat L(K_n)`` (Algorithm 3), None if no step was.
+    step : float
+        The accepted step size (0 if none).
+    backtracks : int
+        Step halvings tried.
+    rollouts : int
+        Rollouts of the stability probe.
+    message : str
+        Why no step was accepted ("" if one was).
+    """
+
+    K: NDArray[np.float64] | None
+    step: float
+    backtracks: int
+    rollouts: int
+    message: str
 
 
 def _accept_step(
@@ -366,8 +392,9 @@ def _accept_step(
     rng: np.random.Generator,
     reference: ExactReference | None,
     n: int,
-) -> tuple[NDArray[np.float64] | None, float, int, int, str]:
-    """Backtracking on ``K - a G``: (new K or None, step, backtracks, probe rollouts, failure message).
+) -> _Step:
+    """Backtracking on ``K - a G``: the new ``K`` (or None), the step, the backtracks, the probe
+    rollouts and the failure message.
 
     The ZO methods probe each candidate with the stream ``rng.spawn(...)[attempt]`` and, with
     ``cost_jump_factor > 0``, the current ``K`` once with the stream after those, flagging a
@@ -402,7 +429,7 @@ def _accept_step(
             bad = [s.label for s in reference.systems if not spectral_radius_of(s.A - s.B @ cand) < 1.0]
             ok, who = not bad, ", ".join(bad)
         if ok:
-            return cand, a, attempt, rollouts, ""
+            return _Step(cand, a, attempt, rollouts, "")
         if cfg.on_divergence == "stop" or attempt == cfg.max_backtracks:
             how = "on_divergence='stop'" if cfg.on_divergence == "stop" else f"after {attempt} step halvings"
             message = (
@@ -410,7 +437,7 @@ def _accept_step(
                 f"(detected {'from rollouts' if model_free else 'exactly'}); "
                 f"stopped {how}; K is the last stable iterate"
             )
-            return None, 0.0, attempt, rollouts, message
+            return _Step(None, 0.0, attempt, rollouts, message)
         a *= 0.5
     raise AssertionError("unreachable")  # pragma: no cover
 
@@ -458,14 +485,15 @@ def meta_step(
     t_diag = time.perf_counter() - t_diag if diag is not None else 0.0
     t0 = time.perf_counter()
     rng_est, rng_probe = rng.spawn(2)
-    G, rollouts, ndiv, usable = _direction(tasks, K, cfg, rng_est, diag)
+    direction = _direction(tasks, K, cfg, rng_est, diag)
+    G, rollouts, ndiv = direction.gradient, direction.rollouts, direction.diverged
     gnorm = float(np.linalg.norm(G))
     row: dict[str, Any] = {"iteration": n}
     if diag is not None and cfg.record_exact:
-        row.update(_exact_row(diag, G))
+        row.update(diag.to_row(G))
     row["grad_norm"] = gnorm
     step, backtracks, nxt = 0.0, 0, state
-    if not usable:
+    if not direction.usable:
         if cfg.method in MODEL_FREE_METHODS:
             message = (
                 f"iteration {n}: every rollout of the meta-gradient estimate diverged near K_n "
@@ -481,14 +509,12 @@ def meta_step(
         message = f"gradient norm {gnorm:.3g} <= tolerance {cfg.tolerance:g} at iteration {n}"
         nxt = replace(state, stop_reason="converged", message=message)
     else:
-        K_new, step, backtracks, probe_rollouts, message = _accept_step(
-            tasks, K, G, cfg, rng_probe, reference, n
-        )
-        rollouts += probe_rollouts
-        if K_new is None:
-            nxt = replace(state, stop_reason="diverged", message=message)
+        accepted = _accept_step(tasks, K, G, cfg, rng_probe, reference, n)
+        step, backtracks, rollouts = accepted.step, accepted.backtracks, rollouts + accepted.rollouts
+        if accepted.K is None:
+            nxt = replace(state, stop_reason="diverged", message=accepted.message)
         else:
-            nxt = TrainState(K=K_new, iteration=n + 1)
+            nxt = TrainState(K=accepted.K, iteration=n + 1)
     row.update(
         step_size=step,
         backtracks=backtracks,
@@ -640,7 +666,9 @@ def run_summary(
 
     ``initial`` and ``final`` hold the exact diagnostics at ``K_0`` and at the final ``K``;
     both are empty (``{}``) for model-free tasks (``exact_diagnostics`` is then false). The
-    canonical hash of the systems is recorded when every task has a model.
+    canonical hash of the systems is recorded when every task has a model. The entries taken
+    from ``result`` alone are :func:`_outcome_summary` (also what a notebook shows of a
+    :class:`TrainResult`).
 
     Not in the paper: the record of a run of Algorithm 3.
     """
@@ -648,19 +676,7 @@ def run_summary(
 
     T = as_task_set(systems)
     models = T.models()
-    hist = result.history
-    first = hist[0] if hist else {}
-    keys = ("cost_ratio", "adapted_cost_ratio", "meta_objective", "exact_grad_norm", "max_rho")
-    fin = result.final
-    initial: dict[str, Any] = {}
-    final: dict[str, Any] = {}
-    if models is not None:
-        G = fin.get("meta_gradient")
-        final = {
-            k: fin.get(k) for k in ("cost_ratio", "adapted_cost_ratio", "meta_objective", "max_rho", "stable")
-        }
-        final["exact_grad_norm"] = float(np.linalg.norm(G)) if G is not None else None
-        initial = {k: to_jsonable(first.get(k)) for k in keys if k in first}
+    outcome = _outcome_summary(result, exact=models is not None)
     facts: dict[str, Any] = {"seed": cfg.seed}
     if models is not None:
         facts["sha256_canonical"] = sha256_systems(models)
@@ -669,14 +685,14 @@ def run_summary(
         "format": SUMMARY_FORMAT,
         "version": 1,
         "method": cfg.method,
-        "stop_reason": result.stop_reason,
-        "message": result.message,
-        "iterations": result.iterations,
+        "stop_reason": outcome["stop_reason"],
+        "message": outcome["message"],
+        "iterations": outcome["iterations"],
         "seconds": seconds,
-        "rollouts": int(sum(r.get("rollouts", 0) for r in hist)),
-        "exact_diagnostics": models is not None,
-        "initial": initial,
-        "final": final,
+        "rollouts": outcome["rollouts"],
+        "exact_diagnostics": outcome["exact_diagnostics"],
+        "initial": outcome["initial"],
+        "final": outcome["final"],
         "systems": T.name,
         "tasks": T.names,
         "n_systems": len(T),
@@ -689,3 +705,30 @@ def run_summary(
     }
 
 
+def _outcome_summary(result: TrainResult, *, exact: bool | None = None) -> dict[str, Any]:
+    """The entries of :func:`run_summary` that depend on ``result`` alone (JSON-able):
+    ``stop_reason``, ``message``, ``iterations``, ``rollouts``, ``exact_diagnostics`` and the
+    exact diagnostics ``initial`` (from history row 0) and ``final``
+    (:meth:`ExactDiagnostics.summary` of ``result.final``), both ``{}`` without models.
+
+    ``exact``: whether every task has a model; default: whether ``result.final`` is non-empty
+    (:func:`train` fills it exactly then).
+    """
+    if exact is None:
+        exact = bool(result.final)
+    hist = result.history
+    first = hist[0] if hist else {}
+    initial: dict[str, Any] = {}
+    final: dict[str, Any] = {}
+    if exact:
+        initial = {k: to_jsonable(first.get(k)) for k in SUMMARY_FIELDS if k in first}
+        final = to_jsonable(ExactDiagnostics.from_dict(result.final).summary())
+    return {
+        "stop_reason": result.stop_reason,
+        "message": result.message,
+        "iterations": result.iterations,
+        "rollouts": int(sum(r.get("rollouts", 0) for r in hist)),
+        "exact_diagnostics": exact,
+        "initial": initial,
+        "final": final,
+    }

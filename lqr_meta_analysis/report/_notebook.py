@@ -56,28 +56,22 @@ def _audit(audit: Any) -> tuple[Document, dict[str, Any]]:
 
 
 def _train(result: Any) -> tuple[Document, dict[str, Any]]:
-    from ._run import build_run_document
+    """The run report of a :class:`TrainResult` in memory: the same :class:`RunContents` a run
+    folder is read into, with the summary entries ``run_summary`` writes from the result."""
+    from ..learning.run_folder import RunContents
+    from ..learning.trainer import _outcome_summary
+    from ._run import build_run_document, run_data
 
-    final = dict(result.final or {})
-    first = result.history[0] if result.history else {}
-    summary = {
-        "stop_reason": result.stop_reason,
-        "iterations": result.iterations,
-        "message": result.message,
-        "initial": {
-            k: first[k]
-            for k in ("cost_ratio", "adapted_cost_ratio", "meta_objective", "exact_grad_norm", "max_rho")
-            if k in first
-        },
-        "final": final,
-    }
-    run = {
-        "history": list(result.history),
-        "summary": summary,
-        "final_gain": {"K": np.asarray(result.K).tolist()},
-        "config": None,
-    }
-    return build_run_document(run), {"sections": ("summary", "curves"), "figures": ("cost-ratio",)}
+    run = RunContents(
+        path=None,
+        config=None,
+        history=tuple(result.history),
+        checkpoint=None,
+        final_gain=np.asarray(result.K),
+        summary=_outcome_summary(result),
+    )
+    doc = build_run_document(run_data(run))
+    return doc, {"sections": ("summary", "curves"), "figures": ("cost-ratio",)}
 
 
 def _systems(S: Any) -> tuple[Document, dict[str, Any]]:

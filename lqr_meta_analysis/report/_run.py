@@ -4,14 +4,18 @@ Reads ``history.jsonl`` (one row per iteration, keys ``learner.HISTORY_FIELDS``:
 ``cost_ratio``, ``adapted_cost_ratio``, ``meta_objective``, ``grad_norm``, ``exact_grad_norm``,
 ``cosine``, ``max_rho``, ``step_size``, ``backtracks``, ``rollouts``, ``diverged``, ``seconds``),
 ``summary.json`` (``lqr-meta/train-summary``), ``final_gain.json`` (``lqr-meta/gain``) and
-``config.json``. Every number in the report has a ``data-path`` into the dict :func:`load_run`
-returns: ``{"history": [...], "summary": {...}, "final_gain": {...}, "config": {...}}``
-(plus ``"audit"`` when an audit is given).
+``config.json``, all through the one reader of a run folder,
+:meth:`lqr_meta_analysis.learning.run_folder.RunFolder.load` (strict: a malformed file or history
+line is a :class:`~lqr_meta_analysis.errors.FileFormatError` naming it). Every number in the report
+has a ``data-path`` into the dict :func:`run_data` makes of the folder's
+:class:`~lqr_meta_analysis.learning.run_folder.RunContents` (:func:`load_run`):
+``{"run_dir": ..., "history": [...], "summary": {...}, "final_gain": {"K": ...}, "config": {...}}``
+(plus ``"audit"`` when an audit is given). The notebook view of a ``TrainResult`` builds the same
+dict from the result (:mod:`._notebook`).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping
@@ -20,14 +24,14 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FileFormatError
+from ..learning.run_folder import RunContents, RunFolder
 from . import figures
 from ._audit import audit_blocks
 from ._common import add_gain, dict_table, is_number, provenance_section
 from ._format import fmt_num
 from ._model import Document, Figure, Section, Table, num, text, user
 
-__all__ = ["load_run", "build_run_document", "history_rows_shown", "MAX_HISTORY_ROWS"]
+__all__ = ["load_run", "run_data", "build_run_document", "history_rows_shown", "MAX_HISTORY_ROWS"]
 
 #: Rows of the history table (first, last, and evenly spaced between).
 MAX_HISTORY_ROWS = 16
@@ -47,53 +51,37 @@ HISTORY_COLUMNS = (
 )
 
 
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise FileFormatError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+def run_data(run: RunContents) -> dict[str, Any]:
+    """The dict a run report is built from (its ``data-path`` values point into it):
+    ``run_dir``, ``history``, ``summary``, ``final_gain`` (``{"K": ...}``) and ``config``
+    (``config.json``, else the summary's copy)."""
+    config = run.config
+    if config is None and isinstance(run.summary, Mapping):
+        config = run.summary.get("config")
+    return {
+        "run_dir": "" if run.path is None else str(run.path),
+        "history": [dict(row) for row in run.history or ()],
+        "summary": run.summary,
+        "final_gain": None if run.final_gain is None else {"K": np.asarray(run.final_gain).tolist()},
+        "config": config,
+    }
 
 
 def load_run(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a run directory into one dict (``history`` required; the other files optional).
+    """Read a run directory (:meth:`RunFolder.load`) into the dict of :func:`run_data`
+    (``history`` required; the other files optional).
 
     Raises
     ------
     FileNotFoundError
         No ``run_dir`` or no ``history.jsonl`` in it.
     FileFormatError
-        A line of ``history.jsonl`` or a JSON file does not parse.
+        A line of ``history.jsonl`` or a file of the run does not parse (the message names it).
     """
-    d = Path(run_dir)
-    if not d.is_dir():
-        raise FileNotFoundError(2, "not a run directory", str(d))
-    hist_path = d / "history.jsonl"
-    if not hist_path.is_file():
-        raise FileNotFoundError(2, "run directory has no history.jsonl", str(hist_path))
-    history = []
-    for lineno, line in enumerate(hist_path.read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(f"{hist_path}:{lineno}: not valid JSON ({exc.msg})") from None
-        if not isinstance(row, dict):
-            raise FileFormatError(
-                f"{hist_path}:{lineno}: expected a JSON object per line, got {type(row).__name__}"
-            )
-        history.append(row)
-    run: dict[str, Any] = {"run_dir": str(d), "history": history}
-    for key, name in (
-        ("summary", "summary.json"),
-        ("final_gain", "final_gain.json"),
-        ("config", "config.json"),
-    ):
-        p = d / name
-        run[key] = _read_json(p) if p.is_file() else None
-    if run["config"] is None and isinstance(run["summary"], Mapping):
-        run["config"] = run["summary"].get("config")
-    return run
+    run = RunFolder.load(run_dir)
+    if run.history is None:
+        raise FileNotFoundError(2, "run directory has no history.jsonl", str(Path(run_dir) / "history.jsonl"))
+    return run_data(run)
 
 
 def history_rows_shown(n: int, limit: int = MAX_HISTORY_ROWS) -> list[int]:
