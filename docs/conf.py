@@ -50,6 +50,80 @@ numpydoc_show_class_members = False
 numpydoc_class_members_toctree = False
 numpydoc_validation_checks: set[str] = set()
 
+# The API pages, one per role, in layer order (api/index.rst links them; each page is one
+# recursive autosummary of its folder). Private modules (a leading underscore) and the deprecated
+# module paths of 0.1 (lqr_meta_analysis/_deprecated.py) are not walked by autosummary.
+
+
+def _is_public(modname: str) -> bool:
+    return not any(part.startswith("_") for part in modname.split(".")[1:])
+
+
+def _reexports() -> dict[str, dict[str, list[str]]]:
+    """Classes and functions in a public module's ``__all__`` that are defined in a private module.
+
+    Autosummary documents the names a module defines (``autosummary_ignore_module_all``); a name
+    re-exported from a private module (``certify.MethodOutcome`` from ``certify/_result.py``) would
+    have no page. The module template (_templates/autosummary/api-module.rst) lists these too.
+    An object re-exported by several modules is listed once, at the first (``to_jsonable`` at
+    ``certify``, not also at ``sweep``): two pages of one object break viewcode's back links.
+    """
+    import importlib
+    import inspect
+    import pkgutil
+
+    found: dict[str, dict[str, list[str]]] = {}
+    seen: set[int] = set()
+    pkg = lqr_meta_analysis
+    names = [pkg.__name__] + [m.name for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + ".")]
+    for modname in filter(_is_public, names):
+        module = importlib.import_module(modname)
+        for name in getattr(module, "__all__", ()):
+            obj = getattr(module, name, None)
+            home = getattr(obj, "__module__", None) or ""
+            if not home.startswith(pkg.__name__) or _is_public(home) or id(obj) in seen:
+                continue
+            seen.add(id(obj))
+            if inspect.isclass(obj):
+                kind = "exceptions" if issubclass(obj, BaseException) else "classes"
+            elif callable(obj):
+                kind = "functions"
+            else:
+                continue  # constants have no page (the module's docstring names them)
+            found.setdefault(modname, {}).setdefault(kind, []).append(name)
+    return found
+
+
+autosummary_context = {"reexports": _reexports()}
+
+#: api/index.rst: the line replaced by the table of the names importable from the top.
+FACADE_MARKER = ".. lqr-meta-facade-table"
+
+
+def _facade_table() -> str:
+    """An autosummary table of ``lqr_meta_analysis.__all__``, each name at its defining module."""
+    import inspect
+
+    names, modules = [], []
+    for name in lqr_meta_analysis.__all__:
+        obj = getattr(lqr_meta_analysis, name)
+        if inspect.ismodule(obj):
+            modules.append(obj.__name__)
+        else:
+            names.append(f"{obj.__module__}.{name}")
+    names.sort(key=lambda t: (t.rsplit(".", 1)[0], t.lower()))  # grouped by defining module
+    lines = [".. py:currentmodule:: None", "", ".. autosummary::", "   :nosignatures:", ""]
+    lines += [f"   ~{t}" for t in names + sorted(modules)]
+    return "\n".join(lines) + "\n"
+
+
+def _insert_facade_table(app, docname, source) -> None:  # noqa: ANN001 (Sphinx callback)
+    if docname == "api/index":
+        source[0] = "\n".join(
+            _facade_table() if line.startswith(FACADE_MARKER) else line for line in source[0].split("\n")
+        )
+
+
 # --- notebooks -------------------------------------------------------------------------------
 nb_execution_mode = "force"  # every build runs every tutorial (quick sizes)
 nb_execution_in_temp = True  # files the tutorials write go to a scratch folder
@@ -86,7 +160,7 @@ html_static_path = ["_static"]
 html_css_files = ["custom.css"]
 html_theme_options = {
     "navigation_with_keys": False,
-    "header_links_before_dropdown": 3,  # the file-format pages go under "More"
+    "header_links_before_dropdown": 4,  # the changelog and the file-format pages go under "More"
     "show_toc_level": 2,
     "footer_start": ["copyright"],
     "footer_end": ["sphinx-version"],
@@ -96,4 +170,5 @@ html_show_sourcelink = False
 
 
 def setup(app):  # noqa: ANN001, ANN201
+    app.connect("source-read", _insert_facade_table)
     app.connect("build-finished", _copy_mathjax)

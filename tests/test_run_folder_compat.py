@@ -101,7 +101,9 @@ def test_a_v0_1_check_json_is_rendered_and_the_check_writes_the_same_json(tmp_pa
     assert parse_html((tmp_path / "check.html").read_text()).verdict_text.startswith("CERTIFIED")
     out = tmp_path / "check.json"
     assert main(["check", "paper-2x2", "--json", str(out), "--seed", "0"]) == 0
-    old, new = json.loads(old_path.read_text()), json.loads(out.read_text())
+    # the one intended change: the messages name the checker at its 0.2 path
+    moved = old_path.read_text().replace("checker certcheck.py", "checker certify/standalone.py")
+    old, new = json.loads(moved), json.loads(out.read_text())
     assert list(new) == list(old)
     assert _without_times(new) == _without_times(old)
 

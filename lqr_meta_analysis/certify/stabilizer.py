@@ -887,7 +887,7 @@ def _with_proof(
     if proof is None:
         return cert
     if proof.proved:
-        note = "; proved in exact rational arithmetic (independent checker certcheck.py)"
+        note = "; proved in exact rational arithmetic (independent checker certify/standalone.py)"
     else:
         note = f"; not proved exactly ({proof.reason}), so the verdict rests on floating point"
     return replace(cert, proof=proof, message=cert.message + note)
