@@ -25,6 +25,10 @@ by the other readers) records how an identified system's ``A, B`` were estimated
                      "nonlinear_fraction": 0.003,
                      "noise_ratio": null, "noise_pvalue": null}}
 
+``metric`` (``(d + k) x (d + k)``) and ``gamma`` (>= 0), written since 0.2.0, describe the matrix
+ellipsoid ``E metric E^T <= gamma I`` of the error ``E = [A_hat - A, B_hat - B]`` (same
+confidence; :mod:`lqr_meta_analysis.certify.ellipsoid`).
+
 ``eps`` (>= 0), ``confidence`` (in (0, 1)) and ``samples`` (a positive integer) are required:
 ``||[A_hat - A, B_hat - B]||_2 <= eps`` with probability ``confidence``
 (:mod:`lqr_meta_analysis.sysid.least_squares`). The others are optional; numbers in ``diagnostics`` may be
@@ -97,7 +101,8 @@ VERSION = 1
 _MATRICES = ("A", "B", "Q", "R", "Psi", "Sigma0")
 _SYSTEM_KEYS = frozenset(("name", *_MATRICES, "weight", "identification"))
 _ID_KEYS = frozenset(
-    ("eps", "confidence", "samples", "noise_cov", "noise_known", "gram_min_eig", "diagnostics")
+    ("eps", "confidence", "samples", "noise_cov", "noise_known", "gram_min_eig", "diagnostics", "metric",
+     "gamma")
 )
 _DIAG_KEYS = frozenset(ResidualDiagnostics.__dataclass_fields__)
 _TOP_KEYS = frozenset(("format", "version", "name", "systems"))
@@ -332,6 +337,14 @@ def _identification_from_json(value: Any, where: str, d: int) -> IdentificationR
         noise_cov = _json_matrix(value["noise_cov"], f"{where}.noise_cov")
         if noise_cov.shape != (d, d):
             raise FileFormatError(f"{where}.noise_cov: shape {noise_cov.shape}, expected ({d}, {d})")
+    metric = None
+    if value.get("metric") is not None:
+        metric = _json_matrix(value["metric"], f"{where}.metric")
+        if metric.shape[0] != metric.shape[1] or metric.shape[0] <= d:
+            raise FileFormatError(f"{where}.metric: shape {metric.shape}, expected (d + k, d + k)")
+    gamma = _json_number(value.get("gamma"), f"{where}.gamma", nullable=True)
+    if not (math.isnan(gamma) or gamma >= 0):
+        raise FileFormatError(f"{where}.gamma: must be >= 0, got {gamma!r}")
     diagnostics = None
     diag = value.get("diagnostics")
     if diag is not None:
@@ -361,6 +374,8 @@ def _identification_from_json(value: Any, where: str, d: int) -> IdentificationR
         noise_known=_json_bool(value.get("noise_known", False), f"{where}.noise_known"),
         gram_min_eig=_json_number(value.get("gram_min_eig"), f"{where}.gram_min_eig", nullable=True),
         diagnostics=diagnostics,
+        metric=metric,
+        gamma=gamma,
     )
 
 
@@ -379,6 +394,9 @@ def identification_to_dict(record: IdentificationRecord) -> dict[str, Any]:
         "gram_min_eig": num(record.gram_min_eig),
         "diagnostics": None,
     }
+    if record.metric is not None:  # the matrix ellipsoid (additive keys, written since 0.2.0)
+        out["metric"] = np.asarray(record.metric).tolist()
+        out["gamma"] = num(record.gamma)
     dg = record.diagnostics
     if dg is not None:
         out["diagnostics"] = {

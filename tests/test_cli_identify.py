@@ -74,12 +74,19 @@ def test_check_tasks_certifies_with_confidence(plants, capsys):
     stdout = capsys.readouterr().out
     assert code == 0 and stdout.startswith("CERTIFIED")
     data = json.loads(js.read_text())
-    assert data["format"] == "lqr-meta/robust-check" and data["result"]["confidence"] == pytest.approx(0.9)
-    K = np.array(data["result"]["K"])
+    assert data["format"] == "lqr-meta/robust-check" and data["version"] == 2
+    result = data["result"]
+    assert result["confidence"] == pytest.approx(0.9) and result["decided_by"] == "ellipsoid_synthesis"
+    assert "consistent with the data at confidence 0.9" in result["covers"]
+    K = np.array(result["K"])
     for s in examples.load("paper-1x1"):
         assert abs(s.A[0, 0] - s.B[0, 0] * K[0, 0]) < 1
-    m = data["result"]["margins"][0]
-    assert m["margin"] == pytest.approx(1 - m["eps"] * m["hinf"])
+    lmi = result["methods"]["ellipsoid_synthesis"]
+    assert lmi["proof"]["proved"] and all(m["ok"] and m["margin"] > 0 for m in lmi["margins"])
+    assert result["methods"]["small_gain"]["status"] == "skipped"
+    # the identified ellipsoids are inside the small-gain balls: radius <= eps
+    for m, r in zip(result["models"], data["identification"]["systems"], strict=True):
+        assert m["ball_radius"] <= r["eps"] * (1 + 1e-9)
 
 
 def test_check_tasks_refuted_models(plants, capsys):
@@ -117,7 +124,7 @@ def test_check_tasks_given_gain_verdict(plants, capsys):
     code = main([*argv, "--json", str(plants / "rc.json")])
     out = capsys.readouterr().out
     given = json.loads((plants / "rc.json").read_text())["result"]["given"]
-    assert code in (0, 2) and "given gain: REFUTED" in out
+    assert code in (0, 2) and "given gain (small_gain): REFUTED" in out
     assert given["status"] == "refuted" and given["confidence"] == pytest.approx(0.99)
     true = {s.label: s for s in examples.load("paper-1x1")}
     for name in given["refuted_systems"]:
@@ -135,3 +142,58 @@ def test_identified_file_is_a_systems_file(plants):
     out = plants / "id.json"
     assert main(["identify", "--tasks", "cli_plants:tasks", "-o", str(out), "--samples", "20"]) == 0
     assert len(load_systems(out)) == 5
+
+
+def test_check_tasks_certificate_verifies_and_tampering_fails(plants, capsys):
+    """``check --tasks --certificate`` writes the data certificate; ``verify`` proves it, against
+    the identified file too, and rejects a tampered K, multiplier, W or C with one line."""
+    import copy
+
+    cert = plants / "cert.json"
+    argv = ["check", "--tasks", "cli_plants:tasks", "--samples", "40", "--certificate", str(cert)]
+    assert main(argv) == 0
+    capsys.readouterr()
+    doc = json.loads(cert.read_text())
+    assert doc["claim"] == "robust_stabilizer" and doc["robust"]["method"] == "ellipsoid_synthesis"
+    assert main(["verify", str(cert)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("PROVED: K stabilizes every [A, B] with") and "5 model sets" in out
+    ident = plants / "id.json"  # the same identification (same seed and options) as a systems file
+    assert main(["identify", "--tasks", "cli_plants:tasks", "--samples", "40", "-o", str(ident)]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(cert), str(ident)]) == 0
+    capsys.readouterr()
+
+    def tampered(edit) -> str:
+        t = copy.deepcopy(doc)
+        edit(t)
+        path = plants / "t.json"
+        path.write_text(json.dumps(t))
+        assert main(["verify", str(path)]) == 1
+        out = capsys.readouterr().out
+        assert out.count("\n") == 1 and out.startswith("NOT PROVED: ")
+        return out
+
+    K = float(doc["robust"]["K"][0][0].split("/")[0]) / float(doc["robust"]["K"][0][0].split("/")[1])
+    assert "> 0 fails" in tampered(lambda t: t["robust"]["K"].__setitem__(0, [str(4 * K)]))
+    assert "> 0 fails" in tampered(lambda t: t["robust"]["mu"].__setitem__(2, "0"))
+    bigger = 1e6.hex()
+    assert "sha256" in tampered(lambda t: t["models"]["items"][1]["C"].__setitem__(0, [bigger]))
+    assert "sha256" in tampered(lambda t: t["models"]["items"][0]["W"][0].__setitem__(0, 1.0.hex()))
+
+
+def test_identify_says_why_rollouts_look_nonlinear(plants, capsys):
+    """Open-loop unstable plants excited at K = 0 grow: the warning says to pass --excite-gain."""
+    (plants / "unstable.py").write_text(
+        "import lqr_meta_analysis as lm\n"
+        "def tasks():\n"
+        "    A, B = [[1.3, 0.1], [0.0, 1.2]], [[0.0], [1.0]]\n"
+        "    return [lm.LQRSystem(A, B, name=f'U{i}') for i in range(2)]\n"
+    )
+    try:
+        assert main(["identify", "--tasks", "unstable:tasks", "-o", str(plants / "u.json"),
+                     "--horizon", "40"]) == 0
+    finally:
+        sys.modules.pop("unstable", None)
+    err = capsys.readouterr().err
+    assert err.count("the rollouts grow under K = 0") == 2 and "--excite-gain" in err

@@ -33,7 +33,7 @@ from .proof import (
 NOT_CHECKABLE = "not checkable by the standalone checker"
 
 __all__ = ["NOT_CHECKABLE", "Proof", "prove_verdict", "unproved", "systems_block", "certificate_document",
-           "write_certificate"]
+           "data_certificate_document", "write_certificate"]
 
 @dataclass(frozen=True)
 class Proof:
@@ -178,6 +178,40 @@ def certificate_document(systems, proof: Proof, *, provenance: dict | None = Non
         "reason": proof.reason,
         "systems": systems_block(systems),
         key: proof.block,
+    }
+    if provenance is not None:
+        doc["provenance"] = provenance
+    return doc
+
+
+def data_certificate_document(cert, *, name: str | None = None, provenance: dict | None = None) -> dict:
+    """The ``lqr-meta/certificate`` v1 document of a proved data certificate
+    (:class:`~.ellipsoid.DataCertificate`): claim ``robust_stabilizer``, the model centers as the
+    systems, each task's ``W_i`` and ``C_i`` in ``models``, the exact ``K``, ``Y_i``, ``mu_i``."""
+    from ..systems import LQRSystem, SystemSet
+
+    if cert.proof is None or not cert.proof.proved:
+        raise ValueError(f"nothing to write: the data certificate is {cert.status} and not proved exactly")
+    centers = SystemSet([LQRSystem(m.A_hat, m.B_hat, name=m.name) for m in cert.models], name=name)
+
+    def hexes(M) -> list[list[str]]:
+        return [[float(x).hex() for x in r] for r in M]
+
+    items = [{"name": m.name, "W": hexes(m.W), "C": hexes(m.C), "confidence": m.confidence,
+              "source": m.source, "flagged": m.flagged} for m in cert.models]
+    exact = [(certcheck.matrix(it["W"], m.d + m.k, m.d + m.k, "W"), certcheck.matrix(it["C"], m.d, m.d, "C"))
+             for it, m in zip(items, cert.models, strict=True)]
+    doc = {
+        "format": certcheck.FORMAT,
+        "version": certcheck.VERSION,
+        "claim": "robust_stabilizer",
+        "verdict": "proved",
+        "reason": cert.proof.reason,
+        "confidence": cert.confidence,
+        "covers": cert.covers,
+        "systems": systems_block(centers),
+        "models": {"items": items, "sha256": certcheck.models_sha256(exact)},
+        "robust": {"kind": "ellipsoid", "method": cert.method, **cert.proof.evidence_block()},
     }
     if provenance is not None:
         doc["provenance"] = provenance

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Independent checker of ``lqr-meta/certificate`` v1 files (docs/certificate-schema.md).
 
-Usage: ``python certcheck.py CERT.json`` (exit 0: the certificate proves its claim; 1: it does
+Usage: ``python standalone.py CERT.json`` (exit 0: the certificate proves its claim; 1: it does
 not, with one line saying why; 65: malformed file; 66: unreadable file).
 
 This file is the whole trusted base: it imports only the standard library (and python-flint,
@@ -16,6 +16,16 @@ Claims and what is checked, for systems ``x+ = A_i x + B_i u`` and gains ``u = -
     (``A_Ki = A_i - B_i K``), hence ``rho(A_Ki) < 1`` for every ``i`` (discrete Lyapunov
     theorem); with ``gamma`` also ``gamma^2 P_i - A_Ki^T P_i A_Ki >= 0``, hence
     ``rho(A_Ki) <= gamma``. Definiteness is decided by fraction-free symmetric elimination.
+``robust_stabilizer`` by ``ellipsoid`` (a certificate from data)
+    The systems are model centers ``Th_i = [A_i, B_i]``; ``models`` gives each a metric ``W_i``
+    and a size ``C_i`` (float64 data, hashed like the systems): the models consistent with task
+    ``i``'s data are the ``[A, B]`` with ``([A, B] - Th_i) W_i ([A, B] - Th_i)^T <= C_i``. With
+    ``K``, ``Y_i = Y_i^T`` and ``mu_i >= 0``, the matrix
+    ``[[Y_i - mu_i C_i, Th_i W_K, 0], [W_K^T Th_i^T, Y_i, W_K^T], [0, W_K, mu_i W_i]]``
+    (``W_K = [Y_i; -K Y_i]``) is shown positive definite; by Petersen's lemma
+    ``Y_i - A_K Y_i A_K^T > 0`` then holds for every model of the set (``A_K = A - B K``), so
+    ``K`` stabilizes all of them. The probability that the true systems lie in the sets is the
+    writer's statement (``confidence``), not checked here.
 ``no_common_stabilizer`` by ``motzkin``
     Strict rows ``f_j(K) > 0``, each *recomputed here from the systems data* for its named
     family, that every stabilizing ``K`` satisfies, and multipliers ``y_j >= 0``, not all 0, such
@@ -289,6 +299,44 @@ def lyapunov_failure(A: Matrix, B: Matrix, K: Matrix, P: Matrix, gamma: Fraction
     return None
 
 
+def ellipsoid_failure(Th: Matrix, W: Matrix, C: Matrix, K: Matrix, Y: Matrix, mu: Fraction) -> str | None:
+    """None if the robust LMI ``M > 0`` holds exactly, else the condition that fails, where
+
+    ``M = [[Y - mu C, Th W_K, 0], [W_K^T Th^T, Y, W_K^T], [0, W_K, mu W]]``, ``W_K = [Y; -K Y]``
+    (``Th`` is ``d x n``, ``W`` ``n x n``, ``C`` ``d x d``, ``K`` ``k x d``, ``Y`` ``d x d``). With
+    ``Y = Y^T`` and ``mu >= 0`` it means (Petersen's lemma, docs/certificate-schema.md) that
+    ``Y - A_K Y A_K^T > 0`` for every ``[A, B]`` with ``([A, B] - Th) W ([A, B] - Th)^T <= C``,
+    ``A_K = A - B K``: ``P = Y^-1`` proves ``rho(A_K) < 1`` for all of them.
+    """
+    d = len(Y)
+    if any(Y[r][c] != Y[c][r] for r in range(d) for c in range(r)):
+        return "Y_i = Y_i^T"
+    if mu < 0:
+        return "mu_i >= 0"
+    n = len(W)
+    KY = [[sum((K[r][j] * Y[j][c] for j in range(d)), Fraction(0)) for c in range(d)] for r in range(len(K))]
+    WK = [list(r) for r in Y] + [[-x for x in r] for r in KY]  # n x d
+    TW = [[sum((Th[r][j] * WK[j][c] for j in range(n)), Fraction(0)) for c in range(d)] for r in range(d)]
+    size = 2 * d + n
+    M = [[Fraction(0)] * size for _ in range(size)]
+    for r in range(d):
+        for c in range(d):
+            M[r][c] = Y[r][c] - mu * C[r][c]
+            M[r][d + c] = M[d + c][r] = TW[r][c]
+            M[d + r][d + c] = Y[r][c]
+    for r in range(n):
+        for c in range(d):
+            M[2 * d + r][d + c] = M[d + c][2 * d + r] = WK[r][c]
+        for c in range(n):
+            M[2 * d + r][2 * d + c] = mu * W[r][c]
+    if any(M[r][c] != M[c][r] for r in range(size) for c in range(r)):
+        return "W and C symmetric"
+    N, _ = integer_matrix(M)
+    if definiteness(N) != "pd":
+        return "[[Y_i - mu_i C_i, Th_i W_K, 0], [W_K^T Th_i^T, Y_i, W_K^T], [0, W_K, mu_i W_i]] > 0"
+    return None
+
+
 def check_stabilizer(cert: dict, d: int, k: int, names: list[str], data: list) -> str:
     st = field(cert, "stabilizer", "certificate")
     if not isinstance(st, dict):
@@ -307,6 +355,45 @@ def check_stabilizer(cert: dict, d: int, k: int, names: list[str], data: list) -
     approx = "" if g is None or g > 2**1000 else f" ~ {float(g):.6g}"
     bound = "" if g is None else f"; rho(A_i - B_i K) <= gamma = {g}{approx}"
     return f"K stabilizes all {len(data)} systems (rho(A_i - B_i K) < 1 for every i){bound}"
+
+
+def models_sha256(models: list[tuple[Matrix, Matrix]]) -> str:
+    """sha256 of the canonical ``(W_i, C_i)`` data, as :func:`systems_sha256` for the systems."""
+    canon = [{"W": [[float(x).hex() for x in r] for r in W], "C": [[float(x).hex() for x in r] for r in C]}
+             for W, C in models]
+    text = json.dumps(canon, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def check_robust(cert: dict, d: int, k: int, names: list[str], data: list) -> str:
+    block = field(cert, "models", "certificate")
+    items = field(block, "items", "models")
+    if not isinstance(items, list) or len(items) != len(data):
+        raise Malformed(f"models.items: expected one model set per system ({len(data)})")
+    n = d + k
+    models = [(matrix(field(m, "W", f"models.items[{i}]"), n, n, f"models.items[{i}].W"),
+               matrix(field(m, "C", f"models.items[{i}]"), d, d, f"models.items[{i}].C"))
+              for i, m in enumerate(items)]
+    if any(Fraction(float(x)) != x for W, C in models for M in (W, C) for r in M for x in r):
+        raise Malformed("models: W and C entries must be float64 numbers (hex floats)")
+    sha = models_sha256(models)
+    if field(block, "sha256", "models") != sha:
+        raise NotProved(f"the model sets do not match their sha256 (the data hash to {sha})")
+    ev = field(cert, "robust", "certificate")
+    if field(ev, "kind", "robust") != "ellipsoid":
+        raise Malformed("robust.kind: expected 'ellipsoid'")
+    K = matrix(field(ev, "K", "robust"), k, d, "robust.K")
+    Ys, mus = field(ev, "Y", "robust"), field(ev, "mu", "robust")
+    if not (isinstance(Ys, list) and isinstance(mus, list) and len(Ys) == len(mus) == len(data)):
+        raise Malformed(f"robust.Y, robust.mu: expected one per system ({len(data)})")
+    for i, ((A, B), (W, C)) in enumerate(zip(data, models, strict=True)):
+        Th = [list(ra) + list(rb) for ra, rb in zip(A, B, strict=True)]
+        Y = matrix(Ys[i], d, d, f"robust.Y[{i}]")
+        failed = ellipsoid_failure(Th, W, C, K, Y, number(mus[i], f"robust.mu[{i}]"))
+        if failed:
+            raise NotProved(f"system {i} ({names[i]!r}): {failed} fails")
+    return (f"K stabilizes every [A, B] with ([A, B] - [A_i, B_i]) W_i ([A, B] - [A_i, B_i])^T <= C_i, "
+            f"for each of the {len(data)} model sets (robust LMI, Petersen's lemma)")
 
 
 def rows_of(family: str, A: Matrix, B: Matrix) -> dict[str, tuple[list[Fraction], Fraction]]:
@@ -699,6 +786,8 @@ def check_certificate(cert: object) -> str:
     claim = field(cert, "claim", "certificate")
     if claim == "common_stabilizer":
         return check_stabilizer(cert, d, k, names, data)
+    if claim == "robust_stabilizer":
+        return check_robust(cert, d, k, names, data)
     if claim == "no_common_stabilizer":
         ref = field(cert, "refutation", "certificate")
         kind = field(ref, "kind", "refutation")
@@ -710,13 +799,14 @@ def check_certificate(cert: object) -> str:
             return check_moment(ref, d, k, names, data)  # type: ignore[arg-type]
         raise Malformed(f"refutation.kind: expected 'motzkin', 'uncontrollable_mode' or 'moment', "
                         f"got {kind!r}")
-    raise Malformed(f"claim: expected 'common_stabilizer' or 'no_common_stabilizer', got {claim!r}")
+    raise Malformed(f"claim: expected 'common_stabilizer', 'robust_stabilizer' or 'no_common_stabilizer', "
+                    f"got {claim!r}")
 
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        print("usage: python certcheck.py CERT.json", file=sys.stderr)
+        print("usage: python standalone.py CERT.json", file=sys.stderr)
         return 64
     try:
         with open(args[0], encoding="utf-8") as f:

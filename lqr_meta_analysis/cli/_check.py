@@ -68,7 +68,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--json",
         metavar="OUT",
-        help="write the full result (schema lqr-meta/check v1; with --tasks lqr-meta/robust-check v1) here",
+        help="write the full result (schema lqr-meta/check v1; with --tasks lqr-meta/robust-check v2) here",
     )
     p.add_argument("--report", metavar="OUT", help="render a report (.html or .md) from the result")
     p.add_argument("--eta", type=nonneg_float, default=1e-5, help="inner step eta (default 1e-5)")
@@ -102,29 +102,24 @@ def register(subparsers: Any) -> None:
 
 
 def run_tasks(args: argparse.Namespace) -> int:
-    """``check --tasks``: identify, then certify a common stabilizer robust to the error."""
-    from ..certify.robust import certify_robust_stabilizer
+    """``check --tasks``: identify, then certify a common stabilizer of the true systems from the
+    data (:func:`~lqr_meta_analysis.certify.from_data.check_stability_from_data`)."""
+    from ..certify.from_data import check_stability_from_data
     from ..io import identification_to_dict
     from ..provenance import collect
 
     if args.systems is not None:
         raise UsageError("give SYSTEMS or --tasks, not both")
-    for opt in ("report", "methods", "certificate"):
+    for opt in ("report", "methods"):
         if getattr(args, opt):
             raise UsageError(f"--{opt} is not available with --tasks")
     _, ident, K = identify_from_args(args, args.gain)
     recs = ident.records
-    cert = certify_robust_stabilizer(
-        ident.models,
-        [r.eps for r in recs],
-        [r.confidence for r in recs],
-        flagged=[r.diagnostics is not None and r.diagnostics.flagged for r in recs],
-        gain=K,
-        rng=args.seed,
-    )
+    result = check_stability_from_data(ident.models, recs, gain=K, rng=args.seed, prove=not args.no_proof)
+    prov = collect(command=command_of(args))
     data = {
         "format": "lqr-meta/robust-check",
-        "version": 1,
+        "version": 2,
         "tasks": args.tasks,
         "identification": {
             **{k: v for k, v in ident.config.items() if k != "gain"},
@@ -137,32 +132,73 @@ def run_tasks(args: argparse.Namespace) -> int:
                 for s, r in zip(ident.models, recs, strict=True)
             ],
         },
-        "result": cert.to_dict(),
-        "provenance": collect(command=command_of(args)),
+        "result": result.to_dict(),
+        "provenance": prov,
     }
+    by = f"decided by {result.decided_by}" if result.decided_by else "no method decided"
     lines = [
-        f"{cert.status.upper()} (robust small gain on identified models): "
-        "common stabilizer of the true systems",
-        cert.message,
+        f"{result.status.upper()} ({by}): common stabilizer of the true systems",
+        result.message,
+        f"covers: {result.covers}",
         f"identification: {len(recs)} tasks of {args.tasks}, {ident.config['rollouts']} rollouts x "
         f"{ident.config['horizon']} steps each; all bounds hold together with probability >= "
         f"{ident.confidence:g}",
         *identification_table(ident),
     ]
-    if cert.given is not None:
-        lines.insert(2, f"given gain: {cert.given['status'].upper()}: {cert.given['message']}")
-    if cert.K is not None:
-        lines.append(f"gain K ({cert.K.shape[0]} x {cert.K.shape[1]}), u = -K x:")
-        lines.extend(_matrix(cert.K.tolist()))
-        header = ["system", "eps", "rho(Ah-BhK)", "||H||inf", "radius", "margin"]
-        rows = [
-            [m.system, _g(m.eps), _g(m.rho), _g(m.hinf), _g(m.radius), _g(m.margin)] for m in cert.margins
-        ]
-        lines.append("small-gain test eps_i ||[I; -K](zI - Ah_K)^-1||_inf < 1:")
-        lines.extend(terminal_table(header, rows))
+    if result.given is not None:
+        lines.insert(2, f"given gain ({result.given['method']}): {result.given['status'].upper()}: "
+                        f"{result.given['message']}")
+    if result.K is not None:
+        lines.append(f"gain K ({result.K.shape[0]} x {result.K.shape[1]}), u = -K x:")
+        lines.extend(_matrix(result.K.tolist()))
+    lines.extend(_data_method_lines(result))
     summary = "\n".join(terminal_text(line) for line in lines)
     emit(data, summary, json_path=args.json, renderer=None, systems=None)
-    return {"certified": EXIT_OK, "refuted": EXIT_REFUTED}.get(cert.status, EXIT_INCONCLUSIVE)
+    if args.certificate:
+        _write_data_certificate(args.certificate, result, prov, args.tasks)
+    return {"certified": EXIT_OK, "refuted": EXIT_REFUTED}.get(result.status, EXIT_INCONCLUSIVE)
+
+
+def _data_method_lines(result: Any) -> list[str]:
+    """One line per method of a data check, and the table of the method that decided."""
+    from ..certify.ellipsoid import DataCertificate
+    from ..certify.robust import RobustCertificate
+
+    lines = ["methods (strongest first):"]
+    for name, r in result.methods.items():
+        status = r["status"] if isinstance(r, dict) else r.status
+        why = r["reason"] if isinstance(r, dict) else f"margin {_g(getattr(r, 'margin', None), '.3g')}"
+        lines.append(f"  {name:<20} {status:<12} {why}")
+    r = result.methods.get(result.decided_by or "")
+    if isinstance(r, DataCertificate):
+        lines.append("robust LMI over each task's ellipsoid ([A, B] - Th_i) W_i ([A, B] - Th_i)^T <= C_i:")
+        header = ["system", "rho(Ah-BhK)", "LMI margin", "ball radius", "mu"]
+        ball = {m.name: m.ball_radius() for m in r.models}
+        rows = [[m.system, _g(m.rho_hat), _g(m.margin, ".3g"), _g(ball[m.system], ".3g"), _g(m.mu, ".3g")]
+                for m in r.margins]
+        lines.extend(terminal_table(header, rows))
+    elif isinstance(r, RobustCertificate) or isinstance(result.methods.get("small_gain"), RobustCertificate):
+        sg = result.methods["small_gain"]
+        header = ["system", "eps", "rho(Ah-BhK)", "||H||inf", "radius", "margin"]
+        rows = [[m.system, _g(m.eps), _g(m.rho), _g(m.hinf), _g(m.radius), _g(m.margin)] for m in sg.margins]
+        if rows:
+            lines.append("small-gain test eps_i ||[I; -K](zI - Ah_K)^-1||_inf < 1:")
+            lines.extend(terminal_table(header, rows))
+    return lines
+
+
+def _write_data_certificate(path: str, result: Any, provenance: dict[str, Any], name: str) -> None:
+    import sys
+
+    from ..certify.certificate import data_certificate_document, write_certificate
+
+    cert = result.data_certificate
+    if cert is None or cert.proof is None or not cert.proof.proved:
+        why = (f"the verdict is {result.status}" if result.decided_by is None else
+               f"{result.decided_by} has no exactly checkable certificate")
+        print(f"note: no certificate written to {path}: {why}", file=sys.stderr)
+        return
+    write_certificate(path, data_certificate_document(cert, name=name, provenance=provenance))
 
 
 def check_options(args: argparse.Namespace) -> Any:

@@ -33,13 +33,20 @@ from ..tasks.protocol import SupportsTrajectories
 from ..tasks.task_set import as_task_set
 from .least_squares import IdentificationRecord, QuadraticCostFit, fit_quadratic_cost, identify
 
-__all__ = ["COST_FIT_RTOL", "IdentifiedSet", "identify_tasks"]
+__all__ = ["COST_FIT_RTOL", "GROWTH_WARN", "IdentifiedSet", "identify_tasks", "rollout_growth"]
 
 #: A quadratic cost fit whose relative residual exceeds this gets a warning (above rounding,
 #: e.g. of float32 observations, relative ~1e-7).
 COST_FIT_RTOL = 1e-4
 #: Relative jitter added to a singular residual covariance (a noiseless task).
 COV_JITTER = 1e-9
+#: A task whose median rollout has ``mean ||x_t||^2`` over its last quarter this many times that
+#: over its first quarter grows under the excitation gain: the data are far from the operating
+#: point (a nonlinear task then looks nonlinear), and the warning says to excite around a
+#: stabilizing gain. A stable loop started at ``x_0 = 0`` reaches about 3x (``rho = 0.97``) to
+#: 6x (``rho = 0.99``) as its variance builds up; the falling pendulums of
+#: ``examples.pendulum:tasks`` under ``K = 0`` reach 85-200x in 20 steps.
+GROWTH_WARN = 10.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,6 +119,29 @@ def _spd_or_default(M: NDArray[np.float64], default: NDArray[np.float64], what: 
     return default
 
 
+def rollout_growth(x: NDArray[np.float64]) -> float:
+    """Median over rollouts of ``mean ||x_t||^2`` over the last quarter of the rollout divided by
+    that over its first quarter (``x_0`` excluded; ``inf`` for a non-finite state): about 1 for
+    a stabilized rollout, large for one that diverges."""
+    X = np.asarray(x, dtype=np.float64)[:, 1:]
+    q = max(X.shape[1] // 4, 1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        first = np.mean(np.sum(X[:, :q] ** 2, axis=2), axis=1)
+        last = np.mean(np.sum(X[:, -q:] ** 2, axis=2), axis=1)
+        ratio = np.where(np.isfinite(last), last / np.maximum(first, 1e-300), np.inf)
+    return float(np.median(ratio))
+
+
+def _growth_note(growth: float, K: NDArray[np.float64]) -> str:
+    which = "K = 0" if not np.any(K) else "the excitation gain"
+    return (
+        f"the rollouts grow under {which} (median ||x||^2 x{growth:.3g} from the first to the last quarter "
+        "of a rollout): the data are far from the operating point, where a nonlinear task looks nonlinear; "
+        "pass a stabilizing --excite-gain FILE (e.g. the gain training would start from: `lqr-meta train` "
+        "starts from --gain, else K = 0, and checks it with a rollout probe)"
+    )
+
+
 def identify_tasks(
     tasks: object,
     *,
@@ -167,11 +197,15 @@ def identify_tasks(
         x, u, g = _trajectories(
             task, K, rollouts=int(rollouts), horizon=int(horizon), input_noise=float(input_noise), rng=stream
         )
+        growth = rollout_growth(x)
         try:
             ident = identify(x, u, confidence=per_task, name=task.name)
         except (ShapeError, ValidationError) as exc:
-            raise type(exc)(f"task {task.name!r}: {exc}") from None
+            hint = f" ({_growth_note(growth, K)})" if growth > GROWTH_WARN else ""
+            raise type(exc)(f"task {task.name!r}: {exc}{hint}") from None
         notes: list[str] = []
+        if growth > GROWTH_WARN:
+            notes.append(_growth_note(growth, K))
         if ident.diagnostics.flagged:
             notes.append(ident.diagnostics.message)
         fit = fit_quadratic_cost(x[:, :-1].reshape(-1, task.d), u.reshape(-1, task.k), g.reshape(-1))

@@ -75,6 +75,7 @@ __all__ = [
     "fit_quadratic_cost",
     "identify",
     "identification_bound",
+    "row_bounds",
 ]
 
 #: Values of the analysis parameter ``lambda`` of the self-normalized bound (a union bound is
@@ -158,6 +159,13 @@ class IdentificationRecord:
         ``lambda_min(G)``: the excitation (NaN if not recorded).
     diagnostics : ResidualDiagnostics or None
         None if not recorded (a record written by hand).
+    metric : ndarray, shape (n, n), or None
+        ``W = G (G + lambda I)^{-1} G`` at the ``lambda`` of the bound; with ``gamma``, the matrix
+        ellipsoid ``E W E^T <= gamma I`` that holds for the error ``E = [A_hat - A, B_hat - B]``
+        with the same probability (:func:`row_bounds`; used by
+        :mod:`lqr_meta_analysis.certify.ellipsoid`). None if not recorded.
+    gamma : float
+        ``sum_j beta_j^2`` (NaN if not recorded).
     """
 
     eps: float
@@ -167,6 +175,8 @@ class IdentificationRecord:
     noise_known: bool = False
     gram_min_eig: float = math.nan
     diagnostics: ResidualDiagnostics | None = None
+    metric: NDArray[np.float64] | None = None
+    gamma: float = math.nan
 
 
 @dataclass(frozen=True, eq=False)
@@ -263,6 +273,22 @@ def identification_bound(
         if eps < best:
             best, best_lam = eps, lam
     return best, best_lam
+
+
+def row_bounds(
+    G: NDArray[np.float64], noise_diag: NDArray[np.float64], lam: float, *, delta: float
+) -> NDArray[np.float64]:
+    """``beta_j^2 = 2 R_j^2 log(det(I + G/lambda)^{1/2} d |grid| / delta)``.
+
+    With probability ``1 - delta``, simultaneously for every ``lambda`` of :data:`LAMBDA_GRID`
+    and every row ``j``, ``S_j^T (G + lambda I)^{-1} S_j <= beta_j^2`` (module docstring), i.e.
+    ``e_j^T W e_j <= beta_j^2`` with ``W = G (G + lambda I)^{-1} G``, hence
+    ``E W E^T <= (sum_j beta_j^2) I`` for the whole error matrix ``E``.
+    """
+    w = np.linalg.eigvalsh(0.5 * (G + G.T))
+    log_det = 0.5 * float(np.sum(np.log1p(w / lam)))
+    log_union = math.log(noise_diag.size * len(LAMBDA_GRID) / delta)
+    return 2.0 * np.asarray(noise_diag, dtype=np.float64) * (log_det + log_union)
 
 
 def _monomials(X: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -425,13 +451,19 @@ def identify(
         check_symmetric(Psi, "noise_cov", system=name)
         check_definite(Psi, "noise_cov", system=name, strict=False)
         noise_diag = np.diag(Psi).copy()
-        eps, lam = identification_bound(G, noise_diag, delta=delta)
+        bound_delta = delta
     else:
         dof = T - n
         noise_diag = rss / scipy.stats.chi2.ppf(delta / (2 * d), dof)
-        eps, lam = identification_bound(G, noise_diag, delta=delta / 2)
+        bound_delta = delta / 2
+    eps, lam = identification_bound(G, noise_diag, delta=bound_delta)
     diag = _diagnostics(Z, Res, N, L, d, Psi)
     Theta = Theta_T.T
+    metric, gamma = None, math.nan
+    if math.isfinite(lam):
+        metric = G @ np.linalg.solve(G + lam * np.eye(n), G)
+        metric = 0.5 * (metric + metric.T)
+        gamma = float(np.sum(row_bounds(G, noise_diag, lam, delta=bound_delta)))
     record = IdentificationRecord(
         eps=eps,
         confidence=float(confidence),
@@ -440,6 +472,8 @@ def identify(
         noise_known=Psi is not None,
         gram_min_eig=float(w[0]),
         diagnostics=diag,
+        metric=metric,
+        gamma=gamma,
     )
     A, B = Theta[:, :d].copy(), Theta[:, d:].copy()
     return Identification(A=A, B=B, record=record, noise_bound=noise_diag, lam=lam)
