@@ -179,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"the final gain is not stabilizing (exact check); wrote {out}/")
     else:
         print(f"model-free tasks: no exact diagnostics; wrote {out}/")
-    if result.stop_reason == "diverged":
+    if result.stop_reason in ("diverged", "no_descent"):
         hint = (
             f"`lqr-meta check {args.systems} --gain {out}/final_gain.json` certifies safe r, eta and alpha "
             "at this gain"

@@ -77,7 +77,10 @@ class TrainConfig:
         ``"backtrack"`` (halve the step, up to ``max_backtracks`` times, then stop) or
         ``"stop"`` when the model-free stability probe flags the next iterate.
     max_backtracks : int
-        Default 5.
+        Default 5. Also the most halvings of the Armijo backtracking of the exact methods
+        (``maml``, ``fomaml``, ``baseline``: a step is taken only with sufficient decrease of the
+        exact objective, whatever ``on_divergence``; see
+        :mod:`lqr_meta_analysis.learning.trainer`).
     probe_rollouts, probe_horizon : int
         Rollouts per system and their length for the model-free stability probe (16, 200).
     growth_factor : float

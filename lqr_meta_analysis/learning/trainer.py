@@ -39,6 +39,21 @@ halves the step (up to ``max_backtracks`` times, then stops) and ``"stop"`` stop
 reason is in :attr:`TrainResult.stop_reason` / ``message``. The exact methods check
 ``rho(A_i - B_i K) < 1`` (they are model-based anyway).
 
+Descent (exact methods): a stabilizing candidate ``K_+ = K_n - a G`` is accepted only with
+sufficient decrease of the exact objective ``f`` the method descends, the Armijo condition
+``f(K_+) <= f(K_n) - c a <G, grad f(K_n)>`` with ``c =`` :data:`ARMIJO_C`; otherwise ``a`` is
+halved (the same ``max_backtracks`` halvings as for stability, whatever ``on_divergence``).
+``f`` is ``L`` (:func:`~lqr_meta_analysis.maml.meta_objective`, undefined, i.e. failing, when an
+adapted gain is not stabilizing) for ``maml`` and ``fomaml``, and ``sum_i p_i J_i`` for
+``baseline`` (tested on its affine image, the cost ratio, with ``grad f / sum_i p_i J_i*``:
+the same condition, in the numbers of the history). The ``fomaml`` direction is not ``grad L``:
+where ``<G, grad L(K_n)> <= 0`` it is no descent direction and the run stops at once. A run in
+which no tried step passes stops with ``"no_descent"`` and keeps ``K_n``: no ascent step is
+ever taken, so an exact run never ends above its initial objective. With full steps that
+pass, the iterates are those of plain gradient descent. The ZO methods have no exact objective
+and keep the probe rule above; :attr:`TrainResult.objective` (and the message) says when a run
+ends with its objective above the initial one (exact diagnostics needed to know it).
+
 History: see :data:`HISTORY_FIELDS`. The exact diagnostics (:data:`EXACT_FIELDS`, never used
 by the ZO iterates) are recorded when every task has a model and ``record_exact`` is on; for
 model-free tasks (or ``record_exact = false``) those keys are absent from the rows, not filled in.
@@ -49,6 +64,7 @@ run resumed from a checkpoint reaches the same ``K`` bit for bit.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -90,6 +106,7 @@ __all__ = [
     "probe_stability",
     "meta_step",
     "iteration_rng",
+    "ARMIJO_C",
     "train",
     "run_summary",
 ]
@@ -107,6 +124,11 @@ HISTORY_FIELDS = (
     "seconds",  # wall time of the iteration (estimate + probe + step), diagnostics excluded
     "diagnostic_seconds",  # wall time of the exact diagnostics of the row (0 without them)
 )
+
+#: The constant ``c`` of the Armijo sufficient-decrease test of the exact methods
+#: (module docstring): a step ``a`` along ``-G`` is accepted when
+#: ``f(K - a G) <= f(K) - ARMIJO_C * a * <G, grad f(K)>``.
+ARMIJO_C = 1e-4
 
 #: Stream of the model-free check of the initial gain (iterations use keys (n,), n < 2**32).
 _INITIAL_PROBE_KEY = 2**32
@@ -260,12 +282,22 @@ class TrainResult(NotebookDisplay):
         One row per iteration with the keys :data:`HISTORY_FIELDS` (without
         :data:`EXACT_FIELDS` for model-free tasks).
     stop_reason : str
-        ``"max_iterations"``, ``"converged"`` (gradient norm <= tolerance) or ``"diverged"``.
+        ``"max_iterations"``, ``"converged"`` (gradient norm <= tolerance), ``"diverged"`` or
+        ``"no_descent"`` (exact methods: no tried step passed the Armijo test, or the
+        ``fomaml`` direction is not a descent direction of ``L``; ``K`` is the last iterate).
     message : str
+        Ends with a warning when the final objective is above the initial one (``objective``).
     iterations : int
         Number of completed iterations (including resumed ones).
     final : dict
         Exact diagnostics at the final ``K`` (JSON-able); empty for model-free tasks.
+    objective : dict
+        The exact objective of the method at ``K_0`` and at the final ``K``: ``name`` (the
+        history key: ``"meta_objective"``, ``L``, or ``"cost_ratio"`` for ``baseline``, the
+        cost ratio being an affine image of ``sum_i p_i J_i``), ``initial``, ``final`` (NaN
+        where undefined) and ``worse_than_initial`` (``final > initial``, or final undefined;
+        None when the initial value is unknown: a resumed run without ``record_exact``).
+        Empty for model-free tasks (no exact objective to compare).
     """
 
     K: NDArray[np.float64]
@@ -274,14 +306,16 @@ class TrainResult(NotebookDisplay):
     message: str
     iterations: int
     final: dict[str, Any] = field(default_factory=dict)
+    objective: dict[str, Any] = field(default_factory=dict)
 
     def __repr__(self) -> str:
         first = self.history[0].get("cost_ratio") if self.history else None
         last = self.final.get("cost_ratio")
         ratio = " -> ".join("None" if x is None else f"{x:.6g}" for x in (first, last))
+        worse = ", worse than K0" if self.objective.get("worse_than_initial") else ""
         return (
             f"TrainResult(stop_reason={self.stop_reason!r}, iterations={self.iterations}, "
-            f"cost_ratio {ratio}, K shape {tuple(np.shape(self.K))})"
+            f"cost_ratio {ratio}{worse}, K shape {tuple(np.shape(self.K))})"
         )
 
 
@@ -296,8 +330,8 @@ class TrainState:
     iteration : int
         ``n``, the number of accepted steps so far.
     stop_reason : str or None
-        None while the run goes on; ``"converged"`` or ``"diverged"`` once a step stops it
-        (``train`` adds ``"max_iterations"``).
+        None while the run goes on; ``"converged"``, ``"diverged"`` or ``"no_descent"`` once a
+        step stops it (``train`` adds ``"max_iterations"``).
     message : str
     """
 
@@ -375,6 +409,10 @@ class _Step:
         Rollouts of the stability probe.
     message : str
         Why no step was accepted ("" if one was).
+    stop_reason : str
+        The stop reason when no step was accepted: ``"diverged"`` (the last candidate tried
+        destabilizes a task) or ``"no_descent"`` (exact methods: it fails the Armijo test, or
+        the direction is not a descent direction).
     """
 
     K: NDArray[np.float64] | None
@@ -382,6 +420,33 @@ class _Step:
     backtracks: int
     rollouts: int
     message: str
+    stop_reason: str = "diverged"
+
+
+def _objective_key(method: str) -> str:
+    """The history key of the exact objective ``method`` descends (module docstring)."""
+    return "cost_ratio" if method == "baseline" else "meta_objective"
+
+
+def _objective_label(method: str) -> str:
+    return "the average cost ratio" if method == "baseline" else "L(K)"
+
+
+def _armijo_slope(
+    method: str, G: NDArray[np.float64], diag: ExactDiagnostics, reference: ExactReference
+) -> float:
+    """``<G, grad f(K)>`` of the Armijo test, ``f`` the objective of :func:`_objective_key`.
+
+    ``maml``: ``G = grad L``, so ``||G||^2`` (as ``grad_norm ** 2`` of the row); ``baseline``:
+    ``G = sum_i p_i grad J_i``, the cost ratio's gradient is ``G / sum_i p_i J_i*``;
+    ``fomaml``: ``<G, grad L>`` (NaN if ``grad L`` is undefined)."""
+    if method == "fomaml":
+        Gx = diag.meta_gradient
+        return float(np.sum(G * Gx)) if Gx is not None else float("nan")
+    slope = float(np.linalg.norm(G)) ** 2
+    if method == "baseline":
+        slope /= float(reference.systems.weights @ reference.J_star)
+    return slope
 
 
 def _accept_step(
@@ -392,17 +457,36 @@ def _accept_step(
     rng: np.random.Generator,
     reference: ExactReference | None,
     n: int,
+    *,
+    diag: ExactDiagnostics | None = None,
 ) -> _Step:
     """Backtracking on ``K - a G``: the new ``K`` (or None), the step, the backtracks, the probe
     rollouts and the failure message.
 
     The ZO methods probe each candidate with the stream ``rng.spawn(...)[attempt]`` and, with
     ``cost_jump_factor > 0``, the current ``K`` once with the stream after those, flagging a
-    task whose mean probe cost jumps by more than that factor."""
+    task whose mean probe cost jumps by more than that factor. The exact methods accept a
+    stabilizing candidate only if it passes the Armijo test (module docstring) against ``diag``,
+    the exact diagnostics at ``K`` (computed if not given)."""
     a = cfg.alpha
     rollouts = 0
     model_free = cfg.method in MODEL_FREE_METHODS
     streams = rng.spawn(cfg.max_backtracks + 2) if model_free else []
+    f0 = slope = float("nan")
+    key, label = _objective_key(cfg.method), _objective_label(cfg.method)
+    descent: list[str] = []  # the Armijo failures, for the message
+    if not model_free:
+        assert reference is not None, "exact methods have a reference"
+        if diag is None:
+            diag = exact_diagnostics(reference.systems, K, cfg.eta, reference.J_star)
+        f0 = float(getattr(diag, key))
+        slope = _armijo_slope(cfg.method, G, diag, reference)
+        if not slope > 0:
+            message = (
+                f"iteration {n}: the {cfg.method} direction G is not a descent direction of {label} at K_n "
+                f"(<G, grad> = {slope:.3g} <= 0); no step taken, K is the last iterate"
+            )
+            return _Step(None, 0.0, 0, 0, message, "no_descent")
 
     def probe(gain: NDArray[np.float64], stream: np.random.Generator) -> StabilityProbe:
         return probe_stability(tasks, gain, rollouts=cfg.probe_rollouts, horizon=cfg.probe_horizon,
@@ -428,13 +512,30 @@ def _accept_step(
             assert reference is not None, "exact methods have a reference"
             bad = [s.label for s in reference.systems if not spectral_radius_of(s.A - s.B @ cand) < 1.0]
             ok, who = not bad, ", ".join(bad)
+            if ok:
+                f = float(getattr(exact_diagnostics(reference.systems, cand, cfg.eta, reference.J_star), key))
+                bound = f0 - ARMIJO_C * a * slope
+                if not f <= bound:  # NaN (an adapted gain not stabilizing) fails too
+                    at = f"{f - f0:+.3g}" if math.isfinite(f) else "undefined (adapted gain not stabilizing)"
+                    descent.append(f"a = {a:.3g}: {at} > {bound - f0:+.3g}")
+                    if attempt == cfg.max_backtracks:
+                        message = (
+                            f"iteration {n}: no step K - a G decreases {label} = {f0:.6g} sufficiently "
+                            f"(Armijo, c = {ARMIJO_C:g}; change of {label} vs -c a <G, grad>: "
+                            f"{'; '.join(descent)}); stopped after {attempt} step halvings; "
+                            "K is the last iterate (no ascent step taken)"
+                        )
+                        return _Step(None, 0.0, attempt, rollouts, message, "no_descent")
+                    a *= 0.5
+                    continue
         if ok:
             return _Step(cand, a, attempt, rollouts, "")
         if cfg.on_divergence == "stop" or attempt == cfg.max_backtracks:
             how = "on_divergence='stop'" if cfg.on_divergence == "stop" else f"after {attempt} step halvings"
+            failed = f" (larger steps fail the Armijo test: {'; '.join(descent)})" if descent else ""
             message = (
                 f"iteration {n}: the step K - {a:.3g} grad destabilizes system(s) {who} "
-                f"(detected {'from rollouts' if model_free else 'exactly'}); "
+                f"(detected {'from rollouts' if model_free else 'exactly'}){failed}; "
                 f"stopped {how}; K is the last stable iterate"
             )
             return _Step(None, 0.0, attempt, rollouts, message)
@@ -455,9 +556,10 @@ def meta_step(
     Pure: the result depends only on the arguments (``rng`` is the iteration's generator,
     ``SeedSequence(seed, spawn_key=(n,))`` in :func:`train`), apart from the wall times in the
     row. The direction is estimated (``zo``, ``zo2``) or exact; a step is accepted after the
-    stability check and backtracking (module docstring); a gradient norm ``<= tolerance``
-    stops with ``"converged"``, a failed step or unusable direction with ``"diverged"`` (``K``
-    unchanged).
+    stability check, for the exact methods the Armijo test, and backtracking (module
+    docstring); a gradient norm ``<= tolerance`` stops with ``"converged"``, a destabilizing
+    step or unusable direction with ``"diverged"``, an exact step without sufficient decrease
+    with ``"no_descent"`` (``K`` unchanged).
 
     Parameters
     ----------
@@ -509,10 +611,10 @@ def meta_step(
         message = f"gradient norm {gnorm:.3g} <= tolerance {cfg.tolerance:g} at iteration {n}"
         nxt = replace(state, stop_reason="converged", message=message)
     else:
-        accepted = _accept_step(tasks, K, G, cfg, rng_probe, reference, n)
+        accepted = _accept_step(tasks, K, G, cfg, rng_probe, reference, n, diag=diag)
         step, backtracks, rollouts = accepted.step, accepted.backtracks, rollouts + accepted.rollouts
         if accepted.K is None:
-            nxt = replace(state, stop_reason="diverged", message=accepted.message)
+            nxt = replace(state, stop_reason=accepted.stop_reason, message=accepted.message)
         else:
             nxt = TrainState(K=accepted.K, iteration=n + 1)
     row.update(
@@ -606,6 +708,7 @@ def train(
     else:
         K, start = initial_gain(T, K0, config=cfg), 0
     folder.write_config()
+    K_initial = K
     state = TrainState(K=K, iteration=start)
     with folder:
         while state.stop_reason is None and state.iteration < cfg.iterations:
@@ -621,23 +724,59 @@ def train(
         state = replace(
             state, stop_reason="max_iterations", message=f"reached the maximum of {cfg.iterations} iterations"
         )
-    final = (
-        to_jsonable(exact_diagnostics(reference.systems, state.K, cfg.eta, reference.J_star))
-        if reference is not None
-        else {}
-    )
+    final: dict[str, Any] = {}
+    objective: dict[str, Any] = {}
+    message = state.message
+    if reference is not None:
+        at_final = exact_diagnostics(reference.systems, state.K, cfg.eta, reference.J_star)
+        final = to_jsonable(at_final)
+        K0_known = K_initial if start == 0 else None
+        objective = _objective_change(cfg, reference, folder.history, K0_known, at_final)
+        if objective["worse_than_initial"]:
+            message += "; " + _worse_message(cfg.method, objective)
     result = TrainResult(
         K=state.K,
         history=folder.history,
         stop_reason=str(state.stop_reason),
-        message=state.message,
+        message=message,
         iterations=state.iteration,
         final=final,
+        objective=objective,
     )
     if folder.path is not None:
         summary = run_summary(T, cfg, result, time.perf_counter() - t_start, command=command, inputs=inputs)
         folder.write_final(state.K, state.iteration, summary)
     return result
+
+
+def _objective_change(
+    cfg: TrainConfig,
+    reference: ExactReference,
+    history: list[dict[str, Any]],
+    K0: NDArray[np.float64] | None,
+    at_final: ExactDiagnostics,
+) -> dict[str, Any]:
+    """:attr:`TrainResult.objective`: the initial value from history row 0 (or, without it,
+    from ``K0``, None on a resumed run), the final one from ``at_final``."""
+    key = _objective_key(cfg.method)
+    first = history[0] if history and history[0].get("iteration") == 0 else {}
+    if key in first:
+        x0 = first[key]
+        initial = math.nan if x0 is None else float(x0)  # null in a resumed history
+    elif K0 is not None:
+        initial = float(getattr(exact_diagnostics(reference.systems, K0, cfg.eta, reference.J_star), key))
+    else:
+        initial = math.nan
+    fin = float(getattr(at_final, key))
+    worse = None if not math.isfinite(initial) else not fin <= initial
+    return {"name": key, "initial": initial, "final": fin, "worse_than_initial": worse}
+
+
+def _worse_message(method: str, objective: dict[str, Any]) -> str:
+    label = _objective_label(method)
+    fin, ini = objective["final"], objective["initial"]
+    at = f"= {fin:.6g} is above" if math.isfinite(fin) else "is undefined (a gain is not stabilizing), vs"
+    return f"the returned gain is worse than K0: the final {label} {at} the initial {ini:.6g}"
 
 
 def _simulator_info() -> dict[str, Any]:
@@ -665,7 +804,9 @@ def run_summary(
     """The ``summary.json`` document of a run (JSON-able; NaN written as None).
 
     ``initial`` and ``final`` hold the exact diagnostics at ``K_0`` and at the final ``K``;
-    both are empty (``{}``) for model-free tasks (``exact_diagnostics`` is then false). The
+    both are empty (``{}``) for model-free tasks (``exact_diagnostics`` is then false), as is
+    ``objective`` (:attr:`TrainResult.objective`: the method's exact objective at both and
+    whether the final gain is worse than ``K_0``). The
     canonical hash of the systems is recorded when every task has a model. The entries taken
     from ``result`` alone are :func:`_outcome_summary` (also what a notebook shows of a
     :class:`TrainResult`).
@@ -693,6 +834,7 @@ def run_summary(
         "exact_diagnostics": outcome["exact_diagnostics"],
         "initial": outcome["initial"],
         "final": outcome["final"],
+        "objective": outcome["objective"],
         "systems": T.name,
         "tasks": T.names,
         "n_systems": len(T),
@@ -707,9 +849,10 @@ def run_summary(
 
 def _outcome_summary(result: TrainResult, *, exact: bool | None = None) -> dict[str, Any]:
     """The entries of :func:`run_summary` that depend on ``result`` alone (JSON-able):
-    ``stop_reason``, ``message``, ``iterations``, ``rollouts``, ``exact_diagnostics`` and the
+    ``stop_reason``, ``message``, ``iterations``, ``rollouts``, ``exact_diagnostics``, the
     exact diagnostics ``initial`` (from history row 0) and ``final``
-    (:meth:`ExactDiagnostics.summary` of ``result.final``), both ``{}`` without models.
+    (:meth:`ExactDiagnostics.summary` of ``result.final``), both ``{}`` without models, and
+    ``objective`` (:attr:`TrainResult.objective`, JSON-able).
 
     ``exact``: whether every task has a model; default: whether ``result.final`` is non-empty
     (:func:`train` fills it exactly then).
@@ -731,4 +874,5 @@ def _outcome_summary(result: TrainResult, *, exact: bool | None = None) -> dict[
         "exact_diagnostics": exact,
         "initial": initial,
         "final": final,
+        "objective": to_jsonable(result.objective),
     }

@@ -122,7 +122,7 @@ def build_run_document(run: Mapping[str, Any], *, audit: Mapping[str, Any] | Non
     h = list(run["history"])
     s = run.get("summary") or {}
     cfg = run.get("config") or {}
-    status = "audit-fail" if s.get("stop_reason") == "diverged" else "run"
+    status = "audit-fail" if s.get("stop_reason") in ("diverged", "no_descent") else "run"
     doc = Document(
         "run",
         f"Training run {Path(str(run.get('run_dir', ''))).name or ''}".strip(),
