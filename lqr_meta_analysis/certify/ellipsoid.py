@@ -515,9 +515,15 @@ def _analysis_sdp(model: ModelSet, K: NDArray[np.float64]) -> tuple[str, NDArray
     par["W"].value = s * model.W
     par["C"].value = s * model.C
     status, _ = _solve(prob)
-    Y, mu = var["Y"].value, var["mu"].value
+    Y, mu, t = var["Y"].value, var["mu"].value, var["t"].value
     if status != "optimal" or Y is None or mu is None:
         return status, None, math.nan
+    if t is None or not t > LMI_MARGIN:  # the best margin is not positive: no (Y, mu) exists
+        return (
+            f"infeasible (best LMI margin t = {float(t if t is not None else math.nan):.3g})",
+            None,
+            math.nan,
+        )
     return status, np.asarray(Y), float(mu) * s
 
 
@@ -553,9 +559,14 @@ def _verdict(
                 if worst.Y is None
                 else f"the numpy re-check failed (relative margin {worst.margin:.3g})"
             )
+            hint = (
+                "the identified model itself is not stabilized by it"
+                if worst.rho_hat >= 1
+                else "more data or a gain with more margin may certify it"
+            )
             message = (
                 f"{what} is not certified for {[m.system for m in bad]}: {why} (model rho(A_hat - B_hat K) = "
-                f"{worst.rho_hat:.4g}); more data or a gain with more margin may certify it"
+                f"{worst.rho_hat:.4g}); {hint}"
             )
         return DataCertificate(
             "inconclusive",

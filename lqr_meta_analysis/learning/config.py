@@ -23,6 +23,8 @@ METHODS = ("zo", "zo2", "maml", "fomaml", "baseline", "authors")
 #: The methods whose iterates only see rollouts.
 MODEL_FREE_METHODS = ("zo", "zo2", "authors")
 ON_DIVERGENCE = ("backtrack", "stop")
+#: How the final gain of a model-free run is checked (``TrainConfig.final_check``).
+FINAL_CHECKS = ("data", "probe", "none")
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,20 @@ class TrainConfig:
         disables; otherwise at least 1). It catches what the growth test cannot: a nonlinear
         task whose cost stays bounded once the loop has failed (a pendulum that fell and
         swings, a saturating state).
+    final_check : str
+        How the final gain of a run on tasks without models is checked
+        (:func:`~lqr_meta_analysis.learning.stability.check_final_gain`): ``"data"`` (default)
+        identifies every task from rollouts excited around the final gain and certifies the gain
+        for the linear systems consistent with the data (ellipsoid LMI, at ``check_confidence``),
+        falling back to the probe for tasks without trajectories; ``"probe"`` only reports the
+        rollout probe (never called "stable"); ``"none"`` skips the check. With models the check
+        is exact (spectral radii) whatever this says.
+    check_rollouts, check_horizon : int
+        Rollouts per task and their length for the data check (100, 50).
+    check_input_noise : float
+        Standard deviation of the excitation ``u = -K x + s e`` of the data check (0.1).
+    check_confidence : float
+        Joint confidence of the data check, in (0, 1) (0.95).
     checkpoint_every : int
         Write a checkpoint every this many iterations (10) when an output folder is given.
     record_exact : bool
@@ -126,6 +142,11 @@ class TrainConfig:
     growth_factor: float = 10.0
     divergence_bound: float = 1e12
     cost_jump_factor: float = 100.0
+    final_check: str = "data"
+    check_rollouts: int = 100
+    check_horizon: int = 50
+    check_input_noise: float = 0.1
+    check_confidence: float = 0.95
     checkpoint_every: int = 10
     record_exact: bool = True
 
@@ -140,6 +161,8 @@ class TrainConfig:
             "horizon",
             "probe_rollouts",
             "probe_horizon",
+            "check_rollouts",
+            "check_horizon",
             "checkpoint_every",
         ):
             v = getattr(self, name)
@@ -164,6 +187,7 @@ class TrainConfig:
             ("growth_factor", True),
             ("divergence_bound", True),
             ("cost_jump_factor", False),
+            ("check_input_noise", True),
         ):
             v = getattr(self, name)
             if (
@@ -175,6 +199,10 @@ class TrainConfig:
             ):
                 raise bad(name, "a finite number > 0" if lo_open else "a finite number >= 0")
             object.__setattr__(self, name, float(v))
+        c = self.check_confidence
+        if isinstance(c, bool) or not isinstance(c, int | float) or not 0 < c < 1:
+            raise bad("check_confidence", "a number in (0, 1)")
+        object.__setattr__(self, "check_confidence", float(c))
         if 0 < self.cost_jump_factor < 1:
             raise bad("cost_jump_factor", "0 (off) or a number >= 1")
         for name, allowed in (
@@ -183,6 +211,7 @@ class TrainConfig:
             ("oracle", ORACLES),
             ("directions", DIRECTIONS),
             ("precision", PRECISIONS),
+            ("final_check", FINAL_CHECKS),
         ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")

@@ -94,6 +94,7 @@ from .diagnostics import (
 )
 from .estimators import estimate_meta_gradient
 from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder
+from .stability import CHECK_KEY, check_final_gain
 
 __all__ = [
     "HISTORY_FIELDS",
@@ -298,6 +299,10 @@ class TrainResult(NotebookDisplay):
         where undefined) and ``worse_than_initial`` (``final > initial``, or final undefined;
         None when the initial value is unknown: a resumed run without ``record_exact``).
         Empty for model-free tasks (no exact objective to compare).
+    stability : dict
+        :class:`~lqr_meta_analysis.learning.stability.StabilityRecord` of the final ``K``
+        (JSON-able): exact with models; without them certified or refuted from data, or "not
+        certified" with the probe it passed (``TrainConfig.final_check``).
     """
 
     K: NDArray[np.float64]
@@ -307,6 +312,7 @@ class TrainResult(NotebookDisplay):
     iterations: int
     final: dict[str, Any] = field(default_factory=dict)
     objective: dict[str, Any] = field(default_factory=dict)
+    stability: dict[str, Any] = field(default_factory=dict)
 
     def __repr__(self) -> str:
         first = self.history[0].get("cost_ratio") if self.history else None
@@ -536,7 +542,7 @@ def _accept_step(
             message = (
                 f"iteration {n}: the step K - {a:.3g} grad destabilizes system(s) {who} "
                 f"(detected {'from rollouts' if model_free else 'exactly'}){failed}; "
-                f"stopped {how}; K is the last stable iterate"
+                f"stopped {how}; K is the last accepted iterate"
             )
             return _Step(None, 0.0, attempt, rollouts, message)
         a *= 0.5
@@ -734,6 +740,10 @@ def train(
         objective = _objective_change(cfg, reference, folder.history, K0_known, at_final)
         if objective["worse_than_initial"]:
             message += "; " + _worse_message(cfg.method, objective)
+    check_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(CHECK_KEY,)))
+    stability = check_final_gain(T, state.K, cfg, rng=check_rng)
+    if stability.method != "exact":
+        message += f"; final gain: {stability.statement}"
     result = TrainResult(
         K=state.K,
         history=folder.history,
@@ -742,6 +752,7 @@ def train(
         iterations=state.iteration,
         final=final,
         objective=objective,
+        stability=stability.to_dict(),
     )
     if folder.path is not None:
         summary = run_summary(T, cfg, result, time.perf_counter() - t_start, command=command, inputs=inputs)
@@ -835,6 +846,7 @@ def run_summary(
         "initial": outcome["initial"],
         "final": outcome["final"],
         "objective": outcome["objective"],
+        "stability": outcome["stability"],
         "systems": T.name,
         "tasks": T.names,
         "n_systems": len(T),
@@ -875,4 +887,5 @@ def _outcome_summary(result: TrainResult, *, exact: bool | None = None) -> dict[
         "initial": initial,
         "final": final,
         "objective": to_jsonable(result.objective),
+        "stability": to_jsonable(result.stability),
     }
