@@ -395,3 +395,81 @@ def test_meta_benefit_rows_are_the_package_adaptation_ratios(tmp_path):
             for r, vals in zip(t["runs"], row["per_seed"], strict=True):
                 again = evaluate_adaptation(Hc, np.array(r["gains"][label]), eta=t["eta"], steps=t["steps"])
                 np.testing.assert_allclose(vals, again.cost_ratio, rtol=RTOL)
+
+
+def test_data_certificate_bench_decisions_are_the_package_certificates(tmp_path):
+    """Fractions and T50 re-derived from the rows; one draw re-run from its task seed gives the same
+    decisions; every certified gain stabilizes every true system (spectral radius recomputed)."""
+    from experiments import bench_data_certificate as mod
+    from lqr_meta_analysis import lqr
+
+    rec = run("bench_data_certificate", tmp_path)
+    cfg, data = rec["config"], rec["data"]
+    grid = cfg["transitions"]
+    for name in cfg["families"]:
+        fam = data["families"][name]
+        S, _, K0 = mod.family(name)
+        np.testing.assert_allclose(fam["K0"], K0, rtol=RTOL)
+        assert min(fam["open_loop_rho"]) > 1 and max(fam["closed_loop_rho_K0"]) < 1
+        rows = fam["rows"]
+        assert len(rows) == len(grid) * cfg["draws"]
+        for key, _ in mod.METHODS:
+            fr = [np.mean([r[key]["certified"] for r in rows if r["T"] == T]) for T in grid]
+            assert fam["fraction"][key] == pytest.approx(fr)
+            assert fam["T50"][key] == next((T for T, v in zip(grid, fr, strict=True) if v >= 0.5), None)
+            for r in rows:
+                if r[key]["certified"]:
+                    rho = max(lqr.spectral_radius(s, np.array(r[key]["K"])) for s in S)
+                    assert rho == pytest.approx(r[key]["true_rho"], rel=RTOL) and rho < 1
+        assert fam["violations"] == []
+        assert fam["timing_certify_gain_from_data"]["prove"]["median_seconds"] > 0
+        # the ellipsoid decides from fewer transitions than the small-gain test on this family
+        assert fam["T50"]["ellipsoid_any"] is not None
+        assert fam["T50"]["small_gain"] is None or fam["T50"]["ellipsoid_any"] <= fam["T50"]["small_gain"]
+        # re-run the first draw at the largest T from its task seed
+        config = {"family": name, "T": grid[-1]}
+        config.update({k: cfg[k] for k in ("horizon", "input_noise", "joint_delta")})
+        again = mod.task(config, task_rng(mod, config, scheme="per_task"))
+        first = next(r for r in rows if r["T"] == grid[-1])
+        np.testing.assert_allclose(again["eps"], first["eps"], rtol=RTOL)
+        for key, _ in mod.METHODS:
+            assert again[key]["certified"] == first[key]["certified"], key
+
+
+def test_data_coverage_counts_and_gains(tmp_path):
+    """Counts re-derived from the per-draw results, within the binomial allowance; the analysed gains
+    have the stated true radii (the bad one destabilizes a true system); one draw re-run from its seed."""
+    from experiments import data_coverage as mod
+    from lqr_meta_analysis import lqr
+
+    rec = run("data_coverage", tmp_path)
+    cfg, data = rec["config"], rec["data"]
+    S, _ = mod.systems(cfg)
+    for label, target in cfg["rho_targets"].items():
+        rho = max(lqr.spectral_radius(s, np.array(data["gains"][label])) for s in S)
+        assert rho == pytest.approx(target, abs=1e-9)
+    results = data["draw_results"]
+    assert len(results) == cfg["draws"]
+    for row in data["rows"]:
+        rs = [r[str(row["delta"])] for r in results]
+        assert row["synthesis_certified"] == sum(r["synthesis"]["certified"] for r in rs)
+        assert row["analysis"]["bad"]["certified"] == sum(r["analysis"]["bad"]["certified"] for r in rs)
+        for key in ("synthesis_destabilizing", "ellipsoid_missed_synthesis_data"):
+            assert row[key] <= row["allowance"]
+        assert row["ellipsoid_missed_analysis_data"] <= row["allowance"]
+        assert row["analysis"]["bad"]["destabilizing_certified"] <= row["allowance"]
+        assert 0 < row["synthesis_certified"]  # non-vacuous: the synthesis certifies at this T
+        for r in rs:
+            if r["synthesis"]["certified"]:
+                rho = max(lqr.spectral_radius(s, np.array(r["synthesis"]["K"])) for s in S)
+                assert rho == pytest.approx(r["synthesis"]["true_rho"], rel=RTOL)
+    config = {k: cfg[k] for k in ("family", "n_tasks", "deltas", "T_synthesis", "T_analysis", "rho_targets",
+                                  "horizon", "input_noise")}
+    config["gains"] = data["gains"]
+    again = mod.task(config, task_rng(mod, config))
+    for delta in cfg["deltas"]:
+        a, b = again[str(delta)], results[0][str(delta)]
+        assert a["synthesis"]["certified"] == b["synthesis"]["certified"]
+        assert {k: v["certified"] for k, v in a["analysis"].items()} == {
+            k: v["certified"] for k, v in b["analysis"].items()
+        }

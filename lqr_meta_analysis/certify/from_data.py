@@ -15,8 +15,12 @@ Methods, strongest first; the first that certifies decides, and the record says 
     gain that destabilizes every model of a ball and reports a nominal refutation of the
     identified models. It runs only when no ellipsoid method certified.
 
-The ellipsoid contains the ball's models, so it certifies whenever the ball does up to solver
-tolerance, and typically from far fewer samples (experiments/bench_data_certificate.py).
+The ball contains the ellipsoid, so the ellipsoid certifies whenever the ball does (up to solver
+tolerance), and from fewer samples the more anisotropic the data: in
+``experiments/bench_data_certificate.py`` (5 open-loop unstable tasks, 10 draws per size) the
+samples per task at which half the draws are certified are 20x fewer than the small-gain test
+needs on a 3-state chain, 5x on a 4-state, 2-input family and about the same on a dense 3-state
+family whose data excite every direction evenly.
 """
 
 from __future__ import annotations
