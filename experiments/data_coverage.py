@@ -250,7 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ylim=(0, 1.1),
         title=f"ellipsoid data certificates, {cfg['family']}[:{cfg['n_tasks']}]: "
         f"T = {cfg['T_synthesis']} (synthesis) and {cfg['T_analysis']} (analysis) per task\n"
-        "orange: events the confidence bounds (must stay below delta)",
+        "orange bars (height 0 here): events whose rate must stay below delta",
     )
     ax.legend(fontsize=7, loc="upper right")
     png, js = C.save(fig, args, NAME, config=cfg, data=data, seconds=timer.seconds)
