@@ -473,3 +473,26 @@ def test_data_coverage_counts_and_gains(tmp_path):
         assert {k: v["certified"] for k, v in a["analysis"].items()} == {
             k: v["certified"] for k, v in b["analysis"].items()
         }
+
+
+def test_bench_steps_curves_are_exact_maml_at_the_recommended_steps(tmp_path):
+    """bench_steps: each plotted L_n is the exact meta-objective of exact MAML run from the
+    witness with the recommended (alpha, eta), and 'decreased every iteration' is what the curve
+    shows."""
+    from lqr_meta_analysis import examples, maml
+
+    rec = run("bench_steps", tmp_path)
+    rows = {r["set"]: r for r in rec["data"]["rows"]}
+    row = rows["paper-2x2"]
+    S = examples.load("paper-2x2")
+    alpha, eta = row["recommended"]["alpha"], row["recommended"]["eta"]
+    K = np.array(row["witness_gain"])
+    L = []
+    for _ in range(5):
+        L.append(maml.meta_objective(S, K, eta))
+        K = K - alpha * maml.meta_gradient(S, K, eta)
+    np.testing.assert_allclose(row["new"]["objective"][:5], L, rtol=RTOL)
+    curve = row["new"]["objective"]
+    descends = all(b < a for a, b in zip(curve, curve[1:], strict=False))
+    assert row["new"]["decreased_every_iteration"] == descends
+    assert row["recommended"]["alpha"] < row["recommended"]["alpha_limit"]

@@ -47,7 +47,8 @@ def test_a_50_step_probe_passes_a_slowly_destabilizing_gain_the_data_check_does_
     cfg = lm.TrainConfig(probe_horizon=50)
     rec = check_final_gain(T, K_SLOW, cfg, probe=probe, rng=1)
     assert rec.status in ("refuted", "not_certified"), rec.statement
-    assert rec.statement.startswith(("refuted from data", "not certified: passed a probe of 16 rollouts x 50"))
+    probed = "not certified: passed a probe of 16 rollouts x 50 steps"
+    assert rec.statement.startswith(("refuted from data", probed))
 
 
 def test_a_stabilizing_gain_is_certified_from_data_and_is_stable():

@@ -105,6 +105,11 @@ def test_a_v0_1_check_json_is_rendered_and_the_check_writes_the_same_json(tmp_pa
     moved = old_path.read_text().replace("checker certcheck.py", "checker certify/standalone.py")
     old, new = json.loads(moved), json.loads(out.read_text())
     assert list(new) == list(old)
+    # and the intended change of issue 19: the recommended steps are descent steps now (the
+    # stability limits they were in 0.1 are reported beside them), so `recommended` differs
+    for doc in (old, new):
+        doc.pop("recommended")
+        doc["lemma1"].pop("step_sizes")
     assert _without_times(new) == _without_times(old)
 
 

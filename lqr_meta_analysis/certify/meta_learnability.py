@@ -232,16 +232,25 @@ class SetLemma1:
 @dataclass(frozen=True)
 class Recommended:
     """Recommended ZO radius ``r``, inner step ``eta`` and meta step ``alpha`` with the reason
-    (schema ``recommended``; all None with the reason when they could not be computed)."""
+    (schema ``recommended``; all None with the reason when they could not be computed).
+
+    ``eta`` and ``alpha`` are descent steps below the stability limits ``eta_limit`` and
+    ``alpha_limit`` (:func:`~lqr_meta_analysis.certify.lemma1.safe_step_sizes`); ``eta_rule`` and
+    ``alpha_rule`` say which bound gave each (``"descent"``, ``"stability"`` or ``"none"``)."""
 
     r: float | None = None
     eta: float | None = None
     alpha: float | None = None
     why: str | None = None
+    eta_limit: float | None = None
+    alpha_limit: float | None = None
+    eta_rule: str | None = None
+    alpha_rule: str | None = None
 
     @classmethod
     def of(cls, rec: StepSizeRecommendation) -> Recommended:
-        return cls(r=rec.r, eta=rec.eta, alpha=rec.alpha, why=rec.why)
+        return cls(r=rec.r, eta=rec.eta, alpha=rec.alpha, why=rec.why, eta_limit=rec.eta_max,
+                   alpha_limit=rec.alpha_max, eta_rule=rec.eta_rule, alpha_rule=rec.alpha_rule)
 
     def to_dict(self) -> dict[str, Any]:
         return fields_jsonable(self)

@@ -386,6 +386,21 @@ def _steps(rec: dict[str, Any]) -> str:
     return ", ".join(f"{key} = {_g(rec.get(key))}" for key in ("r", "eta", "alpha"))
 
 
+_RULES = {"descent": "descent step", "stability": "0.9 x stability limit, a descent step", "none": "-"}
+
+
+def _limit_lines(rec: dict[str, Any]) -> list[str]:
+    """The stability limits beside the recommended (descent) steps, and which bound gave each."""
+    if rec.get("eta_limit") is None and rec.get("alpha_limit") is None:
+        return []
+    rules = ", ".join(
+        f"{key} from: {_RULES.get(str(rec.get(f'{key}_rule')), str(rec.get(f'{key}_rule')))}"
+        for key in ("eta", "alpha")
+    )
+    return [f"  stability limits (not recommendations): eta < {_g(rec.get('eta_limit'))}, "
+            f"alpha < {_g(rec.get('alpha_limit'))}; {rules}"]
+
+
 def _gain_lines(data: dict[str, Any]) -> list[str]:
     """The user's gain, where training starts: Lemmas 1, 3, 4 and the recommended steps there."""
     at = data.get("at_gain")
@@ -400,6 +415,7 @@ def _gain_lines(data: dict[str, Any]) -> list[str]:
     if at.get("lemma4"):
         lines.append(_lemma4_line(at["lemma4"]))
     lines.append(f"recommended at the given gain: {_steps(at['recommended'])}")
+    lines.extend(_limit_lines(at["recommended"]))
     eta_in = data["inputs"].get("eta")
     eta_max = ((at.get("lemma1") or {}).get("step_sizes") or {}).get("eta_max")
     if eta_in is not None and eta_max is not None and not eta_in < eta_max:
@@ -434,7 +450,7 @@ def _lemma_lines(data: dict[str, Any]) -> list[str]:
 def _tail_lines(data: dict[str, Any]) -> list[str]:
     rec = data["recommended"]
     where = " at the witness" if data.get("at_gain") else ""
-    lines = [f"recommended{where}: {_steps(rec)}"]
+    lines = [f"recommended{where}: {_steps(rec)}", *_limit_lines(rec)]
     if rec.get("why"):
         lines.append(f"  why: {rec['why']}")
     ran = [m for m in data.get("methods") or [] if m["status"] != "skipped"]

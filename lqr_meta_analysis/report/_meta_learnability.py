@@ -188,8 +188,9 @@ def _advice(r: Mapping[str, Any]) -> Bullets | None:
             [
                 start,
                 "Keep the ZO radius r, the inner step eta and the meta step alpha at or below the "
-                "values recommended at the gain you start from: larger steps can leave the common "
-                "stable set.",
+                "values recommended at the gain you start from: they are descent steps (exact MAML "
+                "lowers L at every step of a measured path); steps up to the stability limits keep the "
+                "gains stabilizing but can raise the cost, and larger ones can leave the common stable set.",
                 f"Methods run: {tried}.",
             ]
         )
@@ -824,21 +825,35 @@ def _lemma34_section(r: Mapping[str, Any]) -> Section:
     return sec
 
 
+_RULE_TEXT = {
+    "descent": "descent step (at most 1.5 / the curvature measured along an exact descent path)",
+    "stability": "0.9 x the stability limit (passed the descent test)",
+    "none": "none",
+}
+
+
 def _recommended_section(r: Mapping[str, Any]) -> Section:
     sec = Section("recommended", "Recommended step sizes")
     rec = r.get("recommended")
     if not rec:
         sec.para("No recommendation: step sizes are only certified at a stabilizing gain.")
         return sec
+    rows: list[tuple[str, Any, str | None]] = [
+        ("ZO smoothing radius r", rec.get("r"), "recommended.r"),
+        ("inner step eta", rec.get("eta"), "recommended.eta"),
+        ("meta step alpha", rec.get("alpha"), "recommended.alpha"),
+    ]
+    for key, label in (("eta", "inner step"), ("alpha", "meta step")):
+        if f"{key}_limit" in rec:  # checks written before the descent rule have no limits here
+            rows.append((f"{label} {key}: stability limit (not a recommendation)", rec.get(f"{key}_limit"),
+                         f"recommended.{key}_limit"))
+            rule = str(rec.get(f"{key}_rule"))
+            rows.append((f"{label} {key} from", _RULE_TEXT.get(rule, rule), f"recommended.{key}_rule"))
     sec.add(
         kv_table(
             "recommended",
-            "Certified safe values at the witness",
-            [
-                ("ZO smoothing radius r", rec.get("r"), "recommended.r"),
-                ("inner step eta", rec.get("eta"), "recommended.eta"),
-                ("meta step alpha", rec.get("alpha"), "recommended.alpha"),
-            ],
+            "Recommended steps at the witness: descent steps below the stability limits",
+            rows,
         )
     )
     if rec.get("why"):
@@ -848,7 +863,8 @@ def _recommended_section(r: Mapping[str, Any]) -> Section:
         (k, v, f"lemma1.step_sizes.{k}") for k, v in scalar_items(limits, skip=("why", "r", "eta", "alpha"))
     ]
     if rows:
-        sec.add(kv_table("step-limits", "The limits the recommendation is derived from", rows))
+        caption = "The stability limits and the descent test behind the recommendation"
+        sec.add(kv_table("step-limits", caption, rows))
     return sec
 
 
