@@ -813,7 +813,7 @@ def synthesize_gain_from_noise_bound(
     D = np.vstack([Xp, -Xm, -Um, np.zeros((d, Xm.shape[1]))])
     E = np.zeros((3 * d + k, d))
     E[:d] = np.eye(d)
-    quad = E @ model_phi(Phi) @ E.T - D @ D.T  # trajM Phi_full trajM^T
+    quad = E @ np.atleast_2d(np.asarray(Phi, dtype=np.float64)) @ E.T - D @ D.T  # trajM Phi_full trajM^T
     s = 1.0 / max(float(np.linalg.norm(quad, 2)), 1e-300)
     P = cp.Variable((d, d), symmetric=True)
     L = cp.Variable((k, d))
@@ -851,8 +851,3 @@ def synthesize_gain_from_noise_bound(
         time.perf_counter() - t0,
         cert.models,
     )
-
-
-def model_phi(Phi: ArrayLike) -> NDArray[np.float64]:
-    """``Phi`` as a float matrix (validated by :func:`model_set_from_noise_bound`)."""
-    return np.atleast_2d(np.asarray(Phi, dtype=np.float64))
