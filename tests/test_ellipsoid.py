@@ -213,3 +213,14 @@ def test_bad_input_names_the_matrix_and_system():
         model_set_from_noise_bound(Xm, U, Xp, 1e-6 * np.eye(2), name="tight")
     with pytest.raises(ShapeError, match="system 'x'"):
         model_set_from_noise_bound(Xm, U, Xp[:, :-1], np.eye(2), name="x")
+
+
+def test_a_flagged_task_is_not_claimed_for():
+    """The confidence is about linear plants: a set flagged nonlinear is named in the claim and in
+    what the verdict covers."""
+    m = ModelSet("NL", [[1.2, 1.0]], W=1e4 * np.eye(2), C=[[1.0]], confidence=0.99,
+                 source="identification", flagged=True)
+    cert = certify_gain_from_data([m], [[1.0]])
+    assert cert.status == "certified"
+    assert "that is linear (the residual tests flag ['NL'] as nonlinear" in cert.message
+    assert "best linear fit at this excitation" in cert.covers and "lower the excitation" in cert.covers

@@ -607,6 +607,9 @@ def _verdict(
         if joint < 1
         else "so it stabilizes the true systems whenever the data's noise bounds hold"
     )
+    flagged = [m.name for m in models if m.flagged]
+    if flagged:  # the bound assumes a linear plant: no claim about a task that is not one
+        claim += f" that is linear (the residual tests flag {flagged} as nonlinear: see what it covers)"
     message = (
         f"{what} stabilizes every model consistent with the data of {tasks} (robust LMI, relative margin "
         f"{min(m.margin for m in margins):.3g}, {how}): {claim}"
