@@ -224,3 +224,20 @@ def test_a_flagged_task_is_not_claimed_for():
     assert cert.status == "certified"
     assert "that is linear (the residual tests flag ['NL'] as nonlinear" in cert.message
     assert "best linear fit at this excitation" in cert.covers and "lower the excitation" in cert.covers
+
+
+def test_identification_ellipsoid_is_inscribed_in_the_ball_of_eps():
+    """The same union bound, two shapes: ``eps^2 = (1 + lambda / lambda_min(G)) sum_j beta_j^2 /
+    lambda_min(G)`` and ``lambda_min(W) = lambda_min(G)^2 / (lambda_min(G) + lambda)`` for
+    ``W = G (G + lambda I)^-1 G``, so ``sqrt(gamma / lambda_min(W)) = eps`` exactly: the ball the
+    small-gain test uses is the ellipsoid's bounding ball (this pins ``gamma`` and ``W`` to the
+    separately covered ``eps``)."""
+    rng = np.random.default_rng(5)
+    for known in (True, False):
+        x = np.zeros((3, 41, 2))
+        u = rng.standard_normal((3, 40, 1))
+        for t in range(40):
+            x[:, t + 1] = x[:, t] @ A2.T + u[:, t] @ B2.T + 0.2 * rng.standard_normal((3, 2))
+        ident = identify(x, u, confidence=0.9, noise_cov=0.04 * np.eye(2) if known else None)
+        m = model_set_from_identification(ident.A, ident.B, ident.record, name="S")
+        assert m.ball_radius() == pytest.approx(ident.eps, rel=1e-9)

@@ -86,7 +86,7 @@ from ..errors import ShapeError, ValidationError
 from ..sysid.least_squares import IdentificationRecord
 from . import standalone
 from ._lmi import _solve
-from .proof import dyadic, fraction_str
+from .proof import dyadic, fraction_str, symmetric_dyadic
 
 __all__ = [
     "ModelSet",
@@ -739,7 +739,7 @@ def prove_data_certificate(
     reason = "not attempted"
     for bits in PROOF_BITS:
         Kq = dyadic(K, bits)
-        Yq = tuple(_symmetric(Yi, bits) for Yi in Y)
+        Yq = tuple(symmetric_dyadic(Yi, bits) for Yi in Y)
         muq = tuple(dyadic([[m]], bits)[0][0] for m in mu)
         failure = None
         for m, (Th, W, C), Yi, mi in zip(ms, exact, Yq, muq, strict=True):
@@ -768,11 +768,6 @@ def prove_data_certificate(
     return ExactDataProof(
         False, f"not proved at any precision (last: {reason})", seconds=time.perf_counter() - t0
     )
-
-
-def _symmetric(Y: ArrayLike, bits: int | None) -> tuple[tuple[Fraction, ...], ...]:
-    U = dyadic(np.triu(np.asarray(Y, dtype=np.float64)), bits)
-    return tuple(tuple(U[min(r, c)][max(r, c)] for c in range(len(U))) for r in range(len(U)))
 
 
 def synthesize_gain_from_noise_bound(

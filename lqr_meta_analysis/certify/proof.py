@@ -50,6 +50,7 @@ __all__ = [
     "identify_rows",
     "motzkin_rows",
     "dyadic",
+    "symmetric_dyadic",
     "exact_systems",
     "fraction_str",
 ]
@@ -111,7 +112,8 @@ def starting_bits(systems, K: ArrayLike, P: Sequence[ArrayLike], gamma: float | 
     return min(math.ceil(need), 53)
 
 
-def _symmetric_dyadic(P: ArrayLike, bits: int | None) -> FracMatrix:
+def symmetric_dyadic(P: ArrayLike, bits: int | None) -> FracMatrix:
+    """:func:`dyadic` of the upper triangle of ``P``, mirrored: an exactly symmetric rounding."""
     U = dyadic(np.triu(np.asarray(P, dtype=np.float64)), bits)
     return tuple(tuple(U[min(r, c)][max(r, c)] for c in range(len(U))) for r in range(len(U)))
 
@@ -208,7 +210,7 @@ def prove_common_stabilizer(
     for b in bits:
         t = time.perf_counter()
         Kq = dyadic(K, b)
-        Pq = tuple(_symmetric_dyadic(Pi, b) for Pi in P)
+        Pq = tuple(symmetric_dyadic(Pi, b) for Pi in P)
         gq = None if gamma is None else _round_up(gamma, b)
         last = {"K": Kq, "P": Pq, "gamma": gq, "bits": b}
         failure = None
