@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lqr_meta_analysis.examples import compleib
 from lqr_meta_analysis.generate import perturbed_family, similar_systems
 from lqr_meta_analysis.io import save_systems
 from lqr_meta_analysis.systems import LQRSystem, SystemSet
@@ -57,6 +58,8 @@ def build() -> dict[str, SystemSet]:
     out["boeing747-family"] = perturbed_family(
         boeing747(), 5, relative_spread=0.05, rng=SEEDS["boeing747-family"], name="boeing747-family"
     )
+    for name in compleib.FAMILIES:  # COMPleib plants, zero-order hold (see examples/compleib.py)
+        out[name] = compleib.family(name)
     return out
 
 

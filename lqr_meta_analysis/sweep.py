@@ -46,6 +46,7 @@ import numpy as np
 
 from ._core.atomic import write_json
 from ._core.values import to_jsonable
+from .tasks.parallel import one_blas_thread as _one_blas_thread
 
 __all__ = [
     "SweepTask",
@@ -522,17 +523,6 @@ def run_sweep(
         )
     records = tuple(done[t.task_id] for t in tasks)
     return SweepResult(tuple(tasks), records, tuple(ran), out_dir, time.perf_counter() - t0, tuple(errors))
-
-
-def _one_blas_thread() -> None:
-    """Pool-worker initializer: BLAS/LAPACK limited to one thread (the workers already occupy
-    the cores; nested threads only oversubscribe them). Without ``threadpoolctl``, nothing."""
-    try:
-        import scipy.linalg  # noqa: F401  (load scipy's BLAS before limiting it)
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl is a declared dependency
-        return
-    threadpool_limits(limits=1)
 
 
 def _run_pool(

@@ -25,11 +25,12 @@ def _without_times(doc: Any) -> Any:
 
 def test_quick_is_the_preset_the_quick_flag_selected() -> None:
     full, quick = CheckOptions(), CheckOptions.quick()
-    # the values `quick` resolved search_starts, stationary_budget and counterexamples to
-    assert (full.search_starts, full.stationary_budget, full.counterexamples) == (8, 1.0, True)
-    assert (quick.search_starts, quick.stationary_budget, quick.counterexamples) == (2, 0.5, False)
+    # the values `quick` resolves search_starts, stationary_iterations and counterexamples to
+    assert (full.search_starts, full.stationary_iterations, full.counterexamples) == (8, 50, True)
+    assert (quick.search_starts, quick.stationary_iterations, quick.counterexamples) == (2, 25, False)
+    assert full.time_limit is None and quick.time_limit is None  # budgets are work unless asked
     assert quick == full.replace(
-        search_starts=2, stationary_budget=0.5, counterexamples=False, preset="quick"
+        search_starts=2, stationary_iterations=25, counterexamples=False, preset="quick"
     )
     assert CheckOptions.from_keywords(quick=True) == quick and CheckOptions.from_keywords() == full
     # keywords given with the flag override the preset, as they did
@@ -47,7 +48,7 @@ def test_the_check_with_the_quick_preset_equals_the_check_with_the_quick_flag() 
     assert value["counterexample_search"] is None
     assert value["reasons"]["counterexample_search"] == "skipped (--quick)"
     # the same values without the preset: the same check, only the reason is named otherwise
-    same = CheckOptions(search_starts=2, stationary_budget=0.5, counterexamples=False)
+    same = CheckOptions(search_starts=2, stationary_iterations=25, counterexamples=False)
     other = check_meta_learnability(S, options=same, rng=0).to_dict(provenance=False)
     assert other["reasons"].pop("counterexample_search") == "skipped (counterexamples=False)"
     value["reasons"].pop("counterexample_search")
@@ -73,8 +74,11 @@ def test_options_and_option_keywords_are_not_both_given() -> None:
         ({"margin": 1.0}, r"margin must be in \[0, 1\)"),
         ({"margin": float("nan")}, r"margin must be in \[0, 1\)"),
         ({"margin_effort": "most"}, "margin_effort must be one of"),
-        ({"stationary_budget": 0.0}, "stationary_budget must be > 0"),
-        ({"time_budget": -1.0}, "time_budget must be >= 0"),
+        ({"stationary_iterations": 0}, "stationary_iterations must be >= 1"),
+        ({"stationary_iterations": 1.5}, "stationary_iterations must be an integer"),
+        ({"time_limit": 0.0}, "time_limit must be > 0 seconds"),
+        ({"time_limit": float("inf")}, "time_limit must be > 0 seconds and finite"),
+        ({"time_limit": "10"}, "time_limit must be a number"),
         ({"prove": "yes"}, "prove must be True or False"),
         ({"preset": "fast"}, "preset must be one of"),
     ],
@@ -104,8 +108,17 @@ def test_options_are_a_frozen_value() -> None:
             CheckOptions.quick(search_starts=3, methods=("pbh", "search"), prove=False, margin_effort="full"),
         ),
         (["--search-starts", "4"], CheckOptions(search_starts=4)),
+        (["--time-limit", "30"], CheckOptions(time_limit=30.0)),
     ],
 )
 def test_the_cli_builds_the_options_from_argv(argv: list[str], expected: CheckOptions) -> None:
     args = build_parser().parse_args(["check", "paper-2x2", *argv])
     assert check_options(args) == expected
+
+
+def test_a_zero_time_limit_is_a_usage_error() -> None:
+    from lqr_meta_analysis.cli._common import UsageError
+
+    args = build_parser().parse_args(["check", "paper-2x2", "--time-limit", "0"])
+    with pytest.raises(UsageError, match="--time-limit: expected a number of seconds > 0"):
+        check_options(args)

@@ -39,6 +39,9 @@ K0 = np.zeros((2, 2))
         ("precision", "float16", "precision must be one of 'float64', 'float32'"),
         ("divergence_bound", 0.0, "divergence_bound must be a number > 0"),
         ("clip", 0.0, "clip must be a finite number > 0"),
+        ("paired_inner", "yes", "paired_inner must be True or False"),
+        ("paired_inner", True, "paired_inner=True pairs the inner directions"),  # variant one_point
+        ("hvp_step", -1.0, "hvp_step must be a finite number > 0"),
     ],
 )
 def test_an_invalid_option_names_the_field_and_what_it_accepts(
@@ -152,6 +155,9 @@ def test_train_config_maps_every_estimator_field() -> None:
         "precision": "float32",
         "divergence_bound": 1e9,
         "clip": 2.5,
+        # not TrainConfig fields (yet): their defaults
+        "paired_inner": False,
+        "hvp_step": None,
     }
     assert set(expected) == {f.name for f in dataclasses.fields(EstimatorOptions)}  # none forgotten
     assert dataclasses.asdict(cfg.estimator_options()) == expected

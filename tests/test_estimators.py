@@ -224,3 +224,39 @@ def test_two_point_pairs_with_one_side_diverged_are_dropped() -> None:
     est = estimate_gradient(s, [[0.0]], num_samples=8, radius=0.05, oracle="ergodic", two_point=True, rng=1)
     assert est.diverged == 8 and est.rollouts == 16
     assert est.gradient[0, 0] == 0.0
+
+
+@pytest.mark.parametrize("variant", [{}, {"baseline": True}])
+def test_trace_variance_matches_the_spread_of_independent_estimates(variant: dict) -> None:
+    """``trace_variance`` is unbiased for ``tr Var(gradient)`` with i.i.d. directions and
+    independent noise: its mean over ``N = 500`` independent estimates (two systems, weights
+    1/2, so a missing square on the weights doubles it) equals the empirical trace of the
+    covariance of those estimates within ``Z_SIGMA`` combined standard errors (each the
+    sample standard deviation of its summands over ``sqrt(N)``; failure probability ~1e-6
+    by the normal approximation)."""
+    S = examples.load("paper-2x2")[:2]
+    N, D = 500, 20
+    ests = [
+        estimate_meta_gradient(
+            S, np.zeros((2, 2)), eta=1e-3, num_meta_samples=D, num_inner_samples=10, rng=s, **variant
+        )
+        for s in range(N)
+    ]
+    G = np.array([e.gradient.ravel() for e in ests])
+    sq = ((G - G.mean(axis=0)) ** 2).sum(axis=1) * N / (N - 1)  # mean(sq) = empirical tr Var
+    tv = np.array([e.trace_variance for e in ests])
+    se = np.hypot(sq.std(ddof=1), tv.std(ddof=1)) / np.sqrt(N)
+    assert abs(sq.mean() - tv.mean()) < Z_SIGMA * se
+    assert all(e.used == 2 * D for e in ests)  # nothing diverged: one term is D times the mean's
+    np.testing.assert_allclose([e.per_sample_trace_variance for e in ests], D * tv, rtol=1e-12)
+
+
+def test_trace_variance_needs_two_surviving_terms() -> None:
+    est = estimate_meta_gradient(
+        SCALAR, [[0.0]], eta=1e-3, num_meta_samples=1, num_inner_samples=4, oracle="ergodic", rng=0
+    )
+    assert est.used == 1 and np.isnan(est.trace_variance) and np.isnan(est.per_sample_trace_variance)
+    two = estimate_meta_gradient(
+        SCALAR, [[0.0]], eta=1e-3, num_meta_samples=2, num_inner_samples=4, oracle="ergodic", rng=0
+    )
+    assert two.trace_variance > 0 and two.per_sample_trace_variance == pytest.approx(2 * two.trace_variance)

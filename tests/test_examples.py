@@ -126,3 +126,57 @@ def test_regeneration_reproduces_committed_files(tmp_path):
                 M = getattr(b, f)
                 np.testing.assert_allclose(getattr(a, f), M, rtol=1e-15, atol=REGEN_ATOL * np.abs(M).max())
         np.testing.assert_allclose(S_new.weights, S_old.weights, rtol=1e-15)
+
+
+def test_every_example_states_its_source_and_license():
+    for name in examples.names():
+        i = examples.info(name)
+        assert i.source and i.license, name
+        assert bool(i.provenance) is name.startswith("compleib-"), name  # copied data carry a record
+
+
+def test_task_families_match_their_tasks():
+    from lqr_meta_analysis.examples import lagged_pendulum
+
+    fams = {f.entry: f for f in examples.task_families()}
+    assert list(fams) == [
+        "lqr_meta_analysis.examples.pendulum:tasks",
+        "lqr_meta_analysis.examples.lagged_pendulum:tasks",
+    ]
+    f = fams["lqr_meta_analysis.examples.lagged_pendulum:tasks"]
+    train, held = lagged_pendulum.tasks(), lagged_pendulum.heldout()
+    assert (f.d, f.k, f.n, f.n_heldout) == (train[0].d, train[0].k, len(train), len(held))
+    assert f.heldout == "lqr_meta_analysis.examples.lagged_pendulum:heldout" and f.requires is None
+    g = fams["lqr_meta_analysis.examples.pendulum:tasks"]
+    assert (g.d, g.k, g.requires) == (2, 1, "gymnasium")
+
+
+def test_cli_examples_json_lists_everything(capsys):
+    from lqr_meta_analysis.cli import main
+
+    assert main(["examples", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert (doc["format"], doc["version"]) == ("lqr-meta/examples", 1)
+    assert [e["name"] for e in doc["examples"]] == examples.names()
+    for e in doc["examples"]:
+        S = examples.load(e["name"])
+        assert (e["d"], e["k"], e["n_systems"]) == (S.d, S.k, len(S))
+        assert e["license"] == examples.info(e["name"]).license
+    wec = next(e for e in doc["examples"] if e["name"] == "compleib-wec")
+    assert wec["provenance"]["commit"] == "33dce0f47b42db9d8ab90750cb3da0bd8c5da907"
+    assert [f["entry"].split(":")[0] for f in doc["task_families"]] == [
+        "lqr_meta_analysis.examples.pendulum",
+        "lqr_meta_analysis.examples.lagged_pendulum",
+    ]
+
+
+def test_cli_examples_long_and_usage(capsys):
+    from lqr_meta_analysis.cli import main
+
+    assert main(["examples", "--long"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert sum(line.strip().startswith("source: ") for line in out) == len(examples.names())
+    assert sum(line.strip().startswith("license: ") for line in out) == len(examples.names())
+    assert any("lqr_meta_analysis.examples.lagged_pendulum:tasks  (3, 1)  n=5" in line for line in out)
+    assert main(["examples", "--json", "--long"]) == 64
+    assert "not allowed with argument" in capsys.readouterr().err

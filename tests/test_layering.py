@@ -78,6 +78,7 @@ LAYERS: dict[str, int] = {
     "sysid.least_squares": 1,
     "tasks": 2,
     "examples.pendulum": 2,
+    "examples.lagged_pendulum": 2,
     "sysid.experiment": 3,
     "learning": 3,
     "certify": 3,

@@ -104,13 +104,30 @@ def test_a_v0_1_check_json_is_rendered_and_the_check_writes_the_same_json(tmp_pa
     # the one intended change: the messages name the checker at its 0.2 path
     moved = old_path.read_text().replace("checker certcheck.py", "checker certify/standalone.py")
     old, new = json.loads(moved), json.loads(out.read_text())
-    assert list(new) == list(old)
+    # additions since 0.2 (issue 19: the start worth taking; issue 20: the work budgets and what
+    # stopped each stage), the only keys the new document may have beyond the old one
+    assert [key for key in new if key not in ("recommended_start", "limits")] == list(old)
     # and the intended change of issue 19: the recommended steps are descent steps now (the
     # stability limits they were in 0.1 are reported beside them), so `recommended` differs
     for doc in (old, new):
         doc.pop("recommended")
         doc["lemma1"].pop("step_sizes")
+    _drop_added(new, old, {"recommended_start", "limits", "time_limit", "stopped_by", "max_iter",
+                           "evaluations", "stopped"})
     assert _without_times(new) == _without_times(old)
+
+
+def _drop_added(new: object, old: object, allowed: set[str]) -> None:
+    """Remove from ``new`` (in place, recursively) the keys ``old`` lacks; each must be in ``allowed``."""
+    if isinstance(new, dict) and isinstance(old, dict):
+        for key in [k for k in new if k not in old]:
+            assert key in allowed, f"unexpected new key {key!r}"
+            new.pop(key)
+        for key in new:
+            _drop_added(new[key], old[key], allowed)
+    elif isinstance(new, list) and isinstance(old, list) and len(new) == len(old):
+        for a, b in zip(new, old, strict=True):
+            _drop_added(a, b, allowed)
 
 
 def test_train_resume_continues_a_v0_1_run_folder(tmp_path: Path, capsys) -> None:

@@ -97,23 +97,40 @@ def test_adapted_gain_failing_the_recheck_is_not_certified(monkeypatch):
     assert "adapted gain of system 'b' not certified stable" in r.message
 
 
-def test_projected_seconds_extrapolates_the_log_linear_rate() -> None:
-    """From 100 to 10 in 1 s (one decade per second), tol = 1e-6 is 7 decades away: 7 s."""
-    from lqr_meta_analysis.certify.stationary import projected_seconds
+def test_projected_work_extrapolates_the_log_linear_rate() -> None:
+    """From 100 to 10 in 1 unit of work (one decade per unit), tol = 1e-6 is 7 decades away: 7."""
+    from lqr_meta_analysis.certify.stationary import projected_work
 
-    assert projected_seconds(100.0, 10.0, 1e-6, 1.0) == pytest.approx(7.0, rel=1e-12)
-    assert projected_seconds(100.0, 100.0, 1e-6, 1.0) == float("inf")  # no progress
-    assert projected_seconds(100.0, 10.0, 1e-6, 0.0) == float("inf")
+    assert projected_work(100.0, 10.0, 1e-6, 1.0) == pytest.approx(7.0, rel=1e-12)
+    assert projected_work(100.0, 100.0, 1e-6, 1.0) == float("inf")  # no progress
+    assert projected_work(100.0, 10.0, 1e-6, 0.0) == float("inf")
 
 
 def test_a_hopeless_descent_stops_early_and_says_why() -> None:
-    """paper-20x10 from the check's witness needs far more than 1 s (||grad L|| ~ 1.3 after 8 s):
-    with a 1 s budget the descent ends inconclusive, early (the projection) or at the budget."""
+    """paper-20x10 from the check's witness needs far more than 50 iterations (||grad L|| ~ 2.4
+    after 200): with a budget of 50 the descent ends inconclusive, early, by the projection."""
     from lqr_meta_analysis import examples
     from lqr_meta_analysis.certify import certify_common_stabilizer
 
     S = examples.load("paper-20x10")
     K = certify_common_stabilizer(S, rng=0, prove=False).K
-    r = check_stationary_point(S, K, 1e-5, time_budget=1.0)
-    assert r.status == "inconclusive"
-    assert "reaching tol would take about" in r.message or "time budget 1 s used up" in r.message
+    r = check_stationary_point(S, K, 1e-5, max_iter=50)
+    assert r.status == "inconclusive" and r.stopped_by == "iterations" and r.max_iter == 50
+    assert r.iterations < 50 and f"stopped after {r.iterations} of the 50 iterations" in r.message
+    assert "reaching tol would take about" in r.message
+
+
+def test_the_stop_says_which_budget_ended_the_descent() -> None:
+    """Converged, the iteration budget, a wall-clock cap (0 s: used up at once) and a start
+    where the meta-objective is undefined (an unstable gain)."""
+    S = SystemSet([LQRSystem([[3.0]], [[4.0]]), LQRSystem([[1.0]], [[1.0]])])
+    done = check_stationary_point(S, [[0.8]], 0.01, tol=1e-8)
+    assert done.stopped_by == "converged" and done.status == "certified"
+    assert 1 < done.iterations
+    short = check_stationary_point(S, [[0.8]], 0.01, tol=1e-8, max_iter=1)
+    assert short.stopped_by == "iterations" and short.iterations == 1
+    assert "max_iter = 1 reached" in short.message
+    capped = check_stationary_point(S, [[0.8]], 0.01, tol=1e-8, time_budget=0.0)
+    assert capped.stopped_by == "time_limit" and capped.iterations == 0 and capped.status == "inconclusive"
+    bad = check_stationary_point(S, [[0.0]], 0.01)
+    assert bad.stopped_by == "not_stabilizing" and "cannot start" in bad.message

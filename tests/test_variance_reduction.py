@@ -10,6 +10,7 @@ import pytest
 from lqr_meta_analysis import examples, lqr, maml
 from lqr_meta_analysis.errors import ValidationError
 from lqr_meta_analysis.learning.estimators import estimate_gradient, estimate_meta_gradient, sample_directions
+from lqr_meta_analysis.learning.options import EstimatorOptions
 from lqr_meta_analysis.systems import LQRSystem
 from lqr_meta_analysis.tasks.protocol import RolloutCosts
 from lqr_meta_analysis.tasks.simulator import rollout_costs
@@ -222,3 +223,28 @@ def test_a_checkpoint_without_the_new_fields_resumes(tmp_path) -> None:
     assert train(S, cfg.replace(iterations=3), out_dir=tmp_path, resume=True, progress=False).iterations == 3
     with pytest.raises(VE, match=r"differs from the checkpoint in \['baseline'\]"):
         train(S, cfg.replace(iterations=4, baseline=True), out_dir=tmp_path, resume=True, progress=False)
+
+
+@pytest.mark.parametrize("paired", [False, True])
+def test_paired_inner_gives_both_sides_of_an_outer_pair_the_same_inner_directions(
+    paired: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``paired_inner``: the inner estimates at ``K + U_d`` and ``K - U_d`` use one draw of
+    ``V`` (and, with common noise, the same paths); without it the draws are independent."""
+    from lqr_meta_analysis.learning import estimators
+
+    seen: list[tuple[np.ndarray, np.ndarray]] = []
+    inner = estimators._inner_gradients
+
+    def spy(system, Kh, V, **kw):  # type: ignore[no-untyped-def]
+        seen.append((Kh.copy(), V.copy()))
+        return inner(system, Kh, V, **kw)
+
+    monkeypatch.setattr(estimators, "_inner_gradients", spy)
+    opts = EstimatorOptions(
+        num_meta_samples=6, num_inner_samples=3, variant="two_point", common_noise=2, paired_inner=paired
+    )
+    estimate_meta_gradient(examples.load("paper-2x2")[0], np.zeros((2, 2)), eta=1e-4, options=opts, rng=3)
+    ((Kh, V),) = seen
+    np.testing.assert_allclose(Kh[:6] + Kh[6:], 0.0, atol=1e-15)  # rows K + U_d, then K - U_d
+    assert np.array_equal(V[:6], V[6:]) == paired

@@ -69,6 +69,12 @@ class Proof:
     def proved(self) -> bool:
         return self.verdict == "proved"
 
+    @property
+    def stopped_by(self) -> str:
+        """``"time_limit"`` if the caller's time budget ended the exact step, else ``"done"``
+        (a refutation's exact re-check has no budget)."""
+        return "done" if self.exact is None else self.exact.stopped_by
+
     def to_dict(self) -> dict:
         """The ``proof`` object of the check schema."""
         ex = self.exact
@@ -76,13 +82,16 @@ class Proof:
             "verdict": self.verdict, "reason": self.reason, "claim": self.claim, "seconds": self.seconds,
             "bits": None if ex is None else (ex.bits or 53),
             "gamma": None if ex is None or ex.gamma is None else str(ex.gamma),
+            "stopped_by": self.stopped_by,
         }
 
 
 def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proof | None:
     """Exact proof of a certified or refuted :class:`~.stabilizer.StabilizerCertificate`.
 
-    Returns None for an inconclusive result (there is no claim to prove).
+    ``time_budget``: a wall-clock cap (seconds) on a stabilizer proof, none by default
+    (:data:`~.proof.PROOF_BUDGET`). Returns None for an inconclusive result (there is no claim to
+    prove).
     """
     S = as_system_set(systems)
     t0 = time.perf_counter()

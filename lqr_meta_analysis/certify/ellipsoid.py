@@ -93,6 +93,7 @@ __all__ = [
     "model_set_from_identification",
     "model_set_from_noise_bound",
     "robust_lmi_matrix",
+    "robust_cost_scale",
     "EllipsoidMargin",
     "DataCertificate",
     "certify_gain_from_data",
@@ -110,6 +111,15 @@ RECHECK_RTOL = 1e-9
 LMI_MARGIN = 1e-8
 #: Norm cap on ``L`` in the synthesis, times ``1 + max_i ||Theta_hat_i||``: keeps the SDP bounded.
 L_CAP = 1e3
+#: The search of :func:`robust_cost_scale` asks for this margin, times ``1 + s ||F1|| + tau`` in
+#: its normalized units (far above RECHECK_RTOL, so that its solution passes the numpy re-check).
+SCALE_MARGIN = 1e-7
+#: The search looks for an upper factor ``s <= 1 + SCALE_CAP``.
+SCALE_CAP = 1e8
+#: Relative precision of ``|s - 1|`` in that search (the factor returned is on the safe side).
+SCALE_RTOL = 1e-2
+#: Golden-section steps of the multiplier ``tau`` per value of ``s``.
+SCALE_TAU_ITERS = 40
 #: Significant bits of the rounded ``K``, ``Y_i``, ``mu_i`` tried by the exact proof (then the floats).
 PROOF_BITS = (30, 44, None)
 
@@ -321,6 +331,171 @@ def robust_lmi_matrix(model: ModelSet, K: ArrayLike, Y: ArrayLike, mu: float) ->
         ]
     )
     return 0.5 * (M + M.T)
+
+
+def _best_tau(h: Any, scale: float, hint: float) -> tuple[float, float]:
+    """``(tau, h(tau))`` maximizing the concave ``h`` over ``tau >= 0`` (``hint`` first, then a
+    bracket by factors of 4 from ``1e-9 scale``, ``scale`` that of ``h``, and golden section),
+    returned as soon as ``h(tau) >= 0``."""
+    if hint > 0:
+        v = h(hint)
+        if v >= 0:
+            return hint, v
+    best = (0.0, h(0.0))
+    if best[1] >= 0:
+        return best
+    lo, mid, hi = 0.0, 0.0, 1e-9 * scale
+    v_mid = best[1]
+    while hi < 1e9 * scale:  # advance while h increases (beyond its rounding)
+        v = h(hi)
+        if v > best[1]:
+            best = (hi, v)
+        if v >= 0:
+            return best
+        if v < v_mid - 1e-12 * (scale + hi):
+            break
+        lo, mid, v_mid, hi = mid, hi, max(v, v_mid), 4.0 * hi
+    invphi = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo, hi
+    c, d = b - invphi * (b - a), a + invphi * (b - a)
+    vc, vd = h(c), h(d)
+    for _ in range(SCALE_TAU_ITERS):
+        best = max(best, (c, vc), (d, vd), key=lambda tv: tv[1])
+        if best[1] >= 0:
+            return best
+        if vc >= vd:  # the maximum is in [a, d]
+            b, d, vd = d, c, vc
+            c = b - invphi * (b - a)
+            vc = h(c)
+        else:
+            a, c, vc = c, d, vd
+            d = a + invphi * (b - a)
+            vd = h(d)
+    return best
+
+
+def _scale_search(F0: NDArray[np.float64], F1: NDArray[np.float64], G: NDArray[np.float64],
+                  sense: int) -> tuple[float, float] | None:
+    """``(s, tau)`` with ``sense (F0 + s F1) - tau G >= SCALE_MARGIN (1 + s ||F1|| + tau) I``
+    (``F0``, ``G`` of norm 1, ``F0 >= 0``) and ``s = 1 + e`` (``sense = -1``) or ``1 - e`` (``+1``),
+    ``e`` within a factor ``1 + SCALE_RTOL`` of the smallest feasible one in
+    ``[1e-6, SCALE_CAP]`` (resp. ``[1e-6, 1]``): a bisection in ``log e``, each ``s`` judged by
+    :func:`_best_tau` (the constraint is concave in ``(s, tau)``). Feasibility is monotone in
+    ``e``: ``(s, tau)`` feasible makes ``(s', tau s' / s)`` feasible for ``s' >= s`` (upper;
+    ``F0 >= 0``), and, up to the margin's constant, for ``s' <= s`` (lower). None if infeasible
+    at the far end."""
+    f1 = float(np.linalg.norm(F1, 2))
+
+    def tau_at(e: float, hint: float = 0.0) -> float | None:
+        s = 1.0 + e if sense < 0 else 1.0 - e
+
+        def h(tau: float) -> float:
+            M = sense * (F0 + s * F1) - tau * G
+            return float(np.linalg.eigvalsh(M)[0]) - SCALE_MARGIN * (1.0 + s * f1 + tau)
+
+        tau, v = _best_tau(h, 1.0 + s * f1, hint)
+        return tau if v >= 0 else None
+
+    e_bad, e_ok = 1e-6, SCALE_CAP if sense < 0 else 1.0
+    tau_ok = tau_at(e_ok)
+    if tau_ok is None:
+        return None
+    tau = tau_at(e_bad)
+    if tau is not None:
+        e_ok, tau_ok = e_bad, tau
+    while e_ok > (1.0 + SCALE_RTOL) * e_bad:
+        e_mid = math.sqrt(e_ok * e_bad)
+        tau = tau_at(e_mid, tau_ok)
+        if tau is None:
+            e_bad = e_mid
+        else:
+            e_ok, tau_ok = e_mid, tau
+    return (1.0 + e_ok if sense < 0 else 1.0 - e_ok), tau_ok
+
+
+def robust_cost_scale(
+    model: ModelSet, P_hat: ArrayLike, Z: ArrayLike, H: ArrayLike, *, bound: str
+) -> float:
+    r"""A factor ``s`` with ``P(Theta) <= s P_hat`` (``bound="upper"``) or ``>= s P_hat``
+    (``"lower"``) for every ``Theta = [A, B]`` of the set: cost bounds over the ellipsoid.
+
+    With ``z = Z xi`` (``Z`` of shape ``(n, m)``), ``H = diag(Q, R)``, ``X = [I, 0] Z`` and
+    ``P = s P_hat``, the conditions asked of every ``Theta`` of the set are
+
+    .. math:: \text{upper: } X^T P X - Z^T H Z - (\Theta Z)^T P (\Theta Z) \succ 0, \qquad
+              \text{lower: } Z^T H Z - X^T P X + (\Theta Z)^T P (\Theta Z) \succeq 0.
+
+    * ``Z = [I; -K]`` (``X = I``), upper: ``P - A_K^T P A_K > Q + K^T R K`` for every model, so
+      every ``A_K`` is stable and ``P_K(Theta) <= P`` (Lyapunov comparison): with
+      ``J(K) = tr(P_K Psi)`` (Prop. 1 of the paper), ``J(K) <= s tr(P_hat Psi)`` for any ``Psi``.
+    * ``Z = [I; -K]``, lower: ``P_K(Theta) >= P`` for every model that ``K`` stabilizes.
+    * ``Z = I``, lower: the dissipation inequality ``x^T Q x + u^T R u + (Ax + Bu)^T P (Ax + Bu)
+      >= x^T P x`` for all ``(x, u)``; summed along any stabilizing policy it gives
+      ``x_0^T P x_0 <=`` its cost to go, so ``P <= P*(Theta)`` (the DARE solution).
+
+    Over the set, ``Theta Z xi = Theta_hat Z xi + C^{1/2} v`` where ``v`` ranges over
+    ``||v||^2 <= xi^T Z^T W^{-1} Z xi`` (module docstring: ``Delta = C^{1/2} F W^{-1/2}``,
+    ``||F|| <= 1``). By the S-procedure (lossless: one constraint, strictly feasible) the
+    condition holds for every such ``(xi, v)`` iff some ``tau >= 0`` gives
+
+    .. math:: \sigma (F_0 + s F_1) - \tau \operatorname{diag}(Z^T W^{-1} Z, -I) \succeq 0,
+
+    ``F_0 = diag(Z^T H Z, 0)``, ``F_1 = [[T^T P_h T - X^T P_h X, T^T P_h C^{1/2}],
+    [C^{1/2} P_h T, C^{1/2} P_h C^{1/2}]]`` (``T = Theta_hat Z``, ``P_h = P_hat``), ``sigma = -1``
+    (upper, ``s`` minimized) or ``+1`` (lower, maximized): convex in the two scalars, searched in
+    numpy (a bisection on ``s``, a golden section on ``tau``) with the margin
+    :data:`SCALE_MARGIN`, and re-checked (Cholesky at :data:`RECHECK_RTOL`). ``P_hat`` is the
+    center model's matrix (its ``P_K`` or ``P*``), so the upper factor is at least 1 and the
+    lower at most 1: the search looks there.
+
+    Returns
+    -------
+    float
+        The re-checked ``s``; ``inf`` (upper) or ``0`` (lower: ``P >= 0``, the trivial bound)
+        when the solve or the re-check fails.
+
+    Examples
+    --------
+    Exactly known ``x+ = 0.5 x + u`` (a set of radius ~0), ``K = 0.2``: ``P_K = 1.04 / 0.91``.
+
+    >>> m = ModelSet("S", [[0.5, 1.0]], W=1e12 * np.eye(2), C=[[1.0]], confidence=0.99,
+    ...              source="identification")
+    >>> P = np.array([[1.04 / 0.91]])
+    >>> s = robust_cost_scale(m, P, [[1.0], [-0.2]], np.eye(2), bound="upper")
+    >>> bool(1.0 <= s < 1.0 + 1e-4)
+    True
+    """
+    if bound not in ("upper", "lower"):
+        raise ValidationError(f"system {model.name!r}: bound must be 'upper' or 'lower', got {bound!r}")
+    d = model.d
+    Zm = np.atleast_2d(np.asarray(Z, dtype=np.float64))
+    Ph = as_matrix(P_hat, "P_hat", system=model.name, shape=(d, d))
+    Hm = as_matrix(H, "H", system=model.name, shape=(d + model.k, d + model.k))
+    if Zm.shape[0] != d + model.k:
+        raise ShapeError(f"system {model.name!r}: Z has shape {Zm.shape}, expected ({d + model.k}, m)")
+    fail = math.inf if bound == "upper" else 0.0
+    if bound == "upper" and not np.linalg.eigvalsh(0.5 * (Ph + Ph.T))[0] > 0:
+        return fail  # P = s P_hat must be positive definite for the stability argument
+    Gx = Zm.T @ np.linalg.solve(model.W, Zm)
+    r2 = max(float(np.linalg.norm(Gx, 2)), 1e-300)  # v = sqrt(r2) v': both constraint terms of norm 1
+    wc, Vc = np.linalg.eigh(model.C)
+    Cs = (Vc * np.sqrt(np.clip(r2 * wc, 0.0, None))) @ Vc.T
+    X, T = Zm[:d], model.Theta_hat @ Zm
+    m = Zm.shape[1]
+    zero = np.zeros((m, d))
+    F0 = np.block([[Zm.T @ Hm @ Zm, zero], [zero.T, np.zeros((d, d))]])
+    F1 = np.block([[T.T @ Ph @ T - X.T @ Ph @ X, T.T @ Ph @ Cs], [Cs @ Ph @ T, Cs @ Ph @ Cs]])
+    G = np.block([[Gx / r2, zero], [zero.T, -np.eye(d)]])
+    F0, F1, G = (0.5 * (M + M.T) for M in (F0, F1, G))
+    a, g = (max(float(np.linalg.norm(M, 2)), 1e-300) for M in (F0, G))
+    sense = -1 if bound == "upper" else 1
+    found = _scale_search(F0 / a, F1 / a, G / g, sense)  # tau / g is the search's tau / a
+    if found is None:
+        return fail
+    sv, tv = found[0], found[1] * a / g
+    if not sv > 0 or _recheck(sense * (F0 + sv * F1) - tv * G) == -math.inf:
+        return fail
+    return sv
 
 
 def _recheck(M: NDArray[np.float64]) -> float:

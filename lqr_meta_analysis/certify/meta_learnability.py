@@ -14,7 +14,9 @@ JSON, version 1 (documented field by field in ``docs/check-schema.md``):
 3. For the set, at the witness: Lemma 1 (the smallest radii), Lemma 4 at the given ``eta``,
    **Assumption 1.2** (a stationary point of the meta-objective inside the intersection, found by
    exact meta-gradient descent from the witness), and the recommended ZO radius ``r``, inner step
-   ``eta`` and meta step ``alpha`` with the reason.
+   ``eta`` and meta step ``alpha`` with the reason; and where to start training: the certified
+   common gain with the lowest mean cost ratio, with its proof and the steps there
+   (:func:`~lqr_meta_analysis.certify.start_gain.recommend_start`, the ``recommended_start`` entry).
 4. When the given ``gain`` stabilizes every system (training would start there): the Lemma 1
    radii, Lemma 3, Lemma 4 and the recommended steps at that gain too (:class:`GainEvaluation`,
    the ``at_gain`` entry), beside the witness values.
@@ -55,7 +57,9 @@ from .certificate import Proof
 from .hessian_bounds import CounterexampleSearch, Lemma3Check, Lemma4Check
 from .lemma1 import StepRadii, StepSizeRecommendation
 from .options import CheckOptions
+from .proof import PROOF_BUDGET
 from .stabilizer import StabilizerCertificate
+from .start_gain import StartRecommendation, recommend_start
 from .stationary import StationaryPointResult
 from .verify import Verification
 
@@ -352,12 +356,19 @@ class CheckResult(NotebookDisplay):
     counterexample_scope : str or None
         What the short counterexample search covered.
     recommended : Recommended
+    recommended_start : StartRecommendation or None
+        Where to start training: the certified common gain with the lowest mean
+        ``J_i(K) / J_i*`` (the witness when none beats it), its proof and the steps there.
     verification : WitnessVerification or None
         The numpy re-check of the witness.
     reasons : dict
         Why an entry is ``None`` (key: the entry's name).
     timings : dict
         Seconds per stage.
+    limits : dict
+        What stopped each budgeted stage (``stabilizer``, ``proof``, ``stationary_point``):
+        ``"done"`` / ``"converged"`` (its work finished), ``"iterations"``, ``"evaluations"``,
+        ``"line_search"``, ``"not_stabilizing"`` or ``"time_limit"`` (schema ``limits``).
     """
 
     verdict: str
@@ -379,7 +390,9 @@ class CheckResult(NotebookDisplay):
     at_gain: GainEvaluation | None = None
     reasons: Mapping[str, str] = field(default_factory=dict)
     timings: Mapping[str, float] = field(default_factory=dict)
+    limits: Mapping[str, str] = field(default_factory=dict)
     witness_method: str | None = None
+    recommended_start: StartRecommendation | None = None
 
     def __repr__(self) -> str:
         S, K = self.systems, self.witness_gain
@@ -469,9 +482,11 @@ class CheckResult(NotebookDisplay):
             "lemma4": self.lemma4,
             "counterexample_search": counter,
             "recommended": self.recommended,
+            "recommended_start": self.recommended_start,
             "at_gain": self.at_gain,
             "reasons": dict(self.reasons),
             "timings": dict(self.timings),
+            "limits": dict(self.limits),
             "provenance": provenance,
         }
         return to_jsonable(out)
@@ -491,6 +506,26 @@ class _Clock:
             return fn()
         finally:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+
+
+def _limits(cert: StabilizerCertificate, stationary_point: StationaryPointResult | None) -> dict[str, str]:
+    """What stopped each budgeted stage that ran (schema ``limits``). The stabilizer:
+    ``"time_limit"`` if the time limit stopped one of its searches or skipped a method,
+    ``"evaluations"`` if a search used up its cap on evaluations, else ``"done"``; the exact proof
+    (:attr:`~.certificate.Proof.stopped_by`) and the stationary-point descent
+    (:attr:`~.stationary.StationaryPointResult.stopped_by`) say it themselves."""
+    stops = set()
+    for a in cert.attempts:
+        stops.add(a.evidence.get("stopped_by"))
+        stops.update(getattr(r, "stopped", None) for r in a.evidence.get("runs", ()))
+        if a.status == "skipped" and "time budget" in a.message:
+            stops.add("time_limit")
+    out = {"stabilizer": next((s for s in ("time_limit", "evaluations") if s in stops), "done")}
+    if cert.proof is not None:
+        out["proof"] = cert.proof.stopped_by
+    if stationary_point is not None:
+        out["stationary_point"] = stationary_point.stopped_by
+    return out
 
 
 def _guard(fn: Callable[[], _T]) -> tuple[_T | None, str | None]:
@@ -715,10 +750,10 @@ def _at_witness(
     if options.stationary:
         from .stationary import check_stationary_point
 
-        budget = options.stationary_budget
         stationary_point, why = clock.run(
             "stationary_point", lambda: _guard(
-                lambda: check_stationary_point(S, K, eta, rng=rng, time_budget=budget)
+                lambda: check_stationary_point(S, K, eta, rng=rng, max_iter=options.stationary_iterations,
+                                               time_budget=options.time_limit)
             ),
         )
         if why:
@@ -759,10 +794,10 @@ def check_meta_learnability(
     quick: bool = False,
     methods: Sequence[str] | None = None,
     search_starts: int | None = None,
-    time_budget: float | None = None,
+    time_limit: float | None = None,
     margin: float = 1e-9,
     stationary: bool = True,
-    stationary_budget: float | None = None,
+    stationary_iterations: int | None = None,
     counterexamples: bool | None = None,
     prove: bool = True,
     margin_effort: str = "bounded",
@@ -789,15 +824,18 @@ def check_meta_learnability(
         with the reason): :meth:`CheckOptions.quick`.
     methods : sequence of str, optional
         Restrict :func:`certify_common_stabilizer` to these methods (its names).
-    search_starts, time_budget, margin, margin_effort :
+    search_starts, margin, margin_effort :
         Passed to :func:`certify_common_stabilizer` (``margin_effort="bounded"``: once a cheap
         witness such as ``K = 0`` is certified, only a bounded BFGS effort goes into lowering its
         ``max rho``; ``"full"``: the multi-start search).
+    time_limit : float, optional
+        A wall-clock cap in seconds on each long stage (:attr:`CheckOptions.time_limit`); by
+        default none: every budget is work, so the result does not depend on the machine.
     stationary : bool, optional
         Run the Assumption 1.2 check (exact meta-gradient descent from the witness).
-    stationary_budget : float, optional
-        Seconds for that descent (default 1, quick 0.5); when used up its status is
-        inconclusive unless already stationary.
+    stationary_iterations : int, optional
+        Iterations of that descent (default 50, quick 25); when used up, or projected not to
+        suffice, its status is inconclusive unless already stationary.
     counterexamples : bool, optional
         Run the Lemma 3/4 counterexample search; default ``not quick``.
     prove : bool, optional
@@ -822,8 +860,8 @@ def check_meta_learnability(
     from .stabilizer import certify_common_stabilizer
 
     keywords = CheckOptions.from_keywords(
-        quick=quick, methods=methods, search_starts=search_starts, time_budget=time_budget, margin=margin,
-        stationary=stationary, stationary_budget=stationary_budget, counterexamples=counterexamples,
+        quick=quick, methods=methods, search_starts=search_starts, time_limit=time_limit, margin=margin,
+        stationary=stationary, stationary_iterations=stationary_iterations, counterexamples=counterexamples,
         prove=prove, margin_effort=margin_effort,
     )
     if options is None:
@@ -851,7 +889,8 @@ def check_meta_learnability(
     # starts the local search from it, so a nearly stabilizing guess still helps.
     cert = clock.run("stabilizer", lambda: certify_common_stabilizer(
         S, gain=K_given, methods=opts.methods, rng=rng_search, margin=opts.margin,
-        search_starts=opts.search_starts, time_budget=opts.time_budget, prove=opts.prove,
+        search_starts=opts.search_starts, time_budget=opts.time_limit, prove=opts.prove,
+        proof_budget=PROOF_BUDGET if opts.time_limit is None else opts.time_limit,
         margin_effort=opts.margin_effort,
     ))
 
@@ -875,15 +914,20 @@ def check_meta_learnability(
         clock.run("per_system", partial(_system_entry, S, i, K, verification, no_witness))
         for i in range(len(S))
     )
-    lemma1 = lemma4 = stationary_point = None
+    lemma1 = lemma4 = stationary_point = recommended_start = None
     recommended = Recommended(why=no_witness)
     if K is None:
-        for key in ("lemma1", "lemma4", "stationary_point", "recommended"):
+        for key in ("lemma1", "lemma4", "stationary_point", "recommended", "recommended_start"):
             reasons[key] = str(no_witness)
     else:
         lemma1, lemma4, stationary_point, recommended = _at_witness(
             S, K, eta, per_system, clock, reasons, opts, rng_stationary
         )
+        sp, witness_steps = stationary_point, lemma1.step_sizes
+        recommended_start, why = clock.run("recommended_start", lambda: _guard(lambda: recommend_start(
+            S, cert, eta=eta, stationary=sp, steps=witness_steps)))
+        if why:
+            reasons["recommended_start"] = why
 
     at_gain = None
     if candidate is None:
@@ -937,7 +981,9 @@ def check_meta_learnability(
         counterexample_search=counter,
         counterexample_scope=scope,
         recommended=recommended,
+        recommended_start=recommended_start,
         at_gain=at_gain,
         reasons=reasons,
         timings=clock.timings,
+        limits=_limits(cert, stationary_point),
     )

@@ -2,11 +2,15 @@
 
 :func:`~lqr_meta_analysis.certify.meta_learnability.check_meta_learnability` takes the systems,
 an optional candidate gain, the inner step ``eta`` and a seed, and a :class:`CheckOptions`
-saying how hard to try: which stabilizer methods, how many search starts, the time budgets,
-whether to run the Assumption 1.2 descent, the counterexample search and the exact proof.
+saying how hard to try: which stabilizer methods, how many search starts, the iterations of the
+Assumption 1.2 descent, whether to run it, the counterexample search and the exact proof.
 ``CheckOptions()`` is a full check; :meth:`CheckOptions.quick` the preset of ``--quick``
-(fewer search starts, a shorter stationary-point budget, no counterexample search). Every field
+(fewer search starts, fewer stationary-point iterations, no counterexample search). Every field
 is validated when the value is built, so a bad option fails before any work is done.
+
+Every budget is work (starts, iterations, precisions, solver calls), so the same input and
+options give the same result on any machine, however loaded; a wall-clock cap
+(:attr:`CheckOptions.time_limit`, ``--time-limit``) only when the user asks for one.
 """
 
 from __future__ import annotations
@@ -20,16 +24,30 @@ from typing import Any
 from ..errors import ValidationError
 from .stabilizer import MARGIN_EFFORTS, METHODS
 
-__all__ = ["CheckOptions", "PRESETS"]
+__all__ = ["CheckOptions", "PRESETS", "STATIONARY_ITERATIONS"]
 
 #: Names of the presets a :class:`CheckOptions` is built from (``preset``).
 PRESETS = ("default", "quick")
+#: Iterations of the Assumption 1.2 descent in a full check (half with ``quick``). Chosen against
+#: the 1 s (quick 0.5 s) wall-clock budget it replaces, measured in CPU seconds as on a quiet
+#: machine: on the bundled examples and 18 generated sets from (2, 1) to (20, 10) no descent
+#: certified then is inconclusive now (one more is certified); where it converges it does so
+#: within 25 iterations. paper-20x10 stops by the projection after 20 iterations (13-14 then).
+STATIONARY_ITERATIONS = 50
 
 
 def _number(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, Real):
         raise ValidationError(f"{name} must be a number, got {value!r}")
     return float(value)
+
+
+def _count(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise ValidationError(f"{name} must be an integer, got {value!r}")
+    if value < 1:
+        raise ValidationError(f"{name} must be >= 1, got {value!r}")
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -44,8 +62,12 @@ class CheckOptions:
         order); None (default): the automatic strategy, cheap methods first.
     search_starts : int
         Starts of the local search (default 8; quick 2).
-    time_budget : float or None
-        Seconds for the stabilizer search (None: no limit).
+    time_limit : float or None
+        A wall-clock cap in seconds (default None: none, only work budgets), applied to each
+        stage that can run long: the stabilizer's methods (``certify_common_stabilizer(
+        time_budget=...)``: the search uses at most half of what is left, the LMIs are skipped
+        once it is used up), its exact proof and the stationary-point descent. A stage it stops
+        says so in the result's ``limits``; with it the result can depend on the machine.
     margin : float
         Relative Cholesky margin of the numpy re-checks, in ``[0, 1)`` (default ``1e-9``).
     margin_effort : str
@@ -53,9 +75,9 @@ class CheckOptions:
         bounded BFGS effort goes into lowering its ``max rho``; ``"full"``: the multi-start search.
     stationary : bool
         Run the Assumption 1.2 check (exact meta-gradient descent from the witness).
-    stationary_budget : float
-        Seconds for that descent (default 1; quick 0.5); when used up its status is
-        inconclusive unless already stationary.
+    stationary_iterations : int
+        Iterations of that descent (default :data:`STATIONARY_ITERATIONS`; quick half); when
+        used up, or projected not to suffice, its status is inconclusive unless already stationary.
     counterexamples : bool
         Run the short Lemma 3/4 counterexample search (default True; quick False).
     prove : bool
@@ -74,11 +96,11 @@ class CheckOptions:
 
     methods: tuple[str, ...] | None = None
     search_starts: int = 8
-    time_budget: float | None = None
+    time_limit: float | None = None
     margin: float = 1e-9
     margin_effort: str = "bounded"
     stationary: bool = True
-    stationary_budget: float = 1.0
+    stationary_iterations: int = STATIONARY_ITERATIONS
     counterexamples: bool = True
     prove: bool = True
     preset: str = "default"
@@ -95,16 +117,15 @@ class CheckOptions:
             if unknown:
                 raise ValidationError(f"unknown method(s) {unknown}; valid choices are {list(METHODS)}")
             set_(self, "methods", methods)
-        if isinstance(self.search_starts, bool) or not isinstance(self.search_starts, Integral):
-            raise ValidationError(f"search_starts must be an integer, got {self.search_starts!r}")
-        if self.search_starts < 1:
-            raise ValidationError(f"search_starts must be >= 1, got {self.search_starts!r}")
-        set_(self, "search_starts", int(self.search_starts))
-        if self.time_budget is not None:
-            budget = _number("time_budget", self.time_budget)
-            if not budget >= 0:
-                raise ValidationError(f"time_budget must be >= 0 seconds (or None), got {self.time_budget!r}")
-            set_(self, "time_budget", budget)
+        for name in ("search_starts", "stationary_iterations"):
+            set_(self, name, _count(name, getattr(self, name)))
+        if self.time_limit is not None:
+            limit = _number("time_limit", self.time_limit)
+            if not 0 < limit < math.inf:
+                raise ValidationError(
+                    f"time_limit must be > 0 seconds and finite (or None), got {self.time_limit!r}"
+                )
+            set_(self, "time_limit", limit)
         margin = _number("margin", self.margin)
         if not (math.isfinite(margin) and 0 <= margin < 1):
             raise ValidationError(f"margin must be in [0, 1), got {self.margin!r}")
@@ -113,10 +134,6 @@ class CheckOptions:
             raise ValidationError(
                 f"margin_effort must be one of {list(MARGIN_EFFORTS)}, got {self.margin_effort!r}"
             )
-        budget = _number("stationary_budget", self.stationary_budget)
-        if not budget > 0:
-            raise ValidationError(f"stationary_budget must be > 0 seconds, got {self.stationary_budget!r}")
-        set_(self, "stationary_budget", budget)
         for name in ("stationary", "counterexamples", "prove"):
             if not isinstance(getattr(self, name), bool):
                 raise ValidationError(f"{name} must be True or False, got {getattr(self, name)!r}")
@@ -125,10 +142,10 @@ class CheckOptions:
 
     @classmethod
     def quick(cls, **changes: Any) -> CheckOptions:
-        """The ``--quick`` preset: 2 search starts, 0.5 s for the stationary-point descent and no
+        """The ``--quick`` preset: 2 search starts, half the stationary-point iterations and no
         counterexample search (``changes`` override fields, as in :meth:`replace`)."""
-        preset: dict[str, Any] = {"search_starts": 2, "stationary_budget": 0.5, "counterexamples": False,
-                                  "preset": "quick"}
+        preset: dict[str, Any] = {"search_starts": 2, "stationary_iterations": STATIONARY_ITERATIONS // 2,
+                                  "counterexamples": False, "preset": "quick"}
         return cls(**(preset | changes))
 
     @classmethod
@@ -138,19 +155,19 @@ class CheckOptions:
         quick: bool = False,
         methods: Sequence[str] | None = None,
         search_starts: int | None = None,
-        time_budget: float | None = None,
+        time_limit: float | None = None,
         margin: float = 1e-9,
         stationary: bool = True,
-        stationary_budget: float | None = None,
+        stationary_iterations: int | None = None,
         counterexamples: bool | None = None,
         prove: bool = True,
         margin_effort: str = "bounded",
     ) -> CheckOptions:
-        """The options the keywords of ``check_meta_learnability`` (version 0.1) stand for:
-        the preset ``quick`` selects, with every keyword that is not None applied to it."""
+        """The options the keywords of ``check_meta_learnability`` stand for: the preset
+        ``quick`` selects, with every keyword that is not None applied to it."""
         base = cls.quick() if quick else cls()
-        unset = {"methods": methods, "search_starts": search_starts, "time_budget": time_budget,
-                 "stationary_budget": stationary_budget, "counterexamples": counterexamples}
+        unset = {"methods": methods, "search_starts": search_starts, "time_limit": time_limit,
+                 "stationary_iterations": stationary_iterations, "counterexamples": counterexamples}
         return base.replace(
             margin=margin, stationary=stationary, prove=prove, margin_effort=margin_effort,
             **{k: v for k, v in unset.items() if v is not None},

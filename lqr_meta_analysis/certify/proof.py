@@ -57,8 +57,10 @@ __all__ = [
 
 #: Extra significant bits tried after a failed attempt (then the float values themselves).
 MORE_BITS = 12
-#: Default time budget of one exact proof, seconds.
-PROOF_BUDGET = 30.0
+#: Default wall-clock cap of one exact proof: none (``inf`` seconds). Its work is bounded by the
+#: precisions tried (at most :func:`starting_bits`, ``+ MORE_BITS`` and the float values), so
+#: "proved" does not depend on the machine; a cap only when the caller gives one.
+PROOF_BUDGET = math.inf
 
 FracMatrix = tuple[tuple[Fraction, ...], ...]
 
@@ -143,6 +145,9 @@ class ExactProof:
         Significant bits of the last attempt (None: the float values).
     seconds : float
     attempts : tuple of (bits, outcome, seconds)
+    stopped_by : str
+        ``"done"`` (every attempt needed was made) or ``"time_limit"`` (the caller's time
+        budget ended it).
     """
 
     proved: bool
@@ -153,6 +158,7 @@ class ExactProof:
     bits: int | None = None
     seconds: float = 0.0
     attempts: tuple[tuple[int | None, str, float], ...] = field(default=())
+    stopped_by: str = "done"
 
     def stabilizer_block(self) -> dict:
         """The ``stabilizer`` object of the certificate."""
@@ -193,7 +199,8 @@ def prove_common_stabilizer(
         Precisions tried in order; default :func:`starting_bits`, then :data:`MORE_BITS` more,
         then the float values (None).
     time_budget : float
-        Seconds; checked before each system (one system's exact test is not interrupted).
+        Wall-clock cap in seconds (default :data:`PROOF_BUDGET`: none); checked before each
+        system (one system's exact test is not interrupted).
 
     Returns
     -------
@@ -219,7 +226,7 @@ def prove_common_stabilizer(
                 reason = f"time budget of {time_budget:g} s used up (at system {names[i]!r}, {b or 53} bits)"
                 attempts.append((b, reason, time.perf_counter() - t))
                 return ExactProof(False, reason, seconds=time.perf_counter() - t0,
-                                  attempts=tuple(attempts), **last)
+                                  attempts=tuple(attempts), stopped_by="time_limit", **last)
             fails = certcheck.lyapunov_failure(A, B, [list(r) for r in Kq], [list(r) for r in Pi], gq)
             if fails:
                 failure = f"system {names[i]!r}: {fails} fails"

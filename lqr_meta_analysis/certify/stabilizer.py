@@ -46,7 +46,8 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     The last resort, only where nothing decided: the multi-start search again with
     :data:`WIDE_STARTS` starts whose random ones are spread :data:`WIDE_SPREADS` times wider
     (the first search mostly starts at LQR gains and misses stabilizing sets far from them),
-    within what is left of the time budget (at most :data:`WIDE_SECONDS` without one).
+    at most :data:`WIDE_EVALUATIONS` evaluations of ``max rho`` (a work budget: the same gains on
+    any machine), and within what is left of the time budget when one is given.
 
 Every witness is re-checked by :func:`~.verify.verify_common_stabilizer` (eigenvalues, Cholesky
 of ``P_i - m ||P_i|| I`` and ``P_i - A_K^T P_i A_K - m ||P_i|| I``). A gain with every
@@ -634,7 +635,8 @@ def _searched(ctx: StageContext, method: str, found: SearchResult, what: str) ->
     the best max rho."""
     if not found.max_rho < 1:
         return StageOutcome(status="inconclusive", message=f"{what}: best max rho = {found.max_rho:.6g} >= 1",
-                            evidence={"runs": found.runs, "best_max_rho": found.max_rho, "K": found.K})
+                            evidence={"runs": found.runs, "best_max_rho": found.max_rho, "K": found.K,
+                                      "stopped_by": found.stopped_by, "evaluations": found.evaluations})
     out = ctx.propose(method, found.K, what)
     tried = 0
     for j, K in enumerate(found.alternatives[:ALTERNATIVES]):
@@ -647,7 +649,8 @@ def _searched(ctx: StageContext, method: str, found: SearchResult, what: str) ->
     if out.status != "certified" and tried:
         out = replace(out, message=f"{out.message}; the next {tried} runs' stabilizing gains failed it too")
     return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
-                        evidence={**out.evidence, "runs": found.runs})
+                        evidence={**out.evidence, "runs": found.runs, "stopped_by": found.stopped_by,
+                                  "evaluations": found.evaluations})
 
 
 def _lmi(ctx: StageContext, method: str) -> StageOutcome:
@@ -678,9 +681,11 @@ def _dilated_lmi(ctx: StageContext) -> StageOutcome:
 #: within the 30 screening iterations, against 0 of 150 at spread 1.
 WIDE_STARTS = 96
 WIDE_SPREADS = (1.0, 3.0, 10.0)
-#: Seconds the ``wide_search`` stage may take without a time budget (about 1.5 s at (4, 2), where
-#: all 96 starts run; at d >= 20 this bound stops it first).
-WIDE_SECONDS = 10.0
+#: Evaluations of ``max rho`` and its gradient the ``wide_search`` stage may make, a work budget
+#: (it replaces a 10 s wall-clock cap that, on a loaded machine, stopped the stage at (6, 3) and
+#: changed its gains): all 96 starts with their screening and polishing took 9 800 - 11 400 at
+#: every size measured from (4, 2) to (20, 10), about 10 s at (20, 10) on a quiet 2-core machine.
+WIDE_EVALUATIONS = 12_000
 
 
 def _wide_search(ctx: StageContext) -> StageOutcome:
@@ -688,8 +693,8 @@ def _wide_search(ctx: StageContext) -> StageOutcome:
     left = ctx.remaining()
     if left == 0.0:
         return StageOutcome(status="skipped", message=f"time budget of {ctx.time_budget:g} s used up")
-    found = search_common_stabilizer(ctx.systems, n_starts=WIDE_STARTS, rng=ctx.rng,
-                                     time_budget=WIDE_SECONDS if left is None else left, spreads=WIDE_SPREADS)
+    found = search_common_stabilizer(ctx.systems, n_starts=WIDE_STARTS, rng=ctx.rng, time_budget=left,
+                                     spreads=WIDE_SPREADS, max_evaluations=WIDE_EVALUATIONS)
     spreads = "/".join(f"{x:g}" for x in WIDE_SPREADS)
     return _searched(ctx, "wide_search", found, f"wide search ({len(found.runs)} starts, random ones spread "
                      f"{spreads} x the LQR gain's RMS entry)")

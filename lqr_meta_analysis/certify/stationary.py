@@ -19,10 +19,13 @@ undefined there) and the step halved, so every accepted iterate and every adapte
 stabilizing. The result is a *numerical* certificate (``||grad L||_F <= tol`` at a gain re-checked
 to be stabilizing, with stabilizing adapted gains), not a proof of exact stationarity.
 
-With a time budget the descent also stops early when it cannot pay: once
-:data:`EARLY_FRACTION` of the budget is used, the rate so far (the smallest ``||grad L||_F``
-against ``log`` time) is extrapolated (:func:`projected_seconds`), and if reaching ``tol``
-would take more than :data:`EARLY_FACTOR` times the budget left, it stops and says so.
+The budget is work: at most ``max_iter`` iterations, so the same input gives the same result on
+any machine. The descent also stops early when it cannot pay: once :data:`EARLY_FRACTION` of
+the iterations are used, the rate so far (the smallest ``||grad L||_F`` against ``log`` of the
+iterations) is extrapolated (:func:`projected_work`), and if reaching ``tol`` would take more
+than :data:`EARLY_FACTOR` times the iterations left, it stops and says so. A wall-clock cap
+(``time_budget``) only when the caller gives one; the same early stop then also applies to its
+seconds. :attr:`StationaryPointResult.stopped_by` says what ended the descent.
 """
 
 from __future__ import annotations
@@ -41,20 +44,25 @@ from ..maml import meta_gradient, meta_objective
 from ..systems import as_system_set
 from .verify import verify_common_stabilizer
 
-__all__ = ["StationaryPointResult", "check_stationary_point", "projected_seconds"]
+__all__ = ["STOPS", "StationaryPointResult", "check_stationary_point", "projected_work"]
 
-#: Share of the time budget after which the early stop may trigger, and the factor by which the
-#: projected time to ``tol`` must exceed the budget left.
+#: Share of a budget (iterations, or the caller's seconds) after which the early stop may
+#: trigger, and the factor by which the projected work to ``tol`` must exceed the budget left.
 EARLY_FRACTION = 0.25
 EARLY_FACTOR = 2.0
+#: What ends the descent (:attr:`StationaryPointResult.stopped_by`): ``||grad L||_F <= tol``,
+#: the iteration budget (used up, or projected not to reach ``tol``), the caller's wall-clock cap
+#: (likewise), a failed line search, or a start where the meta-objective is undefined.
+STOPS = ("converged", "iterations", "time_limit", "line_search", "not_stabilizing")
 
 
-def projected_seconds(g0: float, g_best: float, tol: float, elapsed: float) -> float:
-    """Seconds more to reach ``||grad L||_F <= tol`` at the log-linear rate so far,
-    ``log(g0 / g_best) / elapsed`` (``inf`` without progress). Not in the paper."""
-    if not (g_best < g0 and elapsed > 0):
+def projected_work(g0: float, g_best: float, tol: float, spent: float) -> float:
+    """Work (iterations or seconds, as ``spent``) more to reach ``||grad L||_F <= tol`` at the
+    log-linear rate so far, ``log(g0 / g_best) / spent`` (``inf`` without progress).
+    Not in the paper."""
+    if not (g_best < g0 and spent > 0):
         return float("inf")
-    return float(np.log(g_best / tol) / (np.log(g0 / g_best) / elapsed))
+    return float(np.log(g_best / tol) / (np.log(g0 / g_best) / spent))
 
 #: Armijo sufficient-decrease constant.
 ARMIJO_C = 1e-4
@@ -92,6 +100,10 @@ class StationaryPointResult:
     history : tuple of dict
         Per accepted iteration: ``iteration``, ``objective``, ``grad_norm``, ``step``.
     seconds : float
+    stopped_by : str
+        What ended the descent, an entry of :data:`STOPS`.
+    max_iter : int
+        The iteration budget.
     """
 
     status: str
@@ -110,6 +122,8 @@ class StationaryPointResult:
     initial_grad_norm: float | None
     history: tuple[dict, ...]
     seconds: float
+    stopped_by: str = "converged"
+    max_iter: int | None = None
 
     def to_dict(self) -> dict:
         return fields_jsonable(self)
@@ -185,11 +199,14 @@ def check_stationary_point(
     tol : float, optional
         Stationarity tolerance on ``||grad L(K)||_F`` (the paper's epsilon-stationarity).
     max_iter : int, optional
+    max_iter : int, optional
+        The work budget: iterations, after which the descent stops (status inconclusive unless
+        already stationary); it may stop earlier when the projected iterations to ``tol`` are
+        far beyond it (module docstring).
     rng : Generator, int or None
         Accepted for interface uniformity; the method is deterministic.
     time_budget : float, optional
-        Seconds after which the descent stops (status inconclusive unless already stationary);
-        it may stop earlier when the projected time to ``tol`` is far beyond it (module docstring).
+        A wall-clock cap in seconds (default None: none), with the same early stop.
 
     Returns
     -------
@@ -208,7 +225,7 @@ def check_stationary_point(
     if int(max_iter) < 0:
         raise ValueError(f"max_iter must be >= 0, got {max_iter!r}")
 
-    def result(status, message, K, L, G, it, L0, g0, hist):
+    def result(status, message, K, L, G, it, L0, g0, hist, stopped_by):
         gn = None if G is None else float(np.linalg.norm(G))
         mr = am = None
         if K is not None:
@@ -222,18 +239,21 @@ def check_stationary_point(
             stability_margin=None if mr is None else 1 - mr, adapted_max_rho=am,
             adapted_stability_margin=None if am is None else 1 - am, iterations=it, eta=eta, tol=tol,
             initial_objective=L0, initial_grad_norm=g0, history=tuple(hist), seconds=time.perf_counter() - t0,
+            stopped_by=stopped_by, max_iter=int(max_iter),
         )
 
     try:
         L = meta_objective(S, K, eta)
     except NotStabilizingError as exc:
-        return result("inconclusive", f"cannot start: {exc}", K, None, None, 0, None, None, [])
+        return result("inconclusive", f"cannot start: {exc}", K, None, None, 0, None, None, [],
+                      "not_stabilizing")
     G = meta_gradient(S, K, eta)
     L0, g0 = L, float(np.linalg.norm(G))
     hist = [{"iteration": 0, "objective": L, "grad_norm": g0, "step": 0.0}]
     a = min(1.0, 0.1 / max(g0, 1e-300))
     it = 0
     reason = None
+    stopped_by = "converged"
     g_best = g0
     while True:
         gn = float(np.linalg.norm(G))
@@ -241,18 +261,26 @@ def check_stationary_point(
         if gn <= tol:
             break
         if it >= max_iter:
-            reason = f"max_iter = {max_iter} reached"
+            reason, stopped_by = f"max_iter = {max_iter} reached", "iterations"
             break
+        rate = f"at the rate so far (||grad L||_F {g0:.3g} -> {g_best:.3g}) reaching tol would take"
+        if it > EARLY_FRACTION * max_iter:
+            need = projected_work(g0, g_best, tol, it)
+            if need > EARLY_FACTOR * (max_iter - it):
+                reason = (f"stopped after {it} of the {max_iter} iterations: {rate} about {need:.3g} "
+                          "iterations more")
+                stopped_by = "iterations"
+                break
         elapsed = time.perf_counter() - t0
         if time_budget is not None and elapsed > time_budget:
-            reason = f"time budget {time_budget:g} s used up"
+            reason, stopped_by = f"time limit {time_budget:g} s used up", "time_limit"
             break
         if time_budget is not None and elapsed > EARLY_FRACTION * time_budget:
-            need = projected_seconds(g0, g_best, tol, elapsed)
+            need = projected_work(g0, g_best, tol, elapsed)
             if need > EARLY_FACTOR * (time_budget - elapsed):
-                reason = (f"stopped after {elapsed:.2g} s of the {time_budget:g} s budget: at the rate "
-                          f"so far (||grad L||_F {g0:.3g} -> {g_best:.3g}) reaching tol would take "
+                reason = (f"stopped after {elapsed:.2g} s of the {time_budget:g} s time limit: {rate} "
                           f"about {need:.2g} s more")
+                stopped_by = "time_limit"
                 break
         accepted = False
         Gt = None
@@ -286,6 +314,7 @@ def check_stationary_point(
         if not accepted:
             reason = (f"line search failed at iteration {it + 1} (no decrease along the "
                       f"{'Newton' if newton else 'steepest-descent'} direction with step >= {a_try:.3g})")
+            stopped_by = "line_search"
             break
         if Gt is None:
             Gt = meta_gradient(S, Kt, eta)
@@ -305,10 +334,10 @@ def check_stationary_point(
                f"max rho = {chk.max_rho:.6g}, "
                f"adapted gains max rho = {max(arho):.6g} (re-checked in numpy). A numerical certificate, "
                "not a proof.")
-        return result("certified", msg, K, L, G, it, L0, g0, hist)
+        return result("certified", msg, K, L, G, it, L0, g0, hist, stopped_by)
     if reason is None:
         bad = [f"adapted gain of system {s.label!r} not certified stable"
                for s, ok in zip(S, aok, strict=True) if not ok]
         reason = "re-check failed: " + "; ".join([*chk.reasons, *bad])
     msg = f"not certified stationary: {reason}; ||grad L||_F = {gn:.3g} (tol {tol:g}) after {it} iterations"
-    return result("inconclusive", msg, K, L, G, it, L0, g0, hist)
+    return result("inconclusive", msg, K, L, G, it, L0, g0, hist, stopped_by)

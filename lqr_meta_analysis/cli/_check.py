@@ -91,6 +91,15 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-proof", action="store_true",
                    help="skip the exact proof of the verdict (floating-point evidence only)")
     p.add_argument(
+        "--time-limit",
+        type=nonneg_float,
+        default=None,
+        metavar="SECONDS",
+        help="wall-clock cap on each long stage (stabilizer methods, exact proof, stationary point); "
+        "default none: budgets are work (starts, iterations), so the result is the same on any "
+        "machine. The JSON 'limits' says which stage a limit stopped",
+    )
+    p.add_argument(
         "--margin-effort",
         choices=("bounded", "full"),
         default="bounded",
@@ -110,9 +119,9 @@ def run_tasks(args: argparse.Namespace) -> int:
 
     if args.systems is not None:
         raise UsageError("give SYSTEMS or --tasks, not both")
-    for opt in ("report", "methods"):
+    for opt in ("report", "methods", "time_limit"):
         if getattr(args, opt):
-            raise UsageError(f"--{opt} is not available with --tasks")
+            raise UsageError(f"--{opt.replace('_', '-')} is not available with --tasks")
     _, ident, K = identify_from_args(args, args.gain)
     recs = ident.records
     result = check_stability_from_data(ident.models, recs, gain=K, rng=args.seed, prove=not args.no_proof)
@@ -203,8 +212,8 @@ def _write_data_certificate(path: str, result: Any, provenance: dict[str, Any], 
 
 def check_options(args: argparse.Namespace) -> Any:
     """The :class:`~lqr_meta_analysis.certify.options.CheckOptions` of the command line:
-    ``--quick`` selects the preset, ``--methods``, ``--search-starts``, ``--no-proof`` and
-    ``--margin-effort`` change it."""
+    ``--quick`` selects the preset, ``--methods``, ``--search-starts``, ``--no-proof``,
+    ``--margin-effort`` and ``--time-limit`` change it."""
     from ..certify.options import CheckOptions
 
     methods = None
@@ -223,6 +232,10 @@ def check_options(args: argparse.Namespace) -> Any:
     }
     if args.search_starts is not None:
         changes["search_starts"] = args.search_starts
+    if args.time_limit is not None:
+        if args.time_limit == 0:
+            raise UsageError("--time-limit: expected a number of seconds > 0, got 0")
+        changes["time_limit"] = args.time_limit
     return options.replace(**changes)
 
 
@@ -239,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
     systems, inputs, K = load_inputs(args.systems, args.gain)
     result = check_meta_learnability(systems, gain=K, eta=args.eta, rng=args.seed, options=options)
     inputs.update({"eta": args.eta, "seed": args.seed, "quick": bool(args.quick), "methods": options.methods,
-                   "margin_effort": options.margin_effort})
+                   "margin_effort": options.margin_effort, "time_limit": options.time_limit})
     prov = collect(command=command_of(args))
     data = result.to_dict(inputs=inputs, provenance=prov)
     emit(data, format_summary(data), json_path=args.json, renderer=renderer, systems=systems)
@@ -439,8 +452,8 @@ def _lemma_lines(data: dict[str, Any]) -> list[str]:
     if sp:
         lines.append(
             f"Assumption 1.2 (stationary point): {sp.get('status')}, "
-            f"||grad L||_F = {_g(sp.get('grad_norm'))} after {sp.get('iterations')} iterations, "
-            f"max rho there = {_g(sp.get('max_rho'))}"
+            f"||grad L||_F = {_g(sp.get('grad_norm'))} after {sp.get('iterations')} iterations "
+            f"(stopped by: {sp.get('stopped_by', '-')}), max rho there = {_g(sp.get('max_rho'))}"
         )
     else:
         lines.append(f"Assumption 1.2: {data.get('reasons', {}).get('stationary_point', 'not checked')}")
@@ -453,6 +466,9 @@ def _tail_lines(data: dict[str, Any]) -> list[str]:
     lines = [f"recommended{where}: {_steps(rec)}", *_limit_lines(rec)]
     if rec.get("why"):
         lines.append(f"  why: {rec['why']}")
+    timed_out = [stage for stage, limit in (data.get("limits") or {}).items() if limit == "time_limit"]
+    if timed_out:
+        lines.append(f"stopped by --time-limit: {', '.join(timed_out)} (the result can vary by machine)")
     ran = [m for m in data.get("methods") or [] if m["status"] != "skipped"]
     if ran:
         done = ", ".join(f"{m['method']} {m['status']} ({m['seconds']:.2f} s)" for m in ran)

@@ -76,6 +76,29 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--precision", choices=("float64", "float32"), help="ZO: rollout arithmetic (default float64)"
     )
+    p.add_argument(
+        "--steps",
+        choices=("paper", "auto"),
+        help="paper: alpha, eta, r, D, M as configured (default); auto: chosen from a probe at the "
+        "initial gain, written to DIR/steps.json",
+    )
+    p.add_argument(
+        "--iterate-check",
+        choices=("probe", "data"),
+        help="model-free: accept an iterate that passes the rollout probe (default) or only one "
+        "certified from data",
+    )
+    p.add_argument(
+        "--trust-region",
+        type=float,
+        metavar="F",
+        help="cap each step at this fraction of the distance to the stability boundary (0: off)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="WHERE",
+        help="where rollouts run: local, processes:N or a Dask address tcp://host:port (same numbers)",
+    )
     p.add_argument("--gain", metavar="FILE", help="initial gain (lqr-meta/gain JSON, .npy, .npz, .mat)")
     p.add_argument(
         "--progress",
@@ -109,6 +132,10 @@ def _config(args: argparse.Namespace, run: Any = None) -> Any:
             ("directions", args.directions),
             ("common_noise", args.common_noise),
             ("precision", args.precision),
+            ("steps", args.steps),
+            ("iterate_check", args.iterate_check),
+            ("trust_region", args.trust_region),
+            ("scheduler", args.scheduler),
         )
         if v is not None
     }

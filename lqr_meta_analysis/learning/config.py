@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ValidationError
+from ..tasks.parallel import check_scheduler
 from ..tasks.simulator import PRECISIONS
 from .options import DIRECTIONS, ORACLES, EstimatorOptions, variant_of
 
@@ -18,13 +19,19 @@ __all__ = ["METHODS", "MODEL_FREE_METHODS", "ON_DIVERGENCE", "TrainConfig"]
 #: ``maml``: exact meta-gradient; ``fomaml``: exact first-order MAML (Hessian term dropped);
 #: ``baseline``: exact gradient of ``sum_i p_i J_i`` (no adaptation; not the baseline-subtracted
 #: estimator, which is the field ``baseline``); ``authors``: the update of the authors' public code
-#: (:func:`~lqr_meta_analysis.learning.authors.estimate_authors_direction`).
-METHODS = ("zo", "zo2", "maml", "fomaml", "baseline", "authors")
+#: (:func:`~lqr_meta_analysis.learning.authors.estimate_authors_direction`); ``zo_hf``: the
+#: Hessian-free zeroth-order MAML estimate
+#: (:func:`~lqr_meta_analysis.learning.hessian_free.estimate_meta_gradient_hf`, not the paper's).
+METHODS = ("zo", "zo2", "zo_hf", "maml", "fomaml", "baseline", "authors")
 #: The methods whose iterates only see rollouts.
-MODEL_FREE_METHODS = ("zo", "zo2", "authors")
+MODEL_FREE_METHODS = ("zo", "zo2", "zo_hf", "authors")
 ON_DIVERGENCE = ("backtrack", "stop")
 #: How the final gain of a model-free run is checked (``TrainConfig.final_check``).
 FINAL_CHECKS = ("data", "probe", "none")
+#: How the steps are chosen (``TrainConfig.steps``): as configured, or from a probe at ``K0``.
+STEPS = ("paper", "auto")
+#: How a model-free candidate iterate is checked before it is accepted (``TrainConfig.iterate_check``).
+ITERATE_CHECKS = ("probe", "data")
 
 
 @dataclass(frozen=True)
@@ -111,6 +118,29 @@ class TrainConfig:
         Standard deviation of the excitation ``u = -K x + s e`` of the data check (0.1).
     check_confidence : float
         Joint confidence of the data check, in (0, 1) (0.95).
+    steps : str
+        ``"paper"`` (default): ``alpha``, ``eta``, ``radius``, ``num_meta_samples`` and
+        ``num_inner_samples`` as given (the paper's values by default, for reproducing it);
+        ``"auto"``: chosen from a short probe at the initial gain
+        (:func:`~lqr_meta_analysis.learning.steps.choose_steps`: the descent step from the
+        smoothness of the (identified) models, the sample size by the norm test, the step
+        shrunk for the estimator's variance), written to the run folder (``steps.json``).
+    iterate_check : str
+        Model-free methods: ``"probe"`` (default) accepts a candidate ``K_{n+1}`` that passes the
+        rollout probe; ``"data"`` accepts it only when it is certified from data
+        (:func:`~lqr_meta_analysis.learning.iterate_check.check_iterate`: the probe's excited
+        trajectories plus those of the earlier iterates identify every task, and the ellipsoid
+        certificate holds at confidence ``1 - delta_n``, a union bound over the iterations at
+        ``check_confidence``), halving the step otherwise.
+    trust_region : float
+        ``0`` (default, off) or a fraction in ``(0, 1]``: a step is at most this fraction of the
+        distance from ``K_n`` to the boundary of the set stabilizing every (identified) model
+        along the step direction (:func:`~lqr_meta_analysis.learning.steps.trust_step`).
+    scheduler : str or None
+        Where the rollouts of a task run (:func:`~lqr_meta_analysis.tasks.parallel.distribute`):
+        absent (default) in process as the task does it; ``"local"`` in process in fixed chunks;
+        ``"processes:N"`` a pool of ``N`` processes; ``"tcp://host:port"`` a Dask scheduler. Every
+        value but absent gives the same numbers (per-chunk streams).
     checkpoint_every : int
         Write a checkpoint every this many iterations (10) when an output folder is given.
     record_exact : bool
@@ -147,6 +177,10 @@ class TrainConfig:
     check_horizon: int = 50
     check_input_noise: float = 0.1
     check_confidence: float = 0.95
+    steps: str = "paper"
+    iterate_check: str = "probe"
+    trust_region: float = 0.0
+    scheduler: str | None = None
     checkpoint_every: int = 10
     record_exact: bool = True
 
@@ -203,6 +237,14 @@ class TrainConfig:
         if isinstance(c, bool) or not isinstance(c, int | float) or not 0 < c < 1:
             raise bad("check_confidence", "a number in (0, 1)")
         object.__setattr__(self, "check_confidence", float(c))
+        t = self.trust_region
+        if isinstance(t, bool) or not isinstance(t, int | float) or not 0 <= t <= 1:
+            raise bad("trust_region", "0 (off) or a fraction in (0, 1]")
+        object.__setattr__(self, "trust_region", float(t))
+        if self.scheduler is not None:
+            if not isinstance(self.scheduler, str):
+                raise bad("scheduler", "absent, 'local', 'processes:N' or a Dask address 'tcp://host:port'")
+            check_scheduler(self.scheduler)
         if 0 < self.cost_jump_factor < 1:
             raise bad("cost_jump_factor", "0 (off) or a number >= 1")
         for name, allowed in (
@@ -212,6 +254,8 @@ class TrainConfig:
             ("directions", DIRECTIONS),
             ("precision", PRECISIONS),
             ("final_check", FINAL_CHECKS),
+            ("steps", STEPS),
+            ("iterate_check", ITERATE_CHECKS),
         ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")
@@ -295,7 +339,7 @@ class TrainConfig:
         lines = ["# lqr-meta train configuration (TrainConfig)"]
         for key, value in self.to_dict().items():
             if value is None:
-                lines.append(f"# {key} absent: all systems")
+                lines.append(f"# {key} absent" + (": all systems" if key == "batch_size" else ""))
             elif isinstance(value, bool):
                 lines.append(f"{key} = {'true' if value else 'false'}")
             elif isinstance(value, str):

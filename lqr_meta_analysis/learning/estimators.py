@@ -67,10 +67,25 @@ once and passed down. Variance reduction (each option keeps the mean ``grad J_r`
     ``G (D + 2)`` noise paths (at most) are drawn per system instead of ``D M + D`` (the noise is most of
     the cost of a rollout). Without a difference (plain one-point, i.i.d. directions) it does
     not reduce the variance. ``0`` (default): independent noise per query.
+``paired_inner=True`` (Algorithm 2, two-point only)
+    the inner estimates at both sides ``K + U_d`` and ``K - U_d`` of an outer pair use the same
+    inner directions (and, with ``common_noise``, already the same paths): the inner noise,
+    common to both sides to ``O(r)``, cancels in the outer difference. Unbiased (each side's
+    inner estimate keeps its law). Measured (``D = 500``, ``M = 1``, common noise (10),
+    orthogonal, 5 seeds): no change at ``lqr-meta check``'s recommended eta, where the inner
+    level barely matters (``eta ||nabla^2 J|| < 0.04``); at 30 times that eta the median
+    relative error falls from 1.54 to 0.51 on ``paper-20x10`` and from 0.78 to 0.69 on a
+    generated (2, 2) set.
+
+Every estimate carries its estimated variance (``trace_variance`` of
+:class:`MetaGradientEstimate`); :mod:`~lqr_meta_analysis.learning.hessian_free` has a
+model-free estimator of the exact MAML meta-gradient (eq. (refinedgrad)) that is not
+Algorithm 2.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import cast
@@ -239,26 +254,44 @@ def _weighted_mean(
     return total / np.maximum(count, 1)[..., None, None], count
 
 
-def _zo_average(
+def _zo_terms(
     c: float,
-    U: NDArray[np.float64],
     J: NDArray[np.float64],
     ok: NDArray[np.bool_],
     J_minus: NDArray[np.float64] | None = None,
     ok_minus: NDArray[np.bool_] | None = None,
     *,
     half: bool = True,
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """The ZO average over the surviving samples: one-point ``c J U``, two-point
-    ``(c / 2) (J - J_minus) U`` or, with ``half=False``, baseline ``c (J - J_minus) U``
-    (``J_minus`` broadcast: the centre's cost). A difference survives if both sides do.
-    Returns (mean, count)."""
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The coefficient of each direction ``U_m`` in the ZO average and whether it survives:
+    one-point ``c J``, two-point ``(c / 2) (J - J_minus)`` or, with ``half=False``, baseline
+    ``c (J - J_minus)`` (``J_minus`` broadcast: the centre's cost). A difference survives if
+    both sides do. Returns (coefficients, ok)."""
     if J_minus is None:
-        return _weighted_mean(c * np.where(ok, J, 0.0), ok, U)
+        return c * np.where(ok, J, 0.0), ok
     assert ok_minus is not None, "difference average: J_minus and ok_minus are given together"
     ok = ok & ok_minus
     diff = np.where(ok, J, 0.0) - np.where(ok, J_minus, 0.0)  # no inf - inf for diverged pairs
-    return _weighted_mean((0.5 if half else 1.0) * c * diff, ok, U)
+    return (0.5 if half else 1.0) * c * diff, ok
+
+
+def _mean_variance(
+    weights: NDArray[np.float64], ok: NDArray[np.bool_], U: NDArray[np.float64], groups: NDArray[np.int64]
+) -> float:
+    """Estimated ``tr Var`` of the mean of the surviving terms ``t_m = weights[m] U[m]`` (U of
+    shape (N, k, d)) when terms in different ``groups`` are independent (a cluster, or batch
+    means, estimate): ``C / (C - 1) sum_c ||sum_{m in c} (t_m - t_bar)||_F^2 / n^2`` over the
+    ``C`` groups with a surviving term. With every term its own group it is the sample
+    covariance trace over ``n``. NaN if ``C < 2``."""
+    t = weights[ok, None, None] * U[ok]
+    n = t.shape[0]
+    labels, index = np.unique(groups[ok], return_inverse=True)
+    if labels.size < 2:
+        return math.nan
+    order = np.argsort(index, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(index[order]) != 0])
+    sums = np.add.reduceat((t - t.sum(axis=0) / n)[order].reshape(n, -1), starts, axis=0)  # per group
+    return labels.size / (labels.size - 1) * float(np.einsum("cj,cj->", sums, sums)) / n**2
 
 
 @dataclass(frozen=True, eq=False)
@@ -279,31 +312,33 @@ class GradientEstimate:
     diverged: int
 
 
-def _inner_gradients(
+def _inner_terms(
     system: Task,
     Kh: NDArray[np.float64],
     V: NDArray[np.float64],
     *,
     options: EstimatorOptions,
-    paths: tuple[NDArray[np.int64], int] | None,
+    paths: tuple[NDArray[np.int64], NDArray[np.int64]] | None,
     rng: np.random.Generator,
-) -> tuple[NDArray[np.float64], NDArray[np.int64], int, int]:
-    """Algorithm 1 at every row of ``Kh`` (shape (D, k, d)) with perturbations ``V`` (D, M, k, d).
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], int, int]:
+    """The terms of Algorithm 1 at every row of ``Kh`` (shape (D, k, d)) with perturbations ``V``
+    (D, M, k, d): the coefficient of each ``V[i, m]`` and whether it survives (:func:`_zo_terms`).
 
     The variant, radius, oracle and rollout options are those of ``options`` (the sample
     counts are the shape of ``V``). All ``D * M`` (``2 D M`` two-point, ``D (M + G)`` baseline)
-    queries go to the oracle in one batched call. ``paths = (base, G)``: common noise, query
-    ``m`` of row ``i`` (and the centre differenced with it) uses path
-    ``base[i] min(G, M) + m mod G``; the baseline has one centre query per path used,
-    ``min(G, M)`` (one without common noise).
-    Returns (gradients (D, k, d), surviving counts (D,), rollouts, diverged).
+    queries go to the oracle in one batched call. ``paths = (base, of_direction)``: common
+    noise, query ``m`` of row ``i`` (and the centre differenced with it) uses path
+    ``base[i] P + of_direction[m]``, where ``of_direction`` takes the values ``0 .. P - 1``
+    (``m mod G`` for ``G`` paths: ``P = min(G, M)``); the baseline has one centre query per
+    path, ``P`` (one without common noise).
+    Returns (coefficients (D, M), ok (D, M), rollouts, diverged).
     """
     Dn, M, k, d = V.shape
     c = d * k / options.radius**2
     two_point = options.variant == "two_point"
     baseline = options.variant == "baseline_subtracted"
-    G = 1 if paths is None else paths[1]
-    n_centre = min(G, M)  # the paths the directions use
+    of_dir = np.zeros(M, dtype=np.int64) if paths is None else paths[1]
+    n_centre = int(of_dir.max()) + 1  # the paths the directions use
     parts = [Kh[:, None] + V]
     if two_point:
         parts.append(Kh[:, None] - V)
@@ -314,7 +349,6 @@ def _inner_gradients(
     gains = per_row.reshape(-1, k, d)
     query_paths = None
     if paths is not None:
-        of_dir = np.arange(M) % G
         local = np.concatenate(
             [of_dir] * (2 if two_point else 1) + ([np.arange(n_centre)] if baseline else [])
         )
@@ -332,13 +366,29 @@ def _inner_gradients(
     J = out.costs.reshape(Dn, q)
     ok = ~out.diverged.reshape(Dn, q)
     if two_point:
-        g, count = _zo_average(c, V, J[:, :M], ok[:, :M], J[:, M:], ok[:, M:])
+        coef, ok = _zo_terms(c, J[:, :M], ok[:, :M], J[:, M:], ok[:, M:])
     elif baseline:
-        centre = np.arange(M) % G + M
-        g, count = _zo_average(c, V, J[:, :M], ok[:, :M], J[:, centre], ok[:, centre], half=False)
+        centre = of_dir + M
+        coef, ok = _zo_terms(c, J[:, :M], ok[:, :M], J[:, centre], ok[:, centre], half=False)
     else:
-        g, count = _zo_average(c, V, J, ok)
-    return g, count, gains.shape[0], out.n_diverged
+        coef, ok = _zo_terms(c, J, ok)
+    return coef, ok, gains.shape[0], out.n_diverged
+
+
+def _inner_gradients(
+    system: Task,
+    Kh: NDArray[np.float64],
+    V: NDArray[np.float64],
+    *,
+    options: EstimatorOptions,
+    paths: tuple[NDArray[np.int64], NDArray[np.int64]] | None,
+    rng: np.random.Generator,
+) -> tuple[NDArray[np.float64], NDArray[np.int64], int, int]:
+    """Algorithm 1 at every row of ``Kh`` (:func:`_inner_terms`).
+    Returns (gradients (D, k, d), surviving counts (D,), rollouts, diverged)."""
+    coef, ok, n, nd = _inner_terms(system, Kh, V, options=options, paths=paths, rng=rng)
+    g, count = _weighted_mean(coef, ok, V)
+    return g, count, n, nd
 
 
 def estimate_gradient(
@@ -429,7 +479,7 @@ def estimate_gradient(
         K[None],
         V,
         options=opts,
-        paths=(np.zeros(1, dtype=np.int64), G) if G else None,
+        paths=(np.zeros(1, dtype=np.int64), np.arange(opts.num_inner_samples) % G) if G else None,
         rng=rng_j,
     )
     return GradientEstimate(g[0], n, nd)
@@ -458,6 +508,21 @@ class MetaGradientEstimate:
     used : int
         Outer samples (pairs, two-point) that entered the averages; 0 means every sample
         diverged and ``gradient`` is 0 by convention (a caller must not read it as stationary).
+    trace_variance : float
+        Estimated ``tr Var(gradient)`` from the estimate's own terms: ``sum_j w_j^2 s_j^2 / n_j``
+        over the batch members ``j`` with weight ``w_j``, ``n_j`` surviving terms and ``s_j^2``
+        the sample covariance trace of those terms (members are independent). NaN when a
+        member has fewer than 2 surviving terms. Unbiased when the terms of a member are
+        uncorrelated: i.i.d. directions and independent noise (one-point, two-point and
+        baseline alike; the baseline's centre cost is independent of the directions). It
+        ignores the dependence that the variance-reduction options create on purpose: an
+        orthogonal frame's terms are negatively correlated (a full frame recovers the linear
+        part of ``J`` exactly), which over-states the variance; terms sharing a common-noise
+        path are positively correlated through that path's gradient, which the estimate misses.
+    per_sample_trace_variance : float
+        ``sum_j w_j^2 s_j^2``: the same for one term per member, i.e. the variance of one
+        direction's term, which the norm test of Byrd et al. (2012, eq. 3.9) divides by the
+        sample size.
     """
 
     gradient: NDArray[np.float64]
@@ -469,17 +534,58 @@ class MetaGradientEstimate:
     inner_diverged: int
     outer_diverged: int
     used: int
+    trace_variance: float = math.nan
+    per_sample_trace_variance: float = math.nan
 
 
 @dataclass(frozen=True, eq=False)
 class _MetaTerm:
-    """One batch member's term of Algorithm 2 (:func:`_meta_one`)."""
+    """One batch member's term of a meta-gradient estimate (:func:`_meta_one`), with its
+    estimated ``tr Var`` and that of one sample (NaN if fewer than 2 samples survive)."""
 
     gradient: NDArray[np.float64]
     rollouts: int
     inner_diverged: int
     outer_diverged: int
     used: int
+    variance: float
+    per_sample_variance: float
+
+
+def _batch(
+    S: TaskSet, batch_size: int | None, rng: np.random.Generator
+) -> tuple[list[int], NDArray[np.float64], list[np.random.Generator]]:
+    """The batch of a meta-gradient estimate: (members, weights, one child stream each).
+    ``None``: every system once, weighted by ``p``; ``b``: ``b`` draws with replacement from
+    ``p``, weighted ``1/b``."""
+    if batch_size is None:
+        members = list(range(len(S)))
+        weights = np.asarray(S.weights, dtype=np.float64)
+    else:
+        members = [int(i) for i in rng.choice(len(S), size=batch_size, replace=True, p=S.weights)]
+        weights = np.full(batch_size, 1.0 / batch_size)
+    return members, weights, rng.spawn(len(members))
+
+
+def _combine(
+    S: TaskSet, members: list[int], weights: NDArray[np.float64], terms: list[_MetaTerm]
+) -> MetaGradientEstimate:
+    """The weighted batch average of the members' terms, with the counts and variances summed
+    (members are independent: ``tr Var = sum_j w_j^2 tr Var_j``)."""
+    w2 = weights**2
+    return MetaGradientEstimate(
+        gradient=np.einsum("b,bij->ij", weights, np.array([t.gradient for t in terms])),
+        per_system=np.array([t.gradient for t in terms]),
+        batch=tuple(S[i].name for i in members),
+        batch_weights=weights,
+        rollouts=sum(t.rollouts for t in terms),
+        diverged=sum(t.inner_diverged + t.outer_diverged for t in terms),
+        inner_diverged=sum(t.inner_diverged for t in terms),
+        outer_diverged=sum(t.outer_diverged for t in terms),
+        used=sum(t.used for t in terms),
+        trace_variance=float(w2 @ [t.variance for t in terms]),
+        per_sample_trace_variance=float(w2 @ [t.per_sample_variance for t in terms]),
+    )
 
 
 def _meta_one(
@@ -508,25 +614,38 @@ def _meta_one(
     # centre's own, all drawn from one stream whatever the chunking
     G = options.common_noise
     row_paths = np.arange(Dh, dtype=np.int64) % D if two_point else np.arange(Dh, dtype=np.int64)
-    # chunks of meta-samples of a size fixed by (M, k, d, two_point) only: reproducible
+    # chunks of meta-samples of a size fixed by (M, k, d, two_point) only: reproducible;
+    # paired_inner: a chunk holds pairs (rows lo..hi and D+lo..D+hi) with one draw of V per pair
     per = M * k * d * (2 if two_point else 1)
-    step = max(1, _INNER_CHUNK_DOUBLES // per)
+    pairs = 2 if options.paired_inner else 1
+    step = max(1, _INNER_CHUNK_DOUBLES // per // pairs)  # draws of V per chunk
+    if options.paired_inner:
+        chunks = [np.r_[lo : min(lo + step, D), D + lo : D + min(lo + step, D)] for lo in range(0, D, step)]
+    else:
+        chunks = [np.arange(lo, min(lo + step, Dh)) for lo in range(0, Dh, step)]
     entropy = [int(x) for x in rng_chunks.integers(0, 2**63, size=4, dtype=np.int64)]
     adapted = np.empty_like(Kh)
     inner_ok = np.empty(Dh, dtype=bool)
     rollouts = inner_div = 0
-    for ci, lo in enumerate(range(0, Dh, step)):
+    for ci, rows in enumerate(chunks):
         crng = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(ci,)))
         rng_v, rng_j = crng.spawn(2)
         if G:
             rng_j = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(2**32,)))
-        Kc = Kh[lo : lo + step]
-        V = sample_directions(Kc.shape[0], M, k, d, r, rng_v, directions)
+        Kc = Kh[rows]
+        V = sample_directions(Kc.shape[0] // pairs, M, k, d, r, rng_v, directions)
+        if pairs == 2:
+            V = np.concatenate([V, V])
         g, count, n, nd = _inner_gradients(
-            system, Kc, V, options=options, paths=(row_paths[lo : lo + step], G) if G else None, rng=rng_j
+            system,
+            Kc,
+            V,
+            options=options,
+            paths=(row_paths[rows], np.arange(M) % G) if G else None,
+            rng=rng_j,
         )
-        adapted[lo : lo + step] = Kc - eta * g  # eq. (onestepinalgo)
-        inner_ok[lo : lo + step] = count > 0
+        adapted[rows] = Kc - eta * g  # eq. (onestepinalgo)
+        inner_ok[rows] = count > 0
         rollouts += n
         inner_div += nd
     # outer queries: the adapted gains, the baseline's adapted centre once per outer path
@@ -557,13 +676,15 @@ def _meta_one(
     if baseline:
         ok[D:] &= inner_ok[-1]
     if two_point:
-        grad, used = _zo_average(c, U, out.costs[:D], ok[:D], out.costs[D:], ok[D:])
+        coef, ok = _zo_terms(c, out.costs[:D], ok[:D], out.costs[D:], ok[D:])
     elif baseline:
         centre = np.arange(D) % max(G, 1) + D
-        grad, used = _zo_average(c, U, out.costs[:D], ok[:D], out.costs[centre], ok[centre], half=False)
+        coef, ok = _zo_terms(c, out.costs[:D], ok[:D], out.costs[centre], ok[centre], half=False)
     else:
-        grad, used = _zo_average(c, U, out.costs, ok)
-    return _MetaTerm(grad, rollouts, inner_div, out.n_diverged, int(used))
+        coef, ok = _zo_terms(c, out.costs, ok)
+    grad, used = _weighted_mean(coef, ok, U)
+    variance = _mean_variance(coef, ok, U, np.arange(D))
+    return _MetaTerm(grad, rollouts, inner_div, out.n_diverged, int(used), variance, int(used) * variance)
 
 
 def estimate_meta_gradient(
@@ -681,34 +802,6 @@ def estimate_meta_gradient(
         divergence_bound=divergence_bound,
     )
     _check_tasks(S, opts)
-    if opts.batch_size is None:
-        members = list(range(len(S)))
-        weights = np.asarray(S.weights, dtype=np.float64)
-    else:
-        b = opts.batch_size
-        members = [int(i) for i in rng.choice(len(S), size=b, replace=True, p=S.weights)]
-        weights = np.full(b, 1.0 / b)
-    children = rng.spawn(len(members))
-    per = np.empty((len(members), S.k, S.d))
-    rollouts = inner_div = outer_div = used = 0
-    for j, (i, child) in enumerate(zip(members, children, strict=True)):
-        term = _meta_one(S[i], K, eta=eta, options=opts, rng=child)
-        per[j] = term.gradient
-        rollouts += term.rollouts
-        inner_div += term.inner_diverged
-        outer_div += term.outer_diverged
-        used += term.used
-    grad = np.einsum("b,bij->ij", weights, per)
-    return MetaGradientEstimate(
-        gradient=grad,
-        per_system=per,
-        batch=tuple(S[i].name for i in members),
-        batch_weights=weights,
-        rollouts=rollouts,
-        diverged=inner_div + outer_div,
-        inner_diverged=inner_div,
-        outer_diverged=outer_div,
-        used=used,
-    )
-
-
+    members, weights, children = _batch(S, opts.batch_size, rng)
+    terms = [_meta_one(S[i], K, eta=eta, options=opts, rng=c) for i, c in zip(members, children, strict=True)]
+    return _combine(S, members, weights, terms)

@@ -130,6 +130,15 @@ class EstimatorOptions:
     clip : float or None
         :func:`~lqr_meta_analysis.learning.authors.estimate_authors_direction` only: the
         Frobenius-norm clip of each inner gradient (> 0), ``None`` for none.
+    paired_inner : bool
+        Algorithm 2 with the two-point variant only: both sides ``K + U_d`` and ``K - U_d`` of
+        an outer pair use the same inner directions (with ``common_noise``, they already share
+        the inner noise paths), so the inner estimates' noise cancels in the outer difference
+        up to ``O(r)``.
+    hvp_step : float or None
+        :func:`~lqr_meta_analysis.learning.hessian_free.estimate_meta_gradient_hf` only:
+        ``delta`` of the central difference of gradients that estimates a Hessian-vector
+        product (> 0); ``None`` (default): ``radius``.
 
     Raises
     ------
@@ -158,6 +167,8 @@ class EstimatorOptions:
     precision: str = "float64"
     divergence_bound: float = DIVERGENCE_BOUND
     clip: float | None = 10.0
+    paired_inner: bool = False
+    hvp_step: float | None = None
 
     def __post_init__(self) -> None:
         def put(name: str, value: object) -> None:
@@ -183,6 +194,16 @@ class EstimatorOptions:
                 "directions='antithetic' with the two-point variant repeats every pair (U and -U give "
                 "the same two-point term); use directions='iid' or 'orthogonal'"
             )
+        if not isinstance(self.paired_inner, bool | np.bool_):
+            raise ValidationError(f"paired_inner must be True or False, got {self.paired_inner!r}")
+        put("paired_inner", bool(self.paired_inner))
+        if self.paired_inner and self.variant != "two_point":
+            raise ValidationError(
+                f"paired_inner=True pairs the inner directions of the two sides K + U and K - U of a "
+                f"two-point outer pair; it needs variant='two_point', got {self.variant!r}"
+            )
+        if self.hvp_step is not None:
+            put("hvp_step", _positive_float(self.hvp_step, "hvp_step"))
         G = self.common_noise
         if not isinstance(G, int | np.integer) or G < 0:  # a bool is an int: True is one path
             raise ValidationError(f"common_noise must be an integer >= 0 (noise paths), got {G!r}")

@@ -13,6 +13,9 @@ Files (all written atomically):
     ``lqr-meta/gain``
 ``summary.json``
     ``lqr-meta/train-summary`` (``learner.run_summary``)
+``steps.json``
+    ``{"format": "lqr-meta/steps", "version": 1, "choice": ...}``: what ``steps = "auto"`` chose
+    and why (:meth:`~lqr_meta_analysis.learning.steps.StepChoice.to_dict`); absent otherwise
 
 A :class:`RunFolder` without a path keeps the history in memory and only shows progress.
 
@@ -58,6 +61,7 @@ __all__ = ["CHECKPOINT_FORMAT", "SUMMARY_FORMAT", "TORN_TAIL", "Checkpoint", "Ru
 
 CHECKPOINT_FORMAT = "lqr-meta/checkpoint"
 SUMMARY_FORMAT = "lqr-meta/train-summary"
+STEPS_FORMAT = "lqr-meta/steps"
 #: What :meth:`RunFolder.load` does with a torn last line of ``history.jsonl``.
 TORN_TAIL = ("error", "drop")
 
@@ -73,11 +77,15 @@ class Checkpoint:
     config : dict
         The :class:`TrainConfig` fields as written (a folder of an older version may lack the
         fields added since; they had their defaults then).
+    ledger : dict or None
+        ``iterate_check = "data"``: the data ledger at ``iteration``
+        (:meth:`~lqr_meta_analysis.learning.iterate_check.DataLedger.to_dict`).
     """
 
     iteration: int
     K: NDArray[np.float64]
     config: dict[str, Any]
+    ledger: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +106,8 @@ class RunContents:
         ``final_gain.json`` (``lqr-meta/gain``).
     summary : dict or None
         ``summary.json`` (``lqr-meta/train-summary``).
+    steps : dict or None
+        The ``choice`` of ``steps.json`` (``lqr-meta/steps``): what ``steps = "auto"`` chose.
     dropped_line : int or None
         The torn last line of ``history.jsonl`` left out (``torn_tail="drop"``), if any.
     """
@@ -109,6 +119,7 @@ class RunContents:
     final_gain: NDArray[np.float64] | None
     summary: dict[str, Any] | None
     dropped_line: int | None = None
+    steps: dict[str, Any] | None = None
 
     def train_config(self) -> TrainConfig | None:
         """The :class:`TrainConfig` to resume with: ``config.toml`` when it exists (the copy a
@@ -148,7 +159,10 @@ def _read_checkpoint(path: Path) -> Checkpoint:
         raise FileFormatError(f"{path}: missing required key 'K'")
     K = _json_matrix(doc["K"], f"{path}: K")
     config = _json_object(doc.get("config", {}), f"{path}: config", "the TrainConfig fields")
-    return Checkpoint(iteration=it, K=K, config=config)
+    ledger = doc.get("ledger")
+    if ledger is not None:
+        ledger = _json_object(ledger, f"{path}: ledger", "a data ledger")
+    return Checkpoint(iteration=it, K=K, config=config, ledger=ledger)
 
 
 def _read_history(path: Path, torn_tail: str) -> tuple[tuple[dict[str, Any], ...], int | None]:
@@ -219,7 +233,7 @@ class RunFolder:
         if not d.is_dir():
             raise FileNotFoundError(2, "not a run directory", str(d))
         files = {name: d / name for name in ("config.json", "history.jsonl", "checkpoint.json",
-                                              "final_gain.json", "summary.json")}
+                                              "final_gain.json", "summary.json", "steps.json")}
         present = {name: p for name, p in files.items() if p.is_file()}
         config = summary = None
         if "config.json" in present:
@@ -229,13 +243,18 @@ class RunFolder:
             summary = _json_object(_read_json(present["summary.json"]), present["summary.json"],
                                    SUMMARY_FORMAT)
             _check_format(summary, present["summary.json"], SUMMARY_FORMAT)
+        steps = None
+        if "steps.json" in present:
+            doc = _json_object(_read_json(present["steps.json"]), present["steps.json"], STEPS_FORMAT)
+            _check_format(doc, present["steps.json"], STEPS_FORMAT)
+            steps = _json_object(doc.get("choice"), present["steps.json"], "a step choice")
         history, dropped = None, None
         if "history.jsonl" in present:
             history, dropped = _read_history(present["history.jsonl"], torn_tail)
         checkpoint = _read_checkpoint(present["checkpoint.json"]) if "checkpoint.json" in present else None
         final_gain = load_gain(present["final_gain.json"]) if "final_gain.json" in present else None
         return RunContents(path=d, config=config, history=history, checkpoint=checkpoint,
-                           final_gain=final_gain, summary=summary, dropped_line=dropped)
+                           final_gain=final_gain, summary=summary, dropped_line=dropped, steps=steps)
 
     def __init__(self, path: str | Path | None, config: TrainConfig, *, progress: bool | None = None) -> None:
         self.path = Path(path) if path is not None else None
@@ -252,6 +271,18 @@ class RunFolder:
             _atomic.write_text(self.path / "config.toml", self.config.to_toml())
             _atomic.write_json(self.path / "config.json", self.config.to_dict())
 
+    def write_steps(self, choice: dict[str, Any]) -> None:
+        """``steps.json``: the step choice of ``steps = "auto"`` (JSON-able)."""
+        if self.path is not None:
+            _atomic.write_json(self.path / "steps.json",
+                               {"format": STEPS_FORMAT, "version": 1, "choice": to_jsonable(choice)})
+
+    def read_steps(self) -> dict[str, Any]:
+        """The choice of ``steps.json`` (``{}`` without the file or a folder)."""
+        if self.path is None:
+            return {}
+        return dict(RunFolder.load(self.path, torn_tail="drop").steps or {})
+
     def read_checkpoint(self, k: int, d: int) -> tuple[NDArray[np.float64], int]:
         """``(K, iteration)`` of ``checkpoint.json``; loads the history rows before that iteration.
 
@@ -267,8 +298,9 @@ class RunFolder:
             A file of the folder is malformed (not a checkpoint file, a history line that is
             not valid JSON, ...), or a torn history line hides rows before the checkpoint.
         ValidationError
-            The configuration differs from the checkpoint's (other than ``iterations`` and
-            ``checkpoint_every``), or ``K`` is not ``(k, d)``.
+            The configuration differs from the checkpoint's (other than ``iterations``,
+            ``checkpoint_every``, and ``scheduler`` between two values that are not absent: they
+            give the same numbers), or ``K`` is not ``(k, d)``.
         """
         if self.path is None:
             raise ValidationError("resume=True needs out_dir")
@@ -280,7 +312,9 @@ class RunFolder:
         mine = self.config.to_dict()
         # a field missing from an older checkpoint had its default value then
         theirs = TrainConfig().to_dict() | dict(saved.config)
-        skip = ("iterations", "checkpoint_every")
+        skip = ["iterations", "checkpoint_every"]
+        if mine.get("scheduler") is not None and theirs.get("scheduler") is not None:
+            skip.append("scheduler")  # every scheduler but none gives the same numbers
         diff = sorted(key for key in mine if key not in skip and theirs.get(key) != mine[key])
         if diff:
             raise ValidationError(
@@ -310,30 +344,55 @@ class RunFolder:
         self.start = start
         return K, start
 
-    def write_checkpoint(self, K: NDArray[np.float64], iteration: int) -> None:
-        """``history.jsonl`` (the rows so far) and ``checkpoint.json`` at ``iteration``."""
+    def write_checkpoint(self, K: NDArray[np.float64], iteration: int, *, ledger: Any = None) -> None:
+        """``history.jsonl`` (the rows so far) and ``checkpoint.json`` at ``iteration`` (with the
+        data ledger, a :class:`~lqr_meta_analysis.learning.iterate_check.DataLedger`, if given)."""
         if self.path is None:
             return
         lines = "".join(json.dumps(to_jsonable(row), allow_nan=False) + "\n" for row in self.history)
         _atomic.write_text(self.path / "history.jsonl", lines)
-        _atomic.write_json(
-            self.path / "checkpoint.json",
-            {
-                "format": CHECKPOINT_FORMAT,
-                "version": 1,
-                "iteration": iteration,
-                "K": K.tolist(),
-                "config": self.config.to_dict(),
-            },
-        )
+        doc = {
+            "format": CHECKPOINT_FORMAT,
+            "version": 1,
+            "iteration": iteration,
+            "K": K.tolist(),
+            "config": self.config.to_dict(),
+        }
+        if ledger is not None:
+            doc["ledger"] = ledger.to_dict()
+        _atomic.write_json(self.path / "checkpoint.json", doc)
 
-    def write_final(self, K: NDArray[np.float64], iteration: int, summary: dict[str, Any]) -> None:
+    def read_ledger(self) -> Any:
+        """The data ledger of ``checkpoint.json``
+        (:class:`~lqr_meta_analysis.learning.iterate_check.DataLedger`).
+
+        Raises
+        ------
+        FileFormatError
+            The checkpoint holds no ledger (a run without ``iterate_check = "data"``), or a
+            malformed one.
+        """
+        from .iterate_check import DataLedger
+
+        assert self.path is not None, "resume needs a folder"
+        path = self.path / "checkpoint.json"
+        saved = _read_checkpoint(path)
+        if saved.ledger is None:
+            raise FileFormatError(f"{path}: no data ledger to resume iterate_check = 'data' with")
+        try:
+            return DataLedger.from_dict(saved.ledger)
+        except FileFormatError as exc:
+            raise FileFormatError(f"{path}: {exc}") from None
+
+    def write_final(
+        self, K: NDArray[np.float64], iteration: int, summary: dict[str, Any], *, ledger: Any = None
+    ) -> None:
         """Checkpoint and history, ``final_gain.json`` and ``summary.json``."""
         if self.path is None:
             return
         from ..io import save_gain
 
-        self.write_checkpoint(K, iteration)
+        self.write_checkpoint(K, iteration, ledger=ledger)
         save_gain(K, self.path / "final_gain.json", name=f"{self.config.method} after {iteration} iterations")
         _atomic.write_json(self.path / "summary.json", to_jsonable(summary))
 
@@ -362,7 +421,7 @@ class RunFolder:
         """Add one history row."""
         self.history.append(row)
 
-    def advance(self, K: NDArray[np.float64], iteration: int) -> None:
+    def advance(self, K: NDArray[np.float64], iteration: int, *, ledger: Any = None) -> None:
         """An iteration was completed (``iteration`` steps so far): progress, and a checkpoint when due."""
         if self._bar is not None:
             self._bar.update(1)
@@ -373,4 +432,4 @@ class RunFolder:
                 post = {"ratio": f"{ratio:.4g}"} | post
             self._bar.set_postfix(post, refresh=False)
         if iteration % self.config.checkpoint_every == 0:
-            self.write_checkpoint(K, iteration)
+            self.write_checkpoint(K, iteration, ledger=ledger)

@@ -80,6 +80,7 @@ from .._core.validation import as_gain
 from .._core.values import to_jsonable
 from ..errors import NotStabilizingError, ValidationError
 from ..systems import LQRSystem, SystemSet
+from ..tasks.parallel import RolloutPool, distribute
 from ..tasks.protocol import Task
 from ..tasks.task_set import TaskSet, as_task_set, run_rollouts, task_model
 from .authors import estimate_authors_direction
@@ -93,8 +94,11 @@ from .diagnostics import (
     exact_reference,
 )
 from .estimators import estimate_meta_gradient
+from .hessian_free import estimate_meta_gradient_hf
+from .iterate_check import DataLedger, IterateCheck, check_iterate, commit, ledger_models
 from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder
 from .stability import CHECK_KEY, check_final_gain
+from .steps import apply_choice, choose_steps, trust_step
 
 __all__ = [
     "HISTORY_FIELDS",
@@ -108,6 +112,7 @@ __all__ = [
     "meta_step",
     "iteration_rng",
     "ARMIJO_C",
+    "DATA_FIELDS",
     "train",
     "run_summary",
 ]
@@ -126,6 +131,22 @@ HISTORY_FIELDS = (
     "diagnostic_seconds",  # wall time of the exact diagnostics of the row (0 without them)
 )
 
+#: Keys added to a row by ``iterate_check = "data"`` (model-free methods), about the accepted
+#: ``K_{n+1}``: the status of its data check (``"certified"``, or ``"not_certified"`` when it
+#: was accepted on the growing probe for tasks without trajectories) and its confidence
+#: ``1 - delta_n``; the mean over the tasks of ``J_i(K_{n+1}) / J_i*`` on the identified models
+#: and its lower and upper bounds over their error ellipsoids (None where not computed); the
+#: mean stage cost of the check's excited rollouts (``probe_cost``). ``trust_step`` (the step
+#: cap of the trust region) is added when ``trust_region > 0`` and models are known.
+DATA_FIELDS = (
+    "certificate",
+    "certificate_confidence",
+    "identified_ratio",
+    "identified_ratio_lower",
+    "identified_ratio_upper",
+    "probe_cost",
+)
+
 #: The constant ``c`` of the Armijo sufficient-decrease test of the exact methods
 #: (module docstring): a step ``a`` along ``-G`` is accepted when
 #: ``f(K - a G) <= f(K) - ARMIJO_C * a * <G, grad f(K)>``.
@@ -135,8 +156,19 @@ ARMIJO_C = 1e-4
 _INITIAL_PROBE_KEY = 2**32
 
 
+#: Stream of the data check of ``K0`` (``iterate_check = "data"``, check 0 of the run).
+_LEDGER_KEY = 2**32 + 3
+#: Stream of the probe of ``steps = "auto"`` (:func:`~lqr_meta_analysis.learning.steps.choose_steps`).
+_STEPS_KEY = 2**32 + 2
+
+
+def _key_rng(seed: int, key: int) -> np.random.Generator:
+    """The stream ``SeedSequence(seed, spawn_key=(key,))`` of a stage outside the iterations."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(key,)))
+
+
 def _probe_rng(seed: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_INITIAL_PROBE_KEY,)))
+    return _key_rng(seed, _INITIAL_PROBE_KEY)
 
 
 def initial_gain(
@@ -303,6 +335,9 @@ class TrainResult(NotebookDisplay):
         :class:`~lqr_meta_analysis.learning.stability.StabilityRecord` of the final ``K``
         (JSON-able): exact with models; without them certified or refuted from data, or "not
         certified" with the probe it passed (``TrainConfig.final_check``).
+    steps : dict
+        What ``steps = "auto"`` chose and why
+        (:meth:`~lqr_meta_analysis.learning.steps.StepChoice.to_dict`); empty otherwise.
     """
 
     K: NDArray[np.float64]
@@ -313,6 +348,7 @@ class TrainResult(NotebookDisplay):
     final: dict[str, Any] = field(default_factory=dict)
     objective: dict[str, Any] = field(default_factory=dict)
     stability: dict[str, Any] = field(default_factory=dict)
+    steps: dict[str, Any] = field(default_factory=dict)
 
     def __repr__(self) -> str:
         first = self.history[0].get("cost_ratio") if self.history else None
@@ -336,15 +372,19 @@ class TrainState:
     iteration : int
         ``n``, the number of accepted steps so far.
     stop_reason : str or None
-        None while the run goes on; ``"converged"``, ``"diverged"`` or ``"no_descent"`` once a
-        step stops it (``train`` adds ``"max_iterations"``).
+        None while the run goes on; ``"converged"``, ``"diverged"``, ``"no_descent"`` or
+        ``"not_certified"`` once a step stops it (``train`` adds ``"max_iterations"``).
     message : str
+    ledger : DataLedger or None
+        ``iterate_check = "data"``: the data of every check of the run so far
+        (:class:`~lqr_meta_analysis.learning.iterate_check.DataLedger`, checkpointed).
     """
 
     K: NDArray[np.float64]
     iteration: int = 0
     stop_reason: str | None = None
     message: str = ""
+    ledger: DataLedger | None = None
 
 
 def iteration_rng(seed: int, n: int) -> np.random.Generator:
@@ -353,6 +393,25 @@ def iteration_rng(seed: int, n: int) -> np.random.Generator:
     Not in the paper: the random stream of iteration ``n`` of Algorithm 3.
     """
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n,)))
+
+
+def _data_fields(check: IterateCheck) -> dict[str, Any]:
+    """The :data:`DATA_FIELDS` of a history row from the data check of the accepted ``K_{n+1}``."""
+    ratios = [r for r in check.cost_ratio if r is not None]
+
+    def mean(name: str) -> float | None:
+        values = [float(getattr(r, name)) for r in ratios]
+        return float(np.mean(values)) if len(ratios) == len(check.cost_ratio) and values else None
+
+    costs = [c for c in check.mean_cost if math.isfinite(c)]
+    return {
+        "certificate": check.status,
+        "certificate_confidence": check.confidence,
+        "identified_ratio": mean("ratio"),
+        "identified_ratio_lower": mean("lower"),
+        "identified_ratio_upper": mean("upper"),
+        "probe_cost": float(np.mean(costs)) if costs else None,
+    }
 
 
 @dataclass(frozen=True, eq=False)
@@ -387,6 +446,8 @@ def _direction(
     if cfg.method in MODEL_FREE_METHODS:
         if cfg.method == "authors":
             est = estimate_authors_direction(tasks, K, options=cfg.estimator_options(), rng=rng)
+        elif cfg.method == "zo_hf":
+            est = estimate_meta_gradient_hf(tasks, K, eta=cfg.eta, options=cfg.estimator_options(), rng=rng)
         else:
             est = estimate_meta_gradient(tasks, K, eta=cfg.eta, options=cfg.estimator_options(), rng=rng)
         return _Direction(est.gradient, est.rollouts, est.diverged, est.used > 0)
@@ -417,8 +478,15 @@ class _Step:
         Why no step was accepted ("" if one was).
     stop_reason : str
         The stop reason when no step was accepted: ``"diverged"`` (the last candidate tried
-        destabilizes a task) or ``"no_descent"`` (exact methods: it fails the Armijo test, or
-        the direction is not a descent direction).
+        destabilizes a task), ``"no_descent"`` (exact methods: it fails the Armijo test, or
+        the direction is not a descent direction) or ``"not_certified"`` (``iterate_check =
+        "data"``: no candidate was certified from data).
+    ledger : DataLedger or None
+        The ledger after this iteration's checks (every check enters it, accepted or not).
+    check : IterateCheck or None
+        The data check of the accepted candidate (``iterate_check = "data"``).
+    trust : float or None
+        The trust-region cap on the step (``trust_region > 0``; None when off or no models).
     """
 
     K: NDArray[np.float64] | None
@@ -427,6 +495,9 @@ class _Step:
     rollouts: int
     message: str
     stop_reason: str = "diverged"
+    ledger: DataLedger | None = None
+    check: IterateCheck | None = None
+    trust: float | None = None
 
 
 def _objective_key(method: str) -> str:
@@ -455,6 +526,27 @@ def _armijo_slope(
     return slope
 
 
+def _trust_cap(
+    K: NDArray[np.float64],
+    G: NDArray[np.float64],
+    cfg: TrainConfig,
+    reference: ExactReference | None,
+    ledger: DataLedger | None,
+) -> float | None:
+    """The trust-region cap on the step along ``-G`` (``trust_region > 0``): a fraction of the
+    distance to the boundary of the set stabilizing every model, the true ones for the exact
+    methods, for the model-free ones those identified from the run's data (None without them)."""
+    if not cfg.trust_region > 0:
+        return None
+    if cfg.method not in MODEL_FREE_METHODS:
+        models = reference.systems if reference is not None else None
+    else:
+        models = ledger_models(ledger) if ledger is not None else None
+    if models is None:
+        return None
+    return float(trust_step(models, K, G, fraction=cfg.trust_region).step)
+
+
 def _accept_step(
     tasks: TaskSet,
     K: NDArray[np.float64],
@@ -465,18 +557,24 @@ def _accept_step(
     n: int,
     *,
     diag: ExactDiagnostics | None = None,
+    ledger: DataLedger | None = None,
 ) -> _Step:
     """Backtracking on ``K - a G``: the new ``K`` (or None), the step, the backtracks, the probe
     rollouts and the failure message.
 
-    The ZO methods probe each candidate with the stream ``rng.spawn(...)[attempt]`` and, with
-    ``cost_jump_factor > 0``, the current ``K`` once with the stream after those, flagging a
-    task whose mean probe cost jumps by more than that factor. The exact methods accept a
-    stabilizing candidate only if it passes the Armijo test (module docstring) against ``diag``,
-    the exact diagnostics at ``K`` (computed if not given)."""
-    a = cfg.alpha
+    The first ``a`` is ``alpha``, capped by the trust region (``trust_region > 0``). The ZO
+    methods check each candidate with the stream ``rng.spawn(...)[attempt]``: from data
+    (``iterate_check = "data"``, :func:`~lqr_meta_analysis.learning.iterate_check.check_iterate`
+    against ``ledger``) or with the rollout probe and, with ``cost_jump_factor > 0``, the
+    current ``K`` probed once with the stream after those, flagging a task whose mean probe cost
+    jumps by more than that factor. The exact methods accept a stabilizing candidate only if it
+    passes the Armijo test (module docstring) against ``diag``, the exact diagnostics at ``K``
+    (computed if not given)."""
+    trust = _trust_cap(K, G, cfg, reference, ledger)
+    a = cfg.alpha if trust is None or not trust > 0 else min(cfg.alpha, trust)
     rollouts = 0
     model_free = cfg.method in MODEL_FREE_METHODS
+    by_data = model_free and cfg.iterate_check == "data"
     streams = rng.spawn(cfg.max_backtracks + 2) if model_free else []
     f0 = slope = float("nan")
     key, label = _objective_key(cfg.method), _objective_label(cfg.method)
@@ -492,7 +590,7 @@ def _accept_step(
                 f"iteration {n}: the {cfg.method} direction G is not a descent direction of {label} at K_n "
                 f"(<G, grad> = {slope:.3g} <= 0); no step taken, K is the last iterate"
             )
-            return _Step(None, 0.0, 0, 0, message, "no_descent")
+            return _Step(None, 0.0, 0, 0, message, "no_descent", trust=trust)
 
     def probe(gain: NDArray[np.float64], stream: np.random.Generator) -> StabilityProbe:
         return probe_stability(tasks, gain, rollouts=cfg.probe_rollouts, horizon=cfg.probe_horizon,
@@ -500,12 +598,19 @@ def _accept_step(
                                rng=stream)
 
     base = None
-    if model_free and cfg.cost_jump_factor > 0:
+    if model_free and not by_data and cfg.cost_jump_factor > 0:
         base = probe(K, streams[-1])
         rollouts += base.rollouts
+    check = None
     for attempt in range(cfg.max_backtracks + 1):
         cand = K - a * G
-        if model_free:
+        if by_data:
+            assert ledger is not None, "iterate_check = 'data' keeps a ledger"
+            check = check_iterate(tasks, cand, ledger.next_check, ledger, cfg, rng=streams[attempt])
+            ledger = commit(ledger, check)
+            rollouts += check.rollouts
+            ok, who = check.accept, ", ".join(check.flagged)
+        elif model_free:
             pr = probe(cand, streams[attempt])
             rollouts += pr.rollouts
             bad = list(pr.flagged)
@@ -531,20 +636,28 @@ def _accept_step(
                             f"{'; '.join(descent)}); stopped after {attempt} step halvings; "
                             "K is the last iterate (no ascent step taken)"
                         )
-                        return _Step(None, 0.0, attempt, rollouts, message, "no_descent")
+                        return _Step(None, 0.0, attempt, rollouts, message, "no_descent", trust=trust)
                     a *= 0.5
                     continue
         if ok:
-            return _Step(cand, a, attempt, rollouts, "")
+            return _Step(cand, a, attempt, rollouts, "", ledger=ledger, check=check, trust=trust)
         if cfg.on_divergence == "stop" or attempt == cfg.max_backtracks:
             how = "on_divergence='stop'" if cfg.on_divergence == "stop" else f"after {attempt} step halvings"
+            if by_data:
+                assert check is not None
+                reason = "diverged" if check.status == "refuted" else "not_certified"
+                message = (
+                    f"iteration {n}: the step K - {a:.3g} grad is not certified from data "
+                    f"({check.statement}); stopped {how}; K is the last accepted iterate"
+                )
+                return _Step(None, 0.0, attempt, rollouts, message, reason, ledger=ledger, trust=trust)
             failed = f" (larger steps fail the Armijo test: {'; '.join(descent)})" if descent else ""
             message = (
                 f"iteration {n}: the step K - {a:.3g} grad destabilizes system(s) {who} "
                 f"(detected {'from rollouts' if model_free else 'exactly'}){failed}; "
                 f"stopped {how}; K is the last accepted iterate"
             )
-            return _Step(None, 0.0, attempt, rollouts, message)
+            return _Step(None, 0.0, attempt, rollouts, message, ledger=ledger, trust=trust)
         a *= 0.5
     raise AssertionError("unreachable")  # pragma: no cover
 
@@ -617,12 +730,17 @@ def meta_step(
         message = f"gradient norm {gnorm:.3g} <= tolerance {cfg.tolerance:g} at iteration {n}"
         nxt = replace(state, stop_reason="converged", message=message)
     else:
-        accepted = _accept_step(tasks, K, G, cfg, rng_probe, reference, n, diag=diag)
+        accepted = _accept_step(tasks, K, G, cfg, rng_probe, reference, n, diag=diag, ledger=state.ledger)
         step, backtracks, rollouts = accepted.step, accepted.backtracks, rollouts + accepted.rollouts
         if accepted.K is None:
-            nxt = replace(state, stop_reason=accepted.stop_reason, message=accepted.message)
+            nxt = replace(state, stop_reason=accepted.stop_reason, message=accepted.message,
+                          ledger=accepted.ledger)
         else:
-            nxt = TrainState(K=accepted.K, iteration=n + 1)
+            nxt = TrainState(K=accepted.K, iteration=n + 1, ledger=accepted.ledger)
+        if accepted.trust is not None:
+            row["trust_step"] = accepted.trust
+        if accepted.check is not None:
+            row.update(_data_fields(accepted.check))
     row.update(
         step_size=step,
         backtracks=backtracks,
@@ -695,6 +813,28 @@ def train(
     t_start = time.perf_counter()
     T = as_task_set(systems)
     cfg = config if config is not None else TrainConfig()
+    args: dict[str, Any] = dict(K0=K0, out_dir=out_dir, resume=resume, progress=progress, callback=callback,
+                                command=command, inputs=inputs, t_start=t_start)
+    if cfg.scheduler is None:
+        return _train(T, cfg, **args)
+    with RolloutPool(cfg.scheduler) as pool:  # every rollout of the run in fixed chunks on the pool
+        return _train(distribute(T, pool), cfg, **args)
+
+
+def _train(
+    T: TaskSet,
+    cfg: TrainConfig,
+    *,
+    K0: ArrayLike | None,
+    out_dir: str | Path | None,
+    resume: bool,
+    progress: bool | None,
+    callback: Callable[[dict[str, Any]], None] | None,
+    command: str | None,
+    inputs: dict[str, Any] | None,
+    t_start: float,
+) -> TrainResult:
+    """The body of :func:`train` on the (possibly distributed) task set ``T``."""
     reference = exact_reference(T)
     if reference is None:
         without = next(t.name for t in T if task_model(t) is None)
@@ -708,14 +848,33 @@ def train(
                 f"oracle {cfg.oracle!r} needs the model of every task, but task {without!r} has none; "
                 "use oracle 'rollout'"
             )
-    folder = RunFolder(out_dir, cfg, progress=progress)
+    steps: dict[str, Any] = {}
+    by_data = cfg.method in MODEL_FREE_METHODS and cfg.iterate_check == "data"
+    ledger = initial_check = None
     if resume:
+        folder = RunFolder(out_dir, cfg, progress=progress)
+        steps = folder.read_steps()
+        if cfg.steps == "auto" and steps:  # the choice of the run being resumed
+            cfg = apply_choice(cfg, steps)
+            folder = RunFolder(out_dir, cfg, progress=progress)
         K, start = folder.read_checkpoint(T.k, T.d)
+        if by_data:
+            ledger = folder.read_ledger()
     else:
         K, start = initial_gain(T, K0, config=cfg), 0
+        if cfg.steps == "auto":  # chosen once, from a probe at K0; the folder keeps the choice
+            choice = choose_steps(T, K, cfg, rng=_key_rng(cfg.seed, _STEPS_KEY))
+            cfg, steps = choice.apply(cfg), choice.to_dict()
+        folder = RunFolder(out_dir, cfg, progress=progress)
+        if steps:
+            folder.write_steps(steps)
+        if by_data:  # check 0 is K0's: its data start the ledger
+            empty = DataLedger.empty(T)
+            initial_check = check_iterate(T, K, 0, empty, cfg, rng=_key_rng(cfg.seed, _LEDGER_KEY))
+            ledger = commit(empty, initial_check)
     folder.write_config()
     K_initial = K
-    state = TrainState(K=K, iteration=start)
+    state = TrainState(K=K, iteration=start, ledger=ledger)
     with folder:
         while state.stop_reason is None and state.iteration < cfg.iterations:
             state, row = meta_step(
@@ -725,7 +884,7 @@ def train(
             if callback is not None:
                 callback(row)
             if state.stop_reason is None:
-                folder.advance(state.K, state.iteration)
+                folder.advance(state.K, state.iteration, ledger=state.ledger)
     if state.stop_reason is None:
         state = replace(
             state, stop_reason="max_iterations", message=f"reached the maximum of {cfg.iterations} iterations"
@@ -733,6 +892,8 @@ def train(
     final: dict[str, Any] = {}
     objective: dict[str, Any] = {}
     message = state.message
+    if initial_check is not None and not initial_check.accept:
+        message += f"; the initial gain was not certified from data ({initial_check.statement})"
     if reference is not None:
         at_final = exact_diagnostics(reference.systems, state.K, cfg.eta, reference.J_star)
         final = to_jsonable(at_final)
@@ -740,8 +901,7 @@ def train(
         objective = _objective_change(cfg, reference, folder.history, K0_known, at_final)
         if objective["worse_than_initial"]:
             message += "; " + _worse_message(cfg.method, objective)
-    check_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(CHECK_KEY,)))
-    stability = check_final_gain(T, state.K, cfg, rng=check_rng)
+    stability = check_final_gain(T, state.K, cfg, rng=_key_rng(cfg.seed, CHECK_KEY))
     if stability.method != "exact":
         message += f"; final gain: {stability.statement}"
     result = TrainResult(
@@ -753,10 +913,11 @@ def train(
         final=final,
         objective=objective,
         stability=stability.to_dict(),
+        steps=steps,
     )
     if folder.path is not None:
         summary = run_summary(T, cfg, result, time.perf_counter() - t_start, command=command, inputs=inputs)
-        folder.write_final(state.K, state.iteration, summary)
+        folder.write_final(state.K, state.iteration, summary, ledger=state.ledger)
     return result
 
 
@@ -847,6 +1008,7 @@ def run_summary(
         "final": outcome["final"],
         "objective": outcome["objective"],
         "stability": outcome["stability"],
+        "steps": outcome["steps"],
         "systems": T.name,
         "tasks": T.names,
         "n_systems": len(T),
@@ -864,7 +1026,7 @@ def _outcome_summary(result: TrainResult, *, exact: bool | None = None) -> dict[
     ``stop_reason``, ``message``, ``iterations``, ``rollouts``, ``exact_diagnostics``, the
     exact diagnostics ``initial`` (from history row 0) and ``final``
     (:meth:`ExactDiagnostics.summary` of ``result.final``), both ``{}`` without models, and
-    ``objective`` (:attr:`TrainResult.objective`, JSON-able).
+    ``objective`` (:attr:`TrainResult.objective`, JSON-able), ``stability`` and ``steps``.
 
     ``exact``: whether every task has a model; default: whether ``result.final`` is non-empty
     (:func:`train` fills it exactly then).
@@ -888,4 +1050,5 @@ def _outcome_summary(result: TrainResult, *, exact: bool | None = None) -> dict[
         "final": final,
         "objective": to_jsonable(result.objective),
         "stability": to_jsonable(result.stability),
+        "steps": to_jsonable(result.steps),
     }

@@ -10,6 +10,7 @@ import numpy as np
 from . import figures
 from ._common import (
     MAX_GAIN_ENTRIES,
+    add_gain,
     dict_table,
     is_number,
     kv_table,
@@ -177,13 +178,25 @@ def _advice(r: Mapping[str, Any]) -> Bullets | None:
         or "none recorded"
     )
     if v == "certified":
-        start = (
-            "Your gain stabilizes every system: training can start there, with the step sizes recommended "
-            "at your gain (section 'Your gain'); or from the witness gain."
-            if r.get("at_gain")
-            else "Start training from the witness gain (it stabilizes every system): save `witness_gain` "
-            "as a gain file and pass it with `lqr-meta train SYSTEMS --gain K0.json`."
-        )
+        rs = r.get("recommended_start")
+        if rs and r.get("at_gain"):
+            start = ("Your gain stabilizes every system: training can start there, with the step sizes "
+                     "recommended at your gain (section 'Your gain'); or from the recommended start "
+                     f"{_start_phrase(rs)} (section 'Recommended start').")
+        elif rs:
+            start = (f"Start training from {_start_phrase(rs)}, with the steps recommended there (section "
+                     "'Recommended start'): save `recommended_start.gain` as a gain file and pass it with "
+                     "`lqr-meta train SYSTEMS --gain K0.json`. The witness gain stays the certificate of "
+                     "Assumption 1.1"
+                     + ("." if rs.get("source") == "witness" else
+                        f" (it maximizes the stability margin, not the cost: mean J_i/J_i* "
+                        f"{fmt_num(rs.get('witness_mean_cost_ratio'))} there)."))
+        elif r.get("at_gain"):
+            start = ("Your gain stabilizes every system: training can start there, with the step sizes "
+                     "recommended at your gain (section 'Your gain'); or from the witness gain.")
+        else:  # a check written before recommended_start
+            start = ("Start training from the witness gain (it stabilizes every system): save `witness_gain` "
+                     "as a gain file and pass it with `lqr-meta train SYSTEMS --gain K0.json`.")
         return Bullets(
             [
                 start,
@@ -832,6 +845,102 @@ _RULE_TEXT = {
 }
 
 
+_SOURCE_WORDS = {
+    "witness": "the witness",
+    "stationary_point": "the stationary point of L",
+    "cost_descent": "the cost-descent gain",
+}
+
+
+def _how_proved(proof: Mapping[str, Any]) -> str:
+    if proof.get("verdict") == "proved":
+        return "proved in exact arithmetic"
+    return f"{user(proof.get('verdict'))}: numpy re-check only, not proved exactly"
+
+
+def _start_phrase(rs: Mapping[str, Any]) -> str:
+    """``K_start (mean J/J* x, proved ...)`` of a ``recommended_start`` entry."""
+    src = _SOURCE_WORDS.get(str(rs.get("source")), user(rs.get("source")))
+    return (f"K_start, {src} (mean J/J* {fmt_num(rs.get('mean_cost_ratio'))}, "
+            f"{_how_proved(rs.get('proof') or {})})")
+
+
+def _start_section(r: Mapping[str, Any]) -> Section | None:
+    """The recommended start of training: the certified common gain with the lowest mean cost ratio,
+    its proof, the steps there and the candidates (None for a check without the entry)."""
+    rs = r.get("recommended_start")
+    if not rs:
+        return None
+    sec = Section("recommended-start", "Recommended start: the best certified common gain for cost")
+    sec.para(
+        f"Start training from {_start_phrase(rs)}. The witness maximizes the stability margin; K_start "
+        "is the certified common stabilizer with the lowest mean cost ratio sum_i p_i J_i(K) / J_i* among "
+        "the witness, the stationary point of L and a descent on that mean from the better of the two, "
+        f"with its own certificate. Why: {user(rs.get('why'))}."
+    )
+    add_gain(sec, rs.get("gain"), "start-gain", "Recommended start K_start", "recommended_start.gain",
+             elsewhere="the JSON field `recommended_start.gain`")
+    proof = rs.get("proof") or {}
+    rows: list[tuple[str, Any, str | None]] = [
+        ("mean J_i(K_start) / J_i*", rs.get("mean_cost_ratio"), "recommended_start.mean_cost_ratio"),
+        ("mean J_i(K) / J_i* at the witness", rs.get("witness_mean_cost_ratio"),
+         "recommended_start.witness_mean_cost_ratio"),
+        ("L(K_start)", rs.get("objective"), "recommended_start.objective"),
+        ("L at the witness", rs.get("witness_objective"), "recommended_start.witness_objective"),
+        ("max_i rho(A_i - B_i K_start)", rs.get("max_rho"), "recommended_start.max_rho"),
+        ("certified common contraction gamma", rs.get("decay_rate"), "recommended_start.decay_rate"),
+        ("certificate", proof.get("verdict"), "recommended_start.proof.verdict"),
+        ("certificate: why", proof.get("reason"), "recommended_start.proof.reason"),
+    ]
+    sec.add(kv_table("start", "Recommended start and the witness", rows))
+    entries = r.get("systems") or []
+    ratios = rs.get("cost_ratios") or []
+    if len(ratios) == len(entries):
+        sec.add(Table(
+            "start-systems", "Cost ratio per system at K_start and at the witness",
+            ("system", "J_i(K_start) / J_i*", "J_i(K) / J_i* at the witness"),
+            [(text(s.get("name", f"S{i}")), num(x, f"recommended_start.cost_ratios.{i}"),
+              num(ratio(s.get("cost_at_witness"), s.get("optimal_cost")),
+                  derived="cost_at_witness / optimal_cost"))
+             for i, (s, x) in enumerate(zip(entries, ratios, strict=True))],
+        ))
+    steps = rs.get("steps")
+    if steps:
+        srows: list[tuple[str, Any, str | None]] = [
+            ("ZO smoothing radius r", steps.get("r"), "recommended_start.steps.r"),
+            ("inner step eta", steps.get("eta"), "recommended_start.steps.eta"),
+            ("meta step alpha", steps.get("alpha"), "recommended_start.steps.alpha"),
+            ("inner step eta: stability limit (not a recommendation)", steps.get("eta_max"),
+             "recommended_start.steps.eta_max"),
+            ("meta step alpha: stability limit (not a recommendation)", steps.get("alpha_max"),
+             "recommended_start.steps.alpha_max"),
+        ]
+        for key in ("eta", "alpha"):
+            rule = str(steps.get(f"{key}_rule"))
+            srows.append((f"{key} from", _RULE_TEXT.get(rule, rule), f"recommended_start.steps.{key}_rule"))
+        sec.add(kv_table("start-steps", "Recommended steps at K_start", srows))
+        if steps.get("why"):
+            sec.para(f"Why these steps at K_start: {user(steps['why'])}")
+    else:
+        why = (rs.get("reasons") or {}).get("steps", "not computed")
+        sec.para(f"No steps at K_start: {user(why)}.")
+    base = "recommended_start.candidates"
+    sec.add(Table(
+        "start-candidates", "The candidates and what became of each",
+        ("candidate", "status", "mean J_i/J_i*", "L(K)", "max rho", "why"),
+        [(text(_SOURCE_WORDS.get(str(c.get("source")), c.get("source"))), text(c.get("status")),
+          num(c.get("mean_cost_ratio"), f"{base}.{j}.mean_cost_ratio"),
+          num(c.get("objective"), f"{base}.{j}.objective"), num(c.get("max_rho"), f"{base}.{j}.max_rho"),
+          text(c.get("reason")))
+         for j, c in enumerate(rs.get("candidates") or [])],
+    ))
+    work = rs.get("work") or {}
+    if work:
+        sec.add(dict_table("start-work", "Work done by this stage (bounded by iterations, not seconds)",
+                           work, "recommended_start.work"))
+    return sec
+
+
 def _recommended_section(r: Mapping[str, Any]) -> Section:
     sec = Section("recommended", "Recommended step sizes")
     rec = r.get("recommended")
@@ -905,6 +1014,9 @@ def build_check_document(result: Mapping[str, Any], *, systems: Any = None) -> D
         )
         top.add(adv)
     doc.sections.append(top)
+    start = _start_section(r)
+    if start is not None:
+        doc.sections.append(start)
     at_gain = _at_gain_section(r)
     if at_gain is not None:
         doc.sections.append(at_gain)

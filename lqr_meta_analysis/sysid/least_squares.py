@@ -59,7 +59,6 @@ from itertools import combinations_with_replacement
 from typing import cast
 
 import numpy as np
-import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from .._core.validation import as_matrix, check_definite, check_symmetric
@@ -310,6 +309,8 @@ def _diagnostics(
     d: int,
     Psi: NDArray[np.float64] | None,
 ) -> ResidualDiagnostics:
+    import scipy.stats  # here, not at the top: it costs ~0.5 s at start-up, paid by every command
+
     T, n = Z.shape
     messages = []
     # whiteness: Ljung-Box on residuals standardized per coordinate, lags within rollouts
@@ -421,6 +422,8 @@ def identify(
     >>> bool(np.linalg.norm(np.hstack([ident.A - A, ident.B - B]), 2) <= ident.eps < 0.05)
     True
     """
+    import scipy.stats
+
     who = f"system {name!r}: " if name is not None else ""
     if not (isinstance(confidence, int | float) and 0 < confidence < 1):
         raise ValidationError(f"{who}confidence must be in (0, 1), got {confidence!r}")

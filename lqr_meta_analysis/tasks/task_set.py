@@ -239,7 +239,7 @@ def run_rollouts(
             out = cast("SupportsCommonNoise", task).common_noise_costs(
                 Kn, paths=paths, horizon=l, rng=rng, divergence_bound=divergence_bound
             )
-    except ValidationError:  # the adapters' own checks (they name the task): bad data, not a crash
+    except (ValidationError, TaskError):  # the adapters' own checks, a wrapper's error: they name the task
         raise
     except Exception as exc:  # noqa: BLE001 - any failure of user code is reported as the task's
         raise TaskError(
