@@ -4,8 +4,9 @@ For every bundled example with a certified verdict and generated sets
 ``similar_systems(d, k, 5, spread=0.25)`` at ``(d, k) = (2, 2), (3, 2), (20, 10)`` (streams
 ``SeedSequence(root_seed, spawn_key=(100 + size index, replicate))``, not used while designing any
 rule), the script runs :func:`lqr_meta_analysis.certify.check_meta_learnability`
-(``CheckOptions.quick()``) and takes its recommended start ``K0`` (``recommended_start``, else the
-witness) and the recommended steps there (``r``, ``eta``, ``alpha``). From that ``K0`` it then runs,
+(``CheckOptions.quick()``) and takes its witness ``K0`` and the recommended steps there (``r``,
+``eta``, ``alpha``; as :mod:`bench_steps`: check's recommended start is already near the minimum
+of the mean cost, and from there the decrease of ``L`` is too small to score). From ``K0`` it runs,
 for ``iterations`` iterations of :func:`lqr_meta_analysis.learning.trainer.meta_step` (the trainer's
 own iteration, streams ``iteration_rng(seed, n)``):
 
@@ -16,7 +17,12 @@ own iteration, streams ``iteration_rng(seed, n)``):
     ``K0`` on models *identified from rollouts*, :func:`~lqr_meta_analysis.learning.steps.choose_steps`);
 ``zo_hf``
     the Hessian-free zeroth-order MAML estimate
-    (:func:`~lqr_meta_analysis.learning.hessian_free.estimate_meta_gradient_hf`) at check's steps;
+    (:func:`~lqr_meta_analysis.learning.hessian_free.estimate_meta_gradient_hf`; orthogonal frames,
+    ``M = D = 4 dk``, common random numbers) at check's steps;
+``zo_hf-v``
+    the same with ``M = D = 8 dk``, the finite-difference step ``r / 4`` and ``variance_step`` (the
+    step of each iteration shrunk by ``(||g_hat||^2 - V) / ||g_hat||^2``, ``V`` the estimate's own
+    variance);
 ``zo-paper``
     the paper's Algorithm 2 (one-point, ``D = M = 100``) at check's steps.
 
@@ -49,7 +55,8 @@ NAME = "bench_zo_vs_exact"
 #: The ZO runs: label -> TrainConfig fields (alpha, eta, radius: check's, unless steps = "auto").
 METHODS: dict[str, dict[str, Any]] = {
     "zo2-auto": {"method": "zo2", "steps": "auto"},
-    "zo_hf": {"method": "zo_hf", "num_inner_samples": 1, "common_noise": 1, "directions": "orthogonal"},
+    "zo_hf": {"method": "zo_hf", "directions": "orthogonal", "common_noise": 1000},  # M = D = 4 dk (below)
+    "zo_hf-v": {"method": "zo_hf", "directions": "orthogonal", "common_noise": 1000, "variance_step": True},
     "zo-paper": {"method": "zo", "num_meta_samples": 100, "num_inner_samples": 100},
 }
 FULL: dict[str, Any] = {
@@ -60,12 +67,18 @@ FULL: dict[str, Any] = {
     "spread": 0.25,
     "iterations": 60,
     "methods": list(METHODS),
-    "paper_max_d": 3,  # the paper's estimator (D = M = 100) only up to this d: 2e5 rollouts/iteration at 20x10
+    "paper_max_d": 3,  # zo-paper (D = M = 100) only up to this d: 2e5 rollouts per iteration at 20x10
     "target_fraction": 0.9,
     "train_seed": 7,
 }
-QUICK: dict[str, Any] = {**FULL, "examples": ["paper-2x2"], "sizes": [[2, 2]], "sets_per_size": 1,
-                         "iterations": 8, "methods": ["zo2-auto", "zo_hf"]}
+QUICK: dict[str, Any] = {
+    **FULL,
+    "examples": ["paper-2x2"],
+    "sizes": [[2, 2]],
+    "sets_per_size": 1,
+    "iterations": 8,
+    "methods": ["zo2-auto", "zo_hf"],
+}
 
 
 def _L(S: Any, K: Any, eta: float) -> float:
@@ -84,7 +97,7 @@ def run(S: Any, K0: Any, cfg: Any, eta_check: float, iterations: int) -> dict[st
 
     from lqr_meta_analysis.learning.diagnostics import exact_reference
     from lqr_meta_analysis.learning.steps import choose_steps
-    from lqr_meta_analysis.learning.trainer import TrainState, _key_rng, _STEPS_KEY, iteration_rng, meta_step
+    from lqr_meta_analysis.learning.trainer import _STEPS_KEY, TrainState, _key_rng, iteration_rng, meta_step
     from lqr_meta_analysis.tasks import as_task_set
 
     T = as_task_set(S)
@@ -97,26 +110,47 @@ def run(S: Any, K0: Any, cfg: Any, eta_check: float, iterations: int) -> dict[st
     state = TrainState(K=np.asarray(K0, dtype=float))
     L, rollouts, unstable = [_L(S, state.K, eta_check)], [steps["probe_rollouts"] if steps else 0], False
     for n in range(iterations):
-        state, row = meta_step(T, state, cfg.replace(record_exact=False), iteration_rng(cfg.seed, n),
-                               reference=reference)
+        state, row = meta_step(
+            T, state, cfg.replace(record_exact=False), iteration_rng(cfg.seed, n), reference=reference
+        )
         L.append(_L(S, state.K, eta_check))
         rollouts.append(rollouts[-1] + int(row["rollouts"]))
         unstable |= any(max(abs(np.linalg.eigvals(s.A - s.B @ state.K))) >= 1 for s in S)
         if state.stop_reason is not None:
             break
-    return {"L": L, "cumulative_rollouts": rollouts, "stop_reason": state.stop_reason, "message": state.message,
-            "ended_unstable": bool(unstable), "seconds": time.perf_counter() - t0,
-            "steps": None if steps is None else {k: v for k, v in steps.items() if k != "why"},
-            "config": {k: getattr(cfg, k) for k in ("method", "alpha", "eta", "radius", "num_meta_samples",
-                                                   "num_inner_samples", "directions", "common_noise")}}
+    return {
+        "L": L,
+        "cumulative_rollouts": rollouts,
+        "stop_reason": state.stop_reason,
+        "message": state.message,
+        "ended_unstable": bool(unstable),
+        "seconds": time.perf_counter() - t0,
+        "steps": None if steps is None else {k: v for k, v in steps.items() if k != "why"},
+        "config": {
+            k: getattr(cfg, k)
+            for k in (
+                "method",
+                "alpha",
+                "eta",
+                "radius",
+                "num_meta_samples",
+                "num_inner_samples",
+                "directions",
+                "common_noise",
+            )
+        },
+    }
 
 
 def score(L: list[float], L0: float, decrease: float, rollouts: list[int], target: float) -> dict[str, Any]:
     """The fraction of exact MAML's decrease reached at the end, and the rollouts to ``target`` of it."""
     frac = [(L0 - x) / decrease if decrease > 0 and math.isfinite(x) else -math.inf for x in L]
     first = next((i for i, f in enumerate(frac) if f >= target), None)
-    return {"fraction": frac[-1], "rollouts_to_target": None if first is None else rollouts[first],
-            "iterations_to_target": first}
+    return {
+        "fraction": frac[-1],
+        "rollouts_to_target": None if first is None else rollouts[first],
+        "iterations_to_target": first,
+    }
 
 
 def one_set(label: str, S: Any, cfg: dict[str, Any], origin: dict[str, Any]) -> dict[str, Any]:
@@ -127,28 +161,43 @@ def one_set(label: str, S: Any, cfg: dict[str, Any], origin: dict[str, Any]) -> 
 
     t0 = time.perf_counter()
     res = check_meta_learnability(S, options=CheckOptions.quick(), rng=0)
-    row: dict[str, Any] = {"set": label, "origin": origin, "d": S.d, "k": S.k, "verdict": res.verdict,
-                           "check_seconds": time.perf_counter() - t0}
-    start = getattr(res, "recommended_start", None)
-    rec = start.steps if start is not None and start.steps is not None else res.recommended
-    K0 = start.gain if start is not None else res.witness_gain
-    if K0 is None or rec is None or rec.alpha is None or rec.eta is None or rec.r is None:
-        row["skipped"] = f"no recommendation: {getattr(rec, 'why', 'no witness')}"
+    row: dict[str, Any] = {
+        "set": label,
+        "origin": origin,
+        "d": S.d,
+        "k": S.k,
+        "verdict": res.verdict,
+        "check_seconds": time.perf_counter() - t0,
+    }
+    rec, K0 = res.recommended, res.witness_gain
+    if K0 is None or rec.alpha is None or rec.eta is None or rec.r is None:
+        row["skipped"] = f"no recommendation: {rec.why}"
         return row
     K0 = np.asarray(K0, dtype=float)
-    row.update({"start": "recommended_start" if start is not None else "witness",
-                "alpha": rec.alpha, "eta": rec.eta, "r": rec.r})
-    base = TrainConfig(alpha=rec.alpha, eta=rec.eta, radius=rec.r, iterations=cfg["iterations"],
-                       seed=cfg["train_seed"], tolerance=0.0)
+    row.update({"alpha": rec.alpha, "eta": rec.eta, "r": rec.r})
+    base = TrainConfig(
+        alpha=rec.alpha,
+        eta=rec.eta,
+        radius=rec.r,
+        iterations=cfg["iterations"],
+        seed=cfg["train_seed"],
+        tolerance=0.0,
+    )
     exact = run(S, K0, base.replace(method="maml"), rec.eta, cfg["iterations"])
     L0, Lend = exact["L"][0], exact["L"][-1]
     decrease = L0 - Lend
-    row["maml"] = exact | {"decreased_every_iteration": all(b <= a for a, b in zip(exact["L"], exact["L"][1:],
-                                                                                     strict=False))}
+    row["maml"] = exact | {
+        "decreased_every_iteration": all(b <= a for a, b in zip(exact["L"], exact["L"][1:], strict=False))
+    }
     for name in cfg["methods"]:
         fields = METHODS[name]
         if name == "zo-paper" and S.d > cfg["paper_max_d"]:
             continue
+        if name == "zo_hf":  # four orthogonal frames per gradient estimate
+            fields = fields | {"num_meta_samples": 4 * S.d * S.k, "num_inner_samples": 4 * S.d * S.k}
+        if name == "zo_hf-v":  # eight frames (the batch-means variance has 7 degrees of freedom)
+            n = 8 * S.d * S.k
+            fields = fields | {"num_meta_samples": n, "num_inner_samples": n, "hvp_step": rec.r / 4}
         out = run(S, K0, base.replace(**fields), rec.eta, cfg["iterations"])
         row[name] = out | score(out["L"], L0, decrease, out["cumulative_rollouts"], cfg["target_fraction"])
     return row
@@ -166,10 +215,23 @@ def _sets(cfg: dict[str, Any], root_seed: int):
     for j, (d, k) in enumerate(cfg["sizes"]):
         for i in range(cfg["sets_per_size"]):
             ss = np.random.SeedSequence(root_seed, spawn_key=(100 + j, i))
-            S = similar_systems(d, k, cfg["n_systems"], spread=cfg["spread"], rng=np.random.default_rng(ss),
-                                name=f"gen-{d}x{k}-{i}")
-            yield f"gen-{d}x{k}-{i}", S, {"similar_systems": [d, k, cfg["n_systems"]], "spread": cfg["spread"],
-                                          "seed_sequence": {"entropy": root_seed, "spawn_key": [100 + j, i]}}
+            S = similar_systems(
+                d,
+                k,
+                cfg["n_systems"],
+                spread=cfg["spread"],
+                rng=np.random.default_rng(ss),
+                name=f"gen-{d}x{k}-{i}",
+            )
+            yield (
+                f"gen-{d}x{k}-{i}",
+                S,
+                {
+                    "similar_systems": [d, k, cfg["n_systems"]],
+                    "spread": cfg["spread"],
+                    "seed_sequence": {"entropy": root_seed, "spawn_key": [100 + j, i]},
+                },
+            )
 
 
 def _fmt(x: Any, spec: str = ".3g") -> str:
@@ -181,8 +243,9 @@ def _fmt(x: Any, spec: str = ".3g") -> str:
 
 
 def table(rows: list[dict[str, Any]], methods: Sequence[str]) -> str:
-    head = f"{'set':18s} {'(d,k)':7s} {'maml dL':>9s} " + " ".join(f"{m + ' frac':>14s} {'rollouts90':>11s}"
-                                                                   for m in methods)
+    head = f"{'set':18s} {'(d,k)':7s} {'maml dL':>9s} " + " ".join(
+        f"{m + ' frac':>14s} {'rollouts90':>11s}" for m in methods
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         if "maml" not in r:
@@ -192,8 +255,11 @@ def table(rows: list[dict[str, Any]], methods: Sequence[str]) -> str:
         cells = []
         for m in methods:
             x = r.get(m)
-            cells.append(f"{'-':>14s} {'-':>11s}" if x is None else
-                         f"{_fmt(x['fraction'], '.3f'):>14s} {_fmt(x['rollouts_to_target']):>11s}")
+            cells.append(
+                f"{'-':>14s} {'-':>11s}"
+                if x is None
+                else f"{_fmt(x['fraction'], '.3f'):>14s} {_fmt(x['rollouts_to_target']):>11s}"
+            )
         lines.append(f"{r['set']:18s} ({r['d']},{r['k']})  {L[0] - L[-1]:9.4g} " + " ".join(cells))
     return "\n".join(lines)
 
@@ -207,8 +273,13 @@ def plot(rows: list[dict[str, Any]], methods: Sequence[str]) -> Any:
     for j, m in enumerate(methods):
         xs = [i + (j - (len(methods) - 1) / 2) * width for i in range(len(done))]
         ys = [max((r.get(m) or {}).get("fraction", math.nan), -0.5) for r in done]
-        ax.bar(xs, ys, width=width, label=m, **{k: v for k, v in C.style(j, markers=False).items()
-                                                   if k == "color"})
+        ax.bar(
+            xs,
+            ys,
+            width=width,
+            label=m,
+            **{k: v for k, v in C.style(j, markers=False).items() if k == "color"},
+        )
     ax.axhline(0.9, color="k", lw=0.8, ls="--")
     ax.set_xticks(range(len(done)))
     ax.set_xticklabels([r["set"] for r in done], rotation=45, ha="right", fontsize=8)
@@ -234,22 +305,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary: dict[str, Any] = {"sets": len(rows), "run": len(done)}
     for m in cfg["methods"]:
         ran = [r[m] for r in done if m in r]
-        summary[m] = {"sets": len(ran),
-                      "meet_target": sum(x["fraction"] >= cfg["target_fraction"] and not x["ended_unstable"]
-                                         for x in ran),
-                      "ended_unstable": sum(x["ended_unstable"] for x in ran),
-                      "median_fraction": float(sorted(x["fraction"] for x in ran)[len(ran) // 2]) if ran else None}
+        summary[m] = {
+            "sets": len(ran),
+            "meet_target": sum(
+                x["fraction"] >= cfg["target_fraction"] and not x["ended_unstable"] for x in ran
+            ),
+            "ended_unstable": sum(x["ended_unstable"] for x in ran),
+            "median_fraction": float(sorted(x["fraction"] for x in ran)[len(ran) // 2]) if ran else None,
+        }
     print()
     for m in cfg["methods"]:
         s = summary[m]
-        print(f"{m}: {s['meet_target']}/{s['sets']} sets reach >= {cfg['target_fraction']:g} of exact MAML's "
-              f"decrease without a destabilizing iterate (median fraction {_fmt(s['median_fraction'], '.3f')}; "
-              f"{s['ended_unstable']} runs touched a destabilizing gain)")
-    C.save(plot(rows, cfg["methods"]), args, NAME, config=cfg | {"method_fields": METHODS},
-           data={"rows": rows, "summary": summary, "table": table(rows, cfg["methods"])},
-           seconds=timer.seconds,
-           notes="L at check's eta on the true models after each iteration; the exact diagnostics never "
-                 "influence the ZO iterates.")
+        print(
+            f"{m}: {s['meet_target']}/{s['sets']} sets reach >= {cfg['target_fraction']:g} of exact MAML's "
+            f"decrease without a destabilizing iterate (median fraction {_fmt(s['median_fraction'], '.3f')}; "
+            f"{s['ended_unstable']} runs touched a destabilizing gain)"
+        )
+    C.save(
+        plot(rows, cfg["methods"]),
+        args,
+        NAME,
+        config=cfg | {"method_fields": METHODS},
+        data={"rows": rows, "summary": summary, "table": table(rows, cfg["methods"])},
+        seconds=timer.seconds,
+        notes="L at check's eta on the true models after each iteration; the exact diagnostics never "
+        "influence the ZO iterates.",
+    )
     return 0
 
 

@@ -20,6 +20,7 @@ PAPER_MODULES = (
     "lqr",
     "maml",
     "learning.estimators",
+    "learning.hessian_free",
     "learning.authors",
     "learning.trainer",
     "learning.diagnostics",

@@ -141,6 +141,7 @@ def test_train_config_maps_every_estimator_field() -> None:
         precision="float32",
         divergence_bound=1e9,
         clip=2.5,
+        hvp_step=0.01,
     )
     expected = {
         "num_meta_samples": 7,
@@ -155,13 +156,14 @@ def test_train_config_maps_every_estimator_field() -> None:
         "precision": "float32",
         "divergence_bound": 1e9,
         "clip": 2.5,
-        # not TrainConfig fields (yet): their defaults
-        "paired_inner": False,
-        "hvp_step": None,
+        "paired_inner": False,  # zo2 only (a test below)
+        "hvp_step": 0.01,
     }
     assert set(expected) == {f.name for f in dataclasses.fields(EstimatorOptions)}  # none forgotten
     assert dataclasses.asdict(cfg.estimator_options()) == expected
     assert TrainConfig(clip=0.0).estimator_options().clip is None  # 0 disables clipping
+    assert TrainConfig(method="zo2", paired_inner=True).estimator_options().paired_inner
+    assert TrainConfig().estimator_options().hvp_step is None  # 0: the radius
     assert TrainConfig().estimator_options() == EstimatorOptions()  # the same defaults
 
 

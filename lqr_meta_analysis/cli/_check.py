@@ -466,6 +466,11 @@ def _tail_lines(data: dict[str, Any]) -> list[str]:
     lines = [f"recommended{where}: {_steps(rec)}", *_limit_lines(rec)]
     if rec.get("why"):
         lines.append(f"  why: {rec['why']}")
+    rs = data.get("recommended_start")
+    if rs:
+        lines.append(f"recommended start: {rs['source']} (mean J/J* {_g(rs['mean_cost_ratio'])}, "
+                     f"{_g(rs['witness_mean_cost_ratio'])} at the witness; {rs['proof']['verdict']}); "
+                     f"steps there: {_steps(rs['steps'] or {})}")
     timed_out = [stage for stage, limit in (data.get("limits") or {}).items() if limit == "time_limit"]
     if timed_out:
         lines.append(f"stopped by --time-limit: {', '.join(timed_out)} (the result can vary by machine)")

@@ -6,8 +6,11 @@ module                  what it holds
 ======================  ======================================================================
 ``config``              :class:`TrainConfig`, the validated hyperparameters
 ``estimators``          :func:`estimate_gradient` (Alg. 1), :func:`estimate_meta_gradient` (Alg. 2)
+``hessian_free``        :func:`estimate_meta_gradient_hf`, Hessian-free ZO MAML (not the paper's)
 ``authors``             the update of the authors' public code
-``train``               :func:`train` (Alg. 3), :func:`meta_step`, the stability probe
+``steps``               :func:`choose_steps` (``steps = "auto"``), the norm test, the trust region
+``iterate_check``       :func:`check_iterate`: an iterate certified from the run's data
+``trainer``             :func:`train` (Alg. 3), :func:`meta_step`, the stability probe
 ``diagnostics``         exact diagnostics of an iterate (needs the models)
 ``evaluate``            :func:`evaluate_adaptation` on held-out tasks
 ``run_folder``          :class:`RunFolder`: config, history, checkpoints, summary
@@ -38,8 +41,15 @@ from .evaluate import (
     RolloutAdaptation as RolloutAdaptation,
     evaluate_adaptation as evaluate_adaptation,
 )
+from .hessian_free import estimate_meta_gradient_hf as estimate_meta_gradient_hf
+from .iterate_check import (
+    DataLedger as DataLedger,
+    IterateCheck as IterateCheck,
+    check_iterate as check_iterate,
+)
 from .options import EstimatorOptions as EstimatorOptions
 from .run_folder import RunContents as RunContents, RunFolder as RunFolder
+from .steps import StepChoice as StepChoice, choose_steps as choose_steps, trust_step as trust_step
 from .trainer import (
     HISTORY_FIELDS as HISTORY_FIELDS,
     TrainResult as TrainResult,
@@ -63,6 +73,7 @@ __all__ = [
     "MetaGradientEstimate",
     "estimate_gradient",
     "estimate_meta_gradient",
+    "estimate_meta_gradient_hf",
     "estimate_authors_direction",
     "sample_sphere",
     "AdaptationResult",
@@ -70,6 +81,12 @@ __all__ = [
     "RolloutAdaptation",
     "evaluate_adaptation",
     "EstimatorOptions",
+    "StepChoice",
+    "choose_steps",
+    "trust_step",
+    "DataLedger",
+    "IterateCheck",
+    "check_iterate",
     "RunContents",
     "RunFolder",
     "HISTORY_FIELDS",

@@ -74,6 +74,18 @@ class TrainConfig:
     precision : str
         ZO methods: arithmetic of the compiled rollout kernel, ``"float64"`` (default) or
         ``"float32"`` (stage costs summed in float64 either way).
+    paired_inner : bool
+        ``zo2``: both sides ``K +/- U`` of an outer pair use the same inner directions (and
+        paths), so the inner noise cancels in the outer difference (default false, the paper).
+    hvp_step : float
+        ``zo_hf``: the finite-difference step of its Hessian-vector product (0, the default: the
+        radius).
+    variance_step : bool
+        ZO methods: the step of iteration ``n`` is ``alpha (||g_hat||^2 - V) / ||g_hat||^2``
+        (``alpha / (1 + V / ||g||^2)`` with ``||g||^2`` estimated without bias by
+        ``||g_hat||^2 - V``), ``V`` the estimate's own variance ``tr Var`` (from its samples), no
+        step where ``||g_hat||^2 <= V``; default false (the paper's fixed ``alpha``);
+        ``steps = "auto"`` turns it on.
     clip : float
         ``authors`` method: Frobenius-norm clip of each inner gradient estimate (10, as in the
         authors' code; 0 disables clipping).
@@ -162,6 +174,9 @@ class TrainConfig:
     directions: str = "iid"
     common_noise: int = 0
     precision: str = "float64"
+    paired_inner: bool = False
+    hvp_step: float = 0.0
+    variance_step: bool = False
     clip: float = 10.0
     tolerance: float = 1e-6
     seed: int = 0
@@ -222,6 +237,7 @@ class TrainConfig:
             ("divergence_bound", True),
             ("cost_jump_factor", False),
             ("check_input_noise", True),
+            ("hvp_step", False),
         ):
             v = getattr(self, name)
             if (
@@ -259,9 +275,17 @@ class TrainConfig:
         ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")
-        for name in ("record_exact", "baseline"):
+        for name in ("record_exact", "baseline", "paired_inner", "variance_step"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
+        if self.paired_inner and self.method != "zo2":
+            raise ValidationError("config: paired_inner = true pairs the inner directions of a two-point "
+                                  "outer pair: it needs method 'zo2'")
+        if self.method == "zo_hf" and self.common_noise == 0:
+            raise ValidationError(
+                "config: method 'zo_hf' needs common random numbers (common_noise >= 1, e.g. 1000, with "
+                "directions = 'orthogonal'): its differences of rollout costs are noise without them"
+            )
         if self.method == "zo2" and (self.baseline or self.directions == "antithetic"):
             raise ValidationError(
                 "config: method 'zo2' (two-point) takes neither baseline = true nor directions = "
@@ -272,9 +296,10 @@ class TrainConfig:
         """The options of the estimators of the ZO methods and of ``authors``.
 
         The variant is ``"two_point"`` for the method ``zo2``, ``"baseline_subtracted"`` with
-        ``baseline = true`` and ``"one_point"`` otherwise (the method ``"baseline"`` has no
-        estimator and maps to ``"one_point"``); ``clip = 0`` is ``None`` (no clipping). Every
-        other field of :class:`~lqr_meta_analysis.learning.options.EstimatorOptions` is the
+        ``baseline = true`` or the method ``zo_hf`` and ``"one_point"`` otherwise (the method
+        ``"baseline"`` has no estimator and maps to ``"one_point"``); ``clip = 0`` is ``None``
+        (no clipping), ``hvp_step = 0`` is ``None`` (the radius). Every other field of
+        :class:`~lqr_meta_analysis.learning.options.EstimatorOptions` is the
         config field of the same name.
 
         Examples
@@ -291,12 +316,15 @@ class TrainConfig:
             horizon=self.horizon,
             batch_size=self.batch_size,
             oracle=self.oracle,
-            variant=variant_of(two_point=self.method == "zo2", baseline=self.baseline),
+            variant=variant_of(two_point=self.method == "zo2",
+                               baseline=self.baseline or self.method == "zo_hf"),
             directions=self.directions,
             common_noise=self.common_noise,
             precision=self.precision,
             divergence_bound=self.divergence_bound,
             clip=self.clip or None,
+            paired_inner=self.paired_inner,
+            hvp_step=self.hvp_step or None,
         )
 
     # ------------------------------------------------------------------ I/O

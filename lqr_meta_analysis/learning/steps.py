@@ -447,7 +447,12 @@ class StepChoice:
     Attributes
     ----------
     radius, eta, alpha : float
-        ``r``, the inner step, the meta step.
+        ``r``, the inner step, the meta step at ``K0``.
+    descent_alpha : float
+        The noise-free descent step (check's rule on the models): with the estimator's variance
+        ``V_n`` and norm ``||g_hat_n||`` at iteration ``n`` the trainer takes
+        ``descent_alpha / (1 + V_n / (||g_hat_n||^2 - V_n))`` (``TrainConfig.variance_step``,
+        :func:`variance_aware_step` at every iteration; ``alpha`` is its value at the probe).
     num_meta_samples, num_inner_samples : int
         ``D`` and ``M``.
     trust_fraction : float
@@ -478,6 +483,7 @@ class StepChoice:
     radius: float
     eta: float
     alpha: float
+    descent_alpha: float
     num_meta_samples: int
     num_inner_samples: int
     trust_fraction: float
@@ -496,20 +502,21 @@ class StepChoice:
         return fields_jsonable(self)
 
     def apply(self, config: TrainConfig) -> TrainConfig:
-        """``config`` with ``radius, eta, alpha, num_meta_samples, num_inner_samples`` and
-        ``trust_region`` (the trust fraction) replaced (:func:`apply_choice`)."""
+        """``config`` with ``radius, eta, num_meta_samples, num_inner_samples``, ``alpha`` the
+        noise-free ``descent_alpha`` with ``variance_step`` on, and ``trust_region`` (the trust
+        fraction) replaced (:func:`apply_choice`)."""
         return apply_choice(config, self.to_dict())
 
 
 #: The config field each chosen value of a :class:`StepChoice` sets.
-_CHOSEN = {"radius": "radius", "eta": "eta", "alpha": "alpha", "num_meta_samples": "num_meta_samples",
+_CHOSEN = {"radius": "radius", "eta": "eta", "descent_alpha": "alpha", "num_meta_samples": "num_meta_samples",
            "num_inner_samples": "num_inner_samples", "trust_fraction": "trust_region"}
 
 
 def apply_choice(config: TrainConfig, choice: dict[str, Any]) -> TrainConfig:
     """``config`` with the values of a step choice (:meth:`StepChoice.to_dict`, e.g. read back
     from a run folder's ``steps.json`` to resume) in their fields."""
-    return config.replace(**{field_: choice[key] for key, field_ in _CHOSEN.items()})
+    return config.replace(**{field_: choice[key] for key, field_ in _CHOSEN.items()}, variance_step=True)
 
 
 def rollouts_per_iteration(options: EstimatorOptions, batch: int) -> int:
@@ -783,7 +790,8 @@ def choose_steps(
         why["alpha"] = descent + "; exact gradient, no variance"
         why["num_meta_samples"] = why["num_inner_samples"] = f"unused by the exact method {method!r}"
         return StepChoice(
-            radius=r, eta=eta, alpha=alpha_descent, num_meta_samples=config.num_meta_samples,
+            radius=r, eta=eta, alpha=alpha_descent, descent_alpha=alpha_descent,
+            num_meta_samples=config.num_meta_samples,
             num_inner_samples=config.num_inner_samples, trust_fraction=probe.trust_fraction, grad_norm=g,
             trace_variance=0.0, per_sample_trace_variance=0.0, inner_trace_variance=0.0, smoothness=ell,
             probe_rollouts=0, rollouts_per_iteration=0, models=kind, why=why,
@@ -877,7 +885,8 @@ def _probe_choice(
     else:
         why["alpha"] = descent_line
     return StepChoice(
-        radius=est_opts.radius, eta=eta, alpha=alpha, num_meta_samples=D, num_inner_samples=M,
+        radius=est_opts.radius, eta=eta, alpha=alpha, descent_alpha=alpha_descent,
+        num_meta_samples=D, num_inner_samples=M,
         trust_fraction=probe.trust_fraction, grad_norm=g, trace_variance=V,
         per_sample_trace_variance=measured.per_sample, inner_trace_variance=v_in, smoothness=ell,
         probe_rollouts=spent + at_zero.rollouts + measured.rollouts, rollouts_per_iteration=cost,

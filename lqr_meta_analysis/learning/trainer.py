@@ -395,6 +395,14 @@ def iteration_rng(seed: int, n: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n,)))
 
 
+def _variance_scale(cfg: TrainConfig, gnorm: float, variance: float) -> float | None:
+    """``variance_step``: the factor ``(||g_hat||^2 - V)_+ / ||g_hat||^2`` of the step (None when
+    off or ``V`` is unknown)."""
+    if not (cfg.variance_step and cfg.method in MODEL_FREE_METHODS and math.isfinite(variance)):
+        return None
+    return max(gnorm**2 - variance, 0.0) / gnorm**2
+
+
 def _data_fields(check: IterateCheck) -> dict[str, Any]:
     """The :data:`DATA_FIELDS` of a history row from the data check of the accepted ``K_{n+1}``."""
     ratios = [r for r in check.cost_ratio if r is not None]
@@ -426,12 +434,15 @@ class _Direction:
         Cost queries of the estimate and those that diverged (0 for the exact methods).
     usable : bool
         False if every sample diverged (ZO) or an adapted gain is not stabilizing (exact).
+    trace_variance : float
+        ``tr Var`` of the estimate from its own samples (NaN: not known, or exact).
     """
 
     gradient: NDArray[np.float64]
     rollouts: int
     diverged: int
     usable: bool
+    trace_variance: float = float("nan")
 
 
 def _direction(
@@ -450,7 +461,8 @@ def _direction(
             est = estimate_meta_gradient_hf(tasks, K, eta=cfg.eta, options=cfg.estimator_options(), rng=rng)
         else:
             est = estimate_meta_gradient(tasks, K, eta=cfg.eta, options=cfg.estimator_options(), rng=rng)
-        return _Direction(est.gradient, est.rollouts, est.diverged, est.used > 0)
+        variance = float(getattr(est, "trace_variance", float("nan")))
+        return _Direction(est.gradient, est.rollouts, est.diverged, est.used > 0, variance)
     key = {"maml": "meta_gradient", "fomaml": "fo_gradient", "baseline": "mean_gradient"}[cfg.method]
     if diag is None:
         raise AssertionError("exact methods need the diagnostics")  # pragma: no cover
@@ -729,7 +741,12 @@ def meta_step(
     elif not gnorm > cfg.tolerance:  # Algorithm 3: while ||grad|| > epsilon
         message = f"gradient norm {gnorm:.3g} <= tolerance {cfg.tolerance:g} at iteration {n}"
         nxt = replace(state, stop_reason="converged", message=message)
+    elif (scale := _variance_scale(cfg, gnorm, direction.trace_variance)) == 0.0:
+        row["variance_scale"] = 0.0  # the estimate is within its noise: no step, sample again
     else:
+        if scale is not None:
+            row["variance_scale"] = scale
+            cfg = cfg.replace(alpha=cfg.alpha * scale)
         accepted = _accept_step(tasks, K, G, cfg, rng_probe, reference, n, diag=diag, ledger=state.ledger)
         step, backtracks, rollouts = accepted.step, accepted.backtracks, rollouts + accepted.rollouts
         if accepted.K is None:

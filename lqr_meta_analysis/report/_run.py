@@ -47,6 +47,11 @@ HISTORY_COLUMNS = (
     ("max_rho", "max_i rho"),
     ("step_size", "alpha used"),
     ("backtracks", "backtracks"),
+    ("rollouts", "rollouts"),
+    ("certificate_confidence", "K_n+1 certified at"),
+    ("identified_ratio", "J/J* identified (K_n+1)"),
+    ("identified_ratio_upper", "its upper bound"),
+    ("probe_cost", "probe stage cost"),
     ("seconds", "seconds"),
 )
 
@@ -255,6 +260,27 @@ def build_run_document(run: Mapping[str, Any], *, audit: Mapping[str, Any] | Non
     else:
         curves.para("The history is empty.")
     doc.sections.append(curves)
+
+    if any("identified_ratio" in r for r in h):
+        curves.add(
+            Figure(
+                "identified-ratio",
+                "Cost ratio on the identified models",
+                "Mean over the tasks of J_i(K) / J_i* on the models identified from the run's data (the "
+                "data check of each accepted iterate K_n+1), with its lower and upper bounds over the "
+                "identification ellipsoids at the check's confidence, log scale; no model is used.",
+                figures.learning_curves(
+                    [r["iteration"] + 1 for r in h],
+                    {
+                        "identified models": _col(h, "identified_ratio"),
+                        "upper bound": _col(h, "identified_ratio_upper"),
+                        "lower bound": _col(h, "identified_ratio_lower"),
+                    },
+                    title="J/J* from data",
+                    ylabel="mean_i J_i(K) / J_i*",
+                ),
+            )
+        )
 
     hist = Section("history", "History")
     idx = history_rows_shown(len(h))

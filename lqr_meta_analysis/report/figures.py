@@ -496,7 +496,13 @@ def _line(ax: Any, x: np.ndarray, y: np.ndarray, j: int, label: str) -> None:
 
 
 @_cached
-def learning_curves(iterations: Sequence[Any], series: dict[str, Sequence[Any]], *, title: str) -> bytes:
+def learning_curves(
+    iterations: Sequence[Any],
+    series: dict[str, Sequence[Any]],
+    *,
+    title: str,
+    ylabel: str = "sum_i (J_i - J_i*) / sum_i J_i*",
+) -> bytes:
     """Average cost ratio per iteration (log scale), e.g. before and after adaptation."""
     with _style():
         fig, ax = _new()
@@ -507,7 +513,7 @@ def learning_curves(iterations: Sequence[Any], series: dict[str, Sequence[Any]],
             _line(ax, x, y, j, label)
         ax.set_yscale("log")
         ax.set_xlabel("iteration n")
-        ax.set_ylabel("sum_i (J_i - J_i*) / sum_i J_i*")
+        ax.set_ylabel(ylabel)
         ax.set_title(title)
         ax.legend(loc="upper right")
         return _png(fig)
