@@ -5,14 +5,10 @@ held-out systems are further draws of the same generator (:func:`fig_heldout.tra
 Three gains, each adapted on every held-out system by 0, 1 and 3 exact steps
 ``K <- K - eta grad J_i(K)`` (:func:`lqr_meta_analysis.learning.evaluate.evaluate_adaptation`):
 
-* **ZO meta-gain**: model-free training (:func:`lqr_meta_analysis.learning.trainer.train`) from
-  ``lqr-meta check``'s recommended start (``recommended_start``: the certified common gain of
-  lowest mean cost ratio) for ``iterations`` steps, one run per seed, with the Hessian-free ZO
-  MAML estimate (method ``zo_hf``: orthogonal frames, ``M = D = 8 dk``, common random numbers,
-  finite-difference step ``r / 4``, the step shrunk by the estimate's own variance,
-  ``variance_step``) at the certified radius and
-  alpha; ``method = "zo"`` in the configuration gives the estimator of the committed figures
-  before issue 19 (one-point with baseline, D = M = 100, from the witness);
+* **ZO meta-gain**: model-free training (:func:`lqr_meta_analysis.learning.trainer.train`, one-point
+  with baseline, common random numbers and orthogonal directions, the paper's D = M = 100, the
+  certified radius and alpha) for ``iterations`` steps, one run per seed (M stays 100: with an
+  eta that matters the inner estimate must be accurate);
 * **exact MAML gain**: the stationary point of the exact meta-objective with inner step eta
   (``certify.stationary.check_stationary_point``, at most ``exact_iterations`` iterations, no
   time budget, so the result does not depend on the machine's load);
@@ -47,10 +43,9 @@ FULL = {
     "etas": ["certified", "half_exact_limit"],
     "n_heldout": 20,
     "steps": [0, 1, 3],
-    "seeds": 5,
+    "seeds": 3,
     "iterations": 60,
     "exact_iterations": 1000,
-    "method": "zo_hf",
     "D": 100,
     "M": 100,
     "common_noise": 10,
@@ -64,7 +59,6 @@ QUICK = {
     "seeds": 2,
     "iterations": 2,
     "exact_iterations": 20,
-    "method": "zo_hf",
     "D": 6,
     "M": 6,
     "common_noise": 2,
@@ -72,17 +66,8 @@ QUICK = {
 }
 
 
-def start_gain(S: Any, rng: Any, method: str = "zo") -> Any:
-    """``zo_hf``: check's recommended start (the witness if there is none); ``zo``: 0 when it
-    stabilizes every system, else a certified common stabilizer (the figures before issue 19)."""
+def start_gain(S: Any, rng: Any) -> Any:
     import numpy as np
-
-    if method == "zo_hf":
-        from lqr_meta_analysis.certify import CheckOptions, check_meta_learnability
-
-        res = check_meta_learnability(S, options=CheckOptions.quick(), rng=0)
-        start = res.recommended_start
-        return np.asarray(start.gain if start is not None else res.witness_gain)
 
     from lqr_meta_analysis.certify.stabilizer import certify_common_stabilizer
     from lqr_meta_analysis.lqr import is_stabilizing
@@ -103,7 +88,7 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
     from lqr_meta_analysis.lqr import is_stabilizing
 
     S, H = train_and_heldout(config["systems"], config["n_heldout"])
-    K0 = start_gain(S, rng, config["method"])
+    K0 = start_gain(S, rng)
     rec = safe_step_sizes(S, K0, eta=config["paper_eta"])
     eta = float(rec.eta) if config["eta_choice"] == "certified" else 0.5 * float(rec.eta_max_at_K)
     steps_alpha = safe_step_sizes(S, K0, eta=eta)
@@ -120,10 +105,6 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
         directions="orthogonal",
         seed=int(rng.integers(2**31)),
     )
-    if config["method"] == "zo_hf":
-        n = 8 * S.d * S.k
-        zo_cfg = zo_cfg.replace(method="zo_hf", baseline=False, num_meta_samples=n, num_inner_samples=n,
-                                common_noise=1000, variance_step=True, hvp_step=zo_cfg.radius / 4)
     res = train(S, zo_cfg, K0=K0, progress=False)
     gains = {"zo_meta": res.K}
     exact = {}
@@ -168,7 +149,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             "steps",
             "iterations",
             "exact_iterations",
-            "method",
             "D",
             "M",
             "common_noise",

@@ -79,6 +79,7 @@ LAYERS: dict[str, int] = {
     "tasks": 2,
     "examples.pendulum": 2,
     "examples.lagged_pendulum": 2,
+    "examples.magnetic_bearing": 2,
     "sysid.experiment": 3,
     "learning": 3,
     "certify": 3,

@@ -136,16 +136,22 @@ def test_slow_instability_passes_a_short_probe_and_then_touches_down():
         assert bool(np.all(touched)) is falls and bool(np.any(touched)) is falls
 
 
-def test_the_data_check_rejects_the_slow_instability_and_certifies_the_start_gain():
+def test_the_data_check_rejects_the_slow_instability():
     """The done-when case: a destabilizing gain that the 50-step probe passes (previous test) is
-    not accepted by check_iterate (16 x 200 excited rollouts per task), while K0 is certified
-    from the same amount of data -- and each true Jacobian lies in its certified ellipsoid (a
-    claim at confidence 1 - delta_0 / 5 per task; fixed seed)."""
+    not accepted by check_iterate from 16 x 200 excited rollouts per task (the trainer's
+    defaults): the drifting task is flagged. Fixed seed."""
     T = as_task_set(mb.tasks())
     slow = check_iterate(T, mb.K_SLOW, 0, DataLedger.empty(T), CHECK, rng=0, cost_bounds=False)
     assert not slow.accept and slow.status != "certified" and "MB11-0" in slow.flagged, slow.statement
+
+
+def test_the_data_check_certifies_the_start_gain_with_the_truth_inside():
+    """The positive control of the previous test: the same check certifies K0 (re-checked in numpy,
+    proved exactly), and each true Jacobian lies in its certified ellipsoid (a claim at confidence
+    1 - delta_0 / 5 per task; fixed seed)."""
+    T = as_task_set(mb.tasks())
     good = check_iterate(T, mb.K0, 0, DataLedger.empty(T), CHECK, rng=0, cost_bounds=False)
-    assert good.status == "certified" and good.accept, good.statement
+    assert good.status == "certified" and good.accept and good.proof == "proved exactly", good.statement
     for m, s in zip(good.model_sets, mb.linearized(), strict=True):
         assert m.contains(s.A, s.B), m.name
 
@@ -157,8 +163,9 @@ def test_cli_train_with_auto_steps_certifies_the_first_iterate(tmp_path, monkeyp
     monkeypatch.chdir(tmp_path)
     save_gain(mb.K0, "k0.json")
     (tmp_path / "c.toml").write_text('method = "zo2"\ncheck_input_noise = 0.2\nfinal_check = "none"\n')
-    args = ["train", "--tasks", f"{ENTRY}:tasks", "--gain", "k0.json", "--config", "c.toml", "--steps", "auto",
-            "--iterate-check", "data", "--iterations", "1", "--out", "run", "--no-progress"]
+    args = ["train", "--tasks", f"{ENTRY}:tasks", "--gain", "k0.json", "--config", "c.toml",
+            "--steps", "auto", "--iterate-check", "data", "--iterations", "1", "--out", "run",
+            "--no-progress"]
     assert main(args) == 0
     (row,) = [json.loads(line) for line in (tmp_path / "run" / "history.jsonl").read_text().splitlines()]
     assert row["certificate"] == "certified" and row["step_size"] > 0
