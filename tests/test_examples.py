@@ -142,6 +142,7 @@ def test_task_families_match_their_tasks():
     assert list(fams) == [
         "lqr_meta_analysis.examples.pendulum:tasks",
         "lqr_meta_analysis.examples.lagged_pendulum:tasks",
+        "lqr_meta_analysis.examples.magnetic_bearing:tasks",
     ]
     f = fams["lqr_meta_analysis.examples.lagged_pendulum:tasks"]
     train, held = lagged_pendulum.tasks(), lagged_pendulum.heldout()
@@ -167,6 +168,7 @@ def test_cli_examples_json_lists_everything(capsys):
     assert [f["entry"].split(":")[0] for f in doc["task_families"]] == [
         "lqr_meta_analysis.examples.pendulum",
         "lqr_meta_analysis.examples.lagged_pendulum",
+        "lqr_meta_analysis.examples.magnetic_bearing",
     ]
 
 

@@ -97,3 +97,18 @@ def test_steps_auto_writes_its_choice_and_a_resumed_run_keeps_it(tmp_path) -> No
     resumed = train(S, cfg.replace(iterations=3), out_dir=tmp_path, resume=True, progress=False)
     fresh = train(S, cfg.replace(iterations=3), progress=False)
     assert np.array_equal(resumed.K, fresh.K)
+
+
+def test_a_zero_variance_step_still_ends_the_iteration(monkeypatch) -> None:
+    """Where ``||g_hat||^2 <= V`` the step is zero, ``K_{n+1} = K_n``, and the run goes on to the
+    next iteration's stream (before the fix the same iteration repeated forever)."""
+    from lqr_meta_analysis.learning import trainer
+
+    monkeypatch.setattr(trainer, "_variance_scale", lambda cfg, g, v: 0.0)
+    S = [LQRSystem([[0.9]], [[1.0]], name="a")]
+    cfg = TrainConfig(method="zo2", iterations=3, variance_step=True, num_meta_samples=4, num_inner_samples=2,
+                      final_check="none", record_exact=False, probe_horizon=50)
+    res = train(S, cfg, progress=False)
+    assert res.iterations == 3 and [r["iteration"] for r in res.history] == [0, 1, 2]
+    assert all(r["variance_scale"] == 0.0 and r["step_size"] == 0.0 for r in res.history)
+    assert np.array_equal(res.K, np.zeros((1, 1)))

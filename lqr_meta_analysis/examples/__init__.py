@@ -166,12 +166,13 @@ class TaskFamilyInfo:
 
 
 def task_families() -> list[TaskFamilyInfo]:
-    """The bundled task families (:mod:`.pendulum`, :mod:`.lagged_pendulum`), in a fixed order.
+    """The bundled task families (:mod:`.pendulum`, :mod:`.lagged_pendulum`,
+    :mod:`.magnetic_bearing`), in a fixed order.
 
-    Imports the two modules (not Gymnasium): their dimensions are read from their
+    Imports the modules (not Gymnasium): their dimensions are read from their
     linearizations, so they cannot drift from the code.
     """
-    from . import lagged_pendulum, pendulum  # layer 2 (tasks): imported only when asked
+    from . import lagged_pendulum, magnetic_bearing, pendulum  # layer 2 (tasks): imported only when asked
 
     out = []
     for module, train, held, terms, requires in (
@@ -183,6 +184,7 @@ def task_families() -> list[TaskFamilyInfo]:
             "gymnasium",
         ),
         (lagged_pendulum, lagged_pendulum.linearized(), lagged_pendulum.HELDOUT, _GENERATED, None),
+        (magnetic_bearing, magnetic_bearing.linearized(), magnetic_bearing.HELDOUT, _GENERATED, None),
     ):
         base = module.__name__
         out.append(

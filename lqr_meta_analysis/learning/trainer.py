@@ -742,7 +742,8 @@ def meta_step(
         message = f"gradient norm {gnorm:.3g} <= tolerance {cfg.tolerance:g} at iteration {n}"
         nxt = replace(state, stop_reason="converged", message=message)
     elif (scale := _variance_scale(cfg, gnorm, direction.trace_variance)) == 0.0:
-        row["variance_scale"] = 0.0  # the estimate is within its noise: no step, sample again
+        row["variance_scale"] = 0.0  # the estimate is within its noise: a zero step, K_{n+1} = K_n
+        nxt = replace(state, iteration=n + 1)  # (the next iteration draws from its own stream)
     else:
         if scale is not None:
             row["variance_scale"] = scale
