@@ -15,7 +15,8 @@ with the two-point estimator (``method = "zo2"``, ``record_exact = False``: the 
 sees a model) from the family's ``K0``:
 
 ``auto-data``
-    ``steps = "auto"``, ``iterate_check = "data"`` (the issue's route) with the family's check
+    ``steps = "auto"``, ``iterate_check = "data"`` with ``iterate_fallback = "reject"`` (the
+    issue's route: every accepted iterate certified from data) with the family's check
     knobs (:data:`KNOBS`: ``check_input_noise``, ``probe_rollouts``, ``probe_horizon``; chosen
     on seed 0 only);
 ``paper-probe``
@@ -84,7 +85,8 @@ def _config(route: str, family: str, seed: int, cfg: dict[str, Any]) -> Any:
     common = {"method": cfg["method"], "iterations": cfg["iterations"], "seed": seed,
               "record_exact": False, "checkpoint_every": 1}
     if route == "auto-data":
-        return TrainConfig(steps="auto", iterate_check="data", **common, **cfg["knobs"][family])
+        return TrainConfig(steps="auto", iterate_check="data", iterate_fallback="reject", **common,
+                           **cfg["knobs"][family])
     return TrainConfig(steps="paper", iterate_check="probe", **common)
 
 

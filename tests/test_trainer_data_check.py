@@ -112,3 +112,24 @@ def test_a_zero_variance_step_still_ends_the_iteration(monkeypatch) -> None:
     assert res.iterations == 3 and [r["iteration"] for r in res.history] == [0, 1, 2]
     assert all(r["variance_scale"] == 0.0 and r["step_size"] == 0.0 for r in res.history)
     assert np.array_equal(res.K, np.zeros((1, 1)))
+
+
+def test_iterate_fallback_reaches_the_data_check(monkeypatch) -> None:
+    """``iterate_fallback = "reject"``: the trainer asks the data check never to accept a task on the
+    growing probe (the check's own behaviour is tested in test_iterate_check.py)."""
+    from lqr_meta_analysis.learning import trainer
+
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["fallback"])
+        return check_iterate(*args, **kwargs)
+
+    monkeypatch.setattr(trainer, "check_iterate", spy)
+    T = as_task_set([PLANT])
+    cfg = TrainConfig(method="zo", alpha=0.1, iterate_check="data", iterate_fallback="reject",
+                      max_backtracks=0, probe_horizon=50, check_input_noise=0.3)
+    trainer._accept_step(T, K0, G, cfg, np.random.default_rng(5), None, 0, ledger=_ledger(T, cfg))
+    assert seen == ["reject"]
+    with pytest.raises(Exception, match="iterate_fallback"):
+        TrainConfig(iterate_fallback="maybe")

@@ -89,6 +89,12 @@ def register(sub: Any) -> None:
         "certified from data",
     )
     p.add_argument(
+        "--iterate-fallback",
+        choices=("probe", "reject"),
+        help="with --iterate-check data: accept a task that cannot be certified from data on a growing "
+        "probe (default) or never",
+    )
+    p.add_argument(
         "--trust-region",
         type=float,
         metavar="F",
@@ -134,6 +140,7 @@ def _config(args: argparse.Namespace, run: Any = None) -> Any:
             ("precision", args.precision),
             ("steps", args.steps),
             ("iterate_check", args.iterate_check),
+            ("iterate_fallback", args.iterate_fallback),
             ("trust_region", args.trust_region),
             ("scheduler", args.scheduler),
         )

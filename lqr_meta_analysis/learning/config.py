@@ -144,6 +144,11 @@ class TrainConfig:
         trajectories plus those of the earlier iterates identify every task, and the ellipsoid
         certificate holds at confidence ``1 - delta_n``, a union bound over the iterations at
         ``check_confidence``), halving the step otherwise.
+    iterate_fallback : str
+        ``iterate_check = "data"``: a task that cannot be certified from data (no trajectories,
+        or residuals that look nonlinear) is accepted on the growing probe (``"probe"``,
+        default; the row then says ``not_certified``) or never (``"reject"``: every accepted
+        iterate certified from data).
     trust_region : float
         ``0`` (default, off) or a fraction in ``(0, 1]``: a step is at most this fraction of the
         distance from ``K_n`` to the boundary of the set stabilizing every (identified) model
@@ -194,6 +199,7 @@ class TrainConfig:
     check_confidence: float = 0.95
     steps: str = "paper"
     iterate_check: str = "probe"
+    iterate_fallback: str = "probe"
     trust_region: float = 0.0
     scheduler: str | None = None
     checkpoint_every: int = 10
@@ -272,6 +278,7 @@ class TrainConfig:
             ("final_check", FINAL_CHECKS),
             ("steps", STEPS),
             ("iterate_check", ITERATE_CHECKS),
+            ("iterate_fallback", ("probe", "reject")),
         ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")

@@ -618,7 +618,8 @@ def _accept_step(
         cand = K - a * G
         if by_data:
             assert ledger is not None, "iterate_check = 'data' keeps a ledger"
-            check = check_iterate(tasks, cand, ledger.next_check, ledger, cfg, rng=streams[attempt])
+            check = check_iterate(tasks, cand, ledger.next_check, ledger, cfg, rng=streams[attempt],
+                                  fallback=cfg.iterate_fallback)
             ledger = commit(ledger, check)
             rollouts += check.rollouts
             ok, who = check.accept, ", ".join(check.flagged)
