@@ -169,7 +169,7 @@ def one_set(label: str, S: Any, cfg: dict[str, Any], origin: dict[str, Any]) -> 
     return row
 
 
-def _sets(cfg: dict[str, Any], root_seed: int):
+def _sets(cfg: dict[str, Any], root_seed: int, key_offset: int = 0):
     import numpy as np
 
     from lqr_meta_analysis import examples
@@ -180,11 +180,11 @@ def _sets(cfg: dict[str, Any], root_seed: int):
         yield name, examples.load(name), {"example": name}
     for j, (d, k) in enumerate(cfg["sizes"]):
         for i in range(cfg["sets_per_size"]):
-            ss = np.random.SeedSequence(root_seed, spawn_key=(j, i))
+            ss = np.random.SeedSequence(root_seed, spawn_key=(key_offset + j, i))
             S = similar_systems(d, k, cfg["n_systems"], spread=cfg["spread"], rng=np.random.default_rng(ss),
                                 name=f"gen-{d}x{k}-{i}")
             origin = {"similar_systems": [d, k, cfg["n_systems"]], "spread": cfg["spread"],
-                      "seed_sequence": {"entropy": root_seed, "spawn_key": [j, i]}}
+                      "seed_sequence": {"entropy": root_seed, "spawn_key": [key_offset + j, i]}}
             yield f"gen-{d}x{k}-{i}", S, origin
 
 

@@ -204,34 +204,11 @@ def one_set(label: str, S: Any, cfg: dict[str, Any], origin: dict[str, Any]) -> 
 
 
 def _sets(cfg: dict[str, Any], root_seed: int):
-    import numpy as np
+    """The bundled examples and the generated sets of :func:`bench_steps._sets`, from the streams
+    ``spawn_key = (100 + size index, replicate)`` (not those bench_steps used)."""
+    from experiments.bench_steps import _sets as sets
 
-    from lqr_meta_analysis import examples
-    from lqr_meta_analysis.generate import similar_systems
-
-    names = examples.names() if cfg["examples"] == "all" else list(cfg["examples"])
-    for name in names:
-        yield name, examples.load(name), {"example": name}
-    for j, (d, k) in enumerate(cfg["sizes"]):
-        for i in range(cfg["sets_per_size"]):
-            ss = np.random.SeedSequence(root_seed, spawn_key=(100 + j, i))
-            S = similar_systems(
-                d,
-                k,
-                cfg["n_systems"],
-                spread=cfg["spread"],
-                rng=np.random.default_rng(ss),
-                name=f"gen-{d}x{k}-{i}",
-            )
-            yield (
-                f"gen-{d}x{k}-{i}",
-                S,
-                {
-                    "similar_systems": [d, k, cfg["n_systems"]],
-                    "spread": cfg["spread"],
-                    "seed_sequence": {"entropy": root_seed, "spawn_key": [100 + j, i]},
-                },
-            )
+    return sets(cfg, root_seed, key_offset=100)
 
 
 def _fmt(x: Any, spec: str = ".3g") -> str:

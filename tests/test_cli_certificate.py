@@ -14,11 +14,18 @@ from lqr_meta_analysis.cli import main
 
 #: Documented exit status of ``check`` per bundled example (0 certified, 1 refuted).
 CHECK_EXIT = {"paper-1x1": 0, "paper-2x2": 0, "paper-scalar-empty": 1, "boeing747": 0, "boeing747-family": 0,
-              "paper-20x10": 0}
+              "paper-20x10": 0, "compleib-wec": 0, "compleib-ac-transport": 0}
+#: Bundled examples that ``check`` leaves inconclusive (exit 2: nothing to prove); issue 20.
+INCONCLUSIVE = {"compleib-ac-transport3"}
+SLOW = {"paper-20x10", "compleib-wec"}
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "paper-20x10" else n
-                                  for n in examples.names()])
+def test_every_bundled_example_has_a_documented_check_outcome():
+    assert set(CHECK_EXIT) | INCONCLUSIVE == set(examples.names())
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n
+                                  for n in examples.names() if n in CHECK_EXIT])
 def test_check_certificate_then_verify(name, tmp_path, capsys):
     cert, out = tmp_path / "c.json", tmp_path / "check.json"
     code = main(["check", name, "--quick", "--certificate", str(cert), "--json", str(out)])
