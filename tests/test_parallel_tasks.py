@@ -322,6 +322,8 @@ def test_keyboard_interrupt_terminates_the_workers(procs, monkeypatch):
     monkeypatch.setattr(parallel, "wait", interrupted)
     with pytest.raises(KeyboardInterrupt):
         procs["lin"].rollout_costs(_gains(), horizon=5, rng=0)
+    for p in workers:  # terminate() signals; the process exits a moment later (slow under load)
+        p.join(timeout=30)
     assert not any(p.is_alive() for p in workers) and procs["lin"].pool._res.executor is None
     monkeypatch.undo()
     assert _same_costs(
