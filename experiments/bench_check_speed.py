@@ -2,8 +2,9 @@
 
 1. ``check paper-20x10`` (full, subprocess, start-up included) against one common-quadratic-
    Lyapunov LMI solve (:func:`lqr_meta_analysis.certify._lmi.cqlf_lmi`, cvxpy + Clarabel, in a
-   child process with cvxpy already imported, so the reference is the solve alone). Target: the
-   check takes at most half the time of the solve.
+   child process with cvxpy already imported, so the reference is the solve alone), one solve
+   after every second check so that both see the same load. Target: the check takes at most
+   half the time of the solve.
 2. ``check paper-2x2`` against ``show paper-2x2`` (both subprocesses, interleaved, medians).
    Target: at most 3x.
 3. ``check --quick`` on a generated (50, 20) set of 5 systems (``similar_systems(50, 20, 5,
@@ -16,13 +17,15 @@
 
 Every measurement runs the code tree given by ``--tree`` (default: this worktree) through
 ``PYTHONPATH``; ``--baseline TREE`` (e.g. a ``git archive`` of an older commit) runs the same
-measurements on it in the same run, so that before/after ratios share the machine and its load.
+measurements on it in the same run, target by target (each target on both trees before the
+next), so that before/after ratios share the machine and its load. ``--targets`` runs only some
+of them (e.g. ``--targets paper-20x10 --skip-scaling`` for a short run).
 BLAS is limited to one thread in every child (as ``lqr-meta`` does). Writes
 ``<out>/bench_check_speed.json`` with every time, the load average (``/proc/loadavg``) before and
 after, and the provenance. Usage::
 
     python experiments/bench_check_speed.py [--repeats 5] [--baseline /tmp/base] [--out DIR]
-        [--dims 5,10,20,50,100] [--baseline-max-d 50] [--skip-scaling]
+        [--dims 5,10,20,50,100] [--baseline-max-d 50] [--skip-scaling] [--targets paper-20x10,...]
 """
 
 from __future__ import annotations
@@ -152,51 +155,70 @@ def _child(tree: Path, mode: str, arg: dict, cwd: str) -> Any:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _median_runs(cmd: list[str], tree: Path, cwd: str, repeats: int) -> dict[str, Any]:
-    walls, codes = [], []
-    for _ in range(repeats):
-        dt, proc = _timed(cmd, tree, cwd)
+#: The targets, in the order they run (``--targets`` selects some).
+TARGETS = ("paper-20x10", "paper-2x2", "quick-50x20")
+
+
+def _paper_20x10(tree: Path, repeats: int, seed: int, tmp: str) -> dict[str, Any]:
+    """Target 1: the check's runs interleaved with the LMI solves (one per two checks), so that
+    both see the same load."""
+    lmi, walls, codes = [], [], []
+    for r in range(repeats):
+        dt, proc = _timed(_cli("check", "paper-20x10", "--seed", str(seed)), tree, tmp)
         walls.append(dt)
         codes.append(proc.returncode)
-    return {"wall_seconds": walls, "median_seconds": statistics.median(walls), "exit_status": codes}
-
-
-def _targets(tree: Path, repeats: int, seed: int, tmp: str) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    # 1. paper-20x10 full check vs one CQLF LMI solve
-    lmi = [_child(tree, "lmi", {"systems": "paper-20x10"}, tmp) for _ in range(max(1, repeats // 2))]
-    chk = _median_runs(_cli("check", "paper-20x10", "--seed", str(seed)), tree, tmp, repeats)
+        if r % 2 == 0:
+            lmi.append(_child(tree, "lmi", {"systems": "paper-20x10"}, tmp))
+    chk = {"wall_seconds": walls, "median_seconds": statistics.median(walls), "exit_status": codes}
     lmi_med = statistics.median(r["seconds"] for r in lmi)
     lmi_cpu = statistics.median(r["cpu_seconds"] for r in lmi)
     chk["median_cpu_seconds"] = _cpu(chk["wall_seconds"])
-    out["paper-20x10"] = {"check": chk, "cqlf_lmi": lmi, "cqlf_lmi_median_seconds": lmi_med,
-                          "cqlf_lmi_median_cpu_seconds": lmi_cpu,
-                          "ratio": chk["median_seconds"] / lmi_med,
-                          "cpu_ratio": chk["median_cpu_seconds"] / lmi_cpu, "target_ratio": 0.5}
-    # 2. paper-2x2 check vs show, interleaved
+    return {"check": chk, "cqlf_lmi": lmi, "cqlf_lmi_median_seconds": lmi_med,
+            "cqlf_lmi_median_cpu_seconds": lmi_cpu, "ratio": chk["median_seconds"] / lmi_med,
+            "cpu_ratio": chk["median_cpu_seconds"] / lmi_cpu, "target_ratio": 0.5}
+
+
+def _paper_2x2(tree: Path, repeats: int, seed: int, tmp: str) -> dict[str, Any]:
+    """Target 2: ``check paper-2x2`` against ``show paper-2x2``, interleaved."""
     show, check = [], []
     for _ in range(repeats):
         show.append(_timed(_cli("show", "paper-2x2"), tree, tmp)[0])
         check.append(_timed(_cli("check", "paper-2x2", "--seed", str(seed)), tree, tmp)[0])
-    out["paper-2x2"] = {"show_seconds": show, "check_seconds": check,
-                        "ratio": statistics.median(check) / statistics.median(show),
-                        "cpu_ratio": _cpu(check) / _cpu(show), "target_ratio": 3.0}
-    # 3. check --quick at (50, 20)
+    return {"show_seconds": show, "check_seconds": check,
+            "ratio": statistics.median(check) / statistics.median(show),
+            "cpu_ratio": _cpu(check) / _cpu(show), "target_ratio": 3.0}
+
+
+def _quick_50x20(tree: Path, repeats: int, seed: int, tmp: str) -> dict[str, Any]:
+    """Target 3: ``check --quick`` at ``(50, 20)``."""
     gen = Path(tmp) / "g5020.json"
     _timed(_cli("generate", "--dim", "50", "--inputs", "20", "--systems", "5", "--seed", str(seed),
                 "-o", str(gen)), tree, tmp)
     js = Path(tmp) / f"q5020-{abs(hash(str(tree)))}.json"
     dt, proc = _timed(_cli("check", str(gen), "--quick", "--seed", str(seed), "--json", str(js)), tree, tmp)
     doc = json.loads(js.read_text()) if js.exists() else {}
-    out["quick-50x20"] = {"seconds": dt, "cpu_seconds": _CPU[dt], "exit_status": proc.returncode,
-                          "verdict": doc.get("verdict"),
-                          "timings": doc.get("timings"), "witness_gain": doc.get("witness_gain"),
-                          "radii": [{k: (e.get("lemma1") or {}).get(k) for k in
-                                     ("small_gain_radius", "hinf_lower", "hinf_upper",
-                                      "real_stability_radius", "directional_radius")}
-                                    for e in doc.get("systems", [])],
-                          "systems_file": str(gen), "target_seconds": 15.0}
-    return out
+    return {"seconds": dt, "cpu_seconds": _CPU[dt], "exit_status": proc.returncode,
+            "verdict": doc.get("verdict"),
+            "timings": doc.get("timings"), "witness_gain": doc.get("witness_gain"),
+            "radii": [{k: (e.get("lemma1") or {}).get(k) for k in
+                       ("small_gain_radius", "hinf_lower", "hinf_upper",
+                        "real_stability_radius", "directional_radius")}
+                      for e in doc.get("systems", [])],
+            "systems_file": str(gen), "target_seconds": 15.0}
+
+
+_RUN = {"paper-20x10": _paper_20x10, "paper-2x2": _paper_2x2, "quick-50x20": _quick_50x20}
+#: One line per target result.
+_SUMMARY = {
+    "paper-20x10": lambda r: (f"paper-20x10: check {r['check']['median_seconds']:.2f} s / CQLF LMI "
+                              f"{r['cqlf_lmi_median_seconds']:.2f} s = {r['ratio']:.3f} (target <= 0.5; "
+                              f"CPU {r['check']['median_cpu_seconds']:.2f} / "
+                              f"{r['cqlf_lmi_median_cpu_seconds']:.2f} s = {r['cpu_ratio']:.3f})"),
+    "paper-2x2": lambda r: (f"paper-2x2: check / show = {r['ratio']:.2f} (target <= 3; "
+                            f"CPU {r['cpu_ratio']:.2f})"),
+    "quick-50x20": lambda r: (f"check --quick (50, 20): {r['seconds']:.2f} s (CPU {r['cpu_seconds']:.2f} s), "
+                              f"verdict {r['verdict']} (target < 15 s)"),
+}
 
 
 def _scaling(tree: Path, dims: Sequence[int], seed: int, tmp: str) -> dict[str, Any]:
@@ -246,9 +268,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--baseline-max-d", type=int, default=50,
                    help="largest d of the scaling table run on the baseline (its d^4-memory kernels)")
     p.add_argument("--skip-scaling", action="store_true")
+    p.add_argument("--targets", default=",".join(TARGETS),
+                   help=f"comma-separated targets to run (default: all of {', '.join(TARGETS)})")
     p.add_argument("--out", type=Path, default=REPO / "paper_figs")
     args = p.parse_args(argv)
     dims = [int(x) for x in args.dims.split(",")]
+    names = [x for x in args.targets.split(",") if x]
+    if unknown := [x for x in names if x not in _RUN]:
+        p.error(f"unknown target(s) {unknown}; expected some of {list(TARGETS)}")
     trees = {"after": args.tree.resolve()}
     if args.baseline is not None:
         trees["before"] = args.baseline.resolve()
@@ -256,25 +283,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"load average before: {load_before}")
     result: dict[str, Any] = {"format": "lqr-meta/bench-check-speed", "version": 1,
                               "config": {"repeats": args.repeats, "seed": args.seed, "dims": dims,
+                                         "targets": names,
                                          "trees": {k: str(v) for k, v in trees.items()}},
                               "load_average_before": load_before, "targets": {}, "scaling": {}}
     with tempfile.TemporaryDirectory() as tmp:
-        for label, tree in trees.items():
-            print(f"[{label}] {tree}: targets", flush=True)
-            t = _targets(tree, args.repeats, args.seed, tmp)
-            result["targets"][label] = t
-            p20 = t["paper-20x10"]
-            print(f"  paper-20x10: check {p20['check']['median_seconds']:.2f} s / CQLF LMI "
-                  f"{p20['cqlf_lmi_median_seconds']:.2f} s = {p20['ratio']:.3f} (target <= 0.5; "
-                  f"CPU {p20['check']['median_cpu_seconds']:.2f} / "
-                  f"{p20['cqlf_lmi_median_cpu_seconds']:.2f} s "
-                  f"= {p20['cpu_ratio']:.3f})")
-            print(f"  paper-2x2: check / show = {t['paper-2x2']['ratio']:.2f} (target <= 3; "
-                  f"CPU {t['paper-2x2']['cpu_ratio']:.2f})")
-            q = t["quick-50x20"]
-            print(f"  check --quick (50, 20): {q['seconds']:.2f} s (CPU {q['cpu_seconds']:.2f} s), "
-                  f"verdict {q['verdict']} (target < 15 s)")
-        if "before" in trees:
+        for name in names:  # each target on every tree before the next, so they share the load
+            for label, tree in trees.items():
+                print(f"[{label}] {tree}: {name}", flush=True)
+                res = _RUN[name](tree, args.repeats, args.seed, tmp)
+                result["targets"].setdefault(label, {})[name] = res
+                print("  " + _SUMMARY[name](res), flush=True)
+        if "before" in trees and "quick-50x20" in names:
             a, b = result["targets"]["after"], result["targets"]["before"]
             result["same_verdict_50x20"] = a["quick-50x20"]["verdict"] == b["quick-50x20"]["verdict"]
             result["radii_accuracy_50x20"] = _radii_accuracy(a, trees["before"], tmp)

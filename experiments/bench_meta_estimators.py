@@ -21,25 +21,50 @@ Algorithm 2 two-point with ``paired_inner`` (the two sides of an outer pair shar
 directions and paths), ``M = 1``; the Hessian-free estimator
 :func:`lqr_meta_analysis.learning.hessian_free.estimate_meta_gradient_hf` (baseline, orthogonal
 frames, a noise path per frame; ``M = 2 dk`` directions for the inner gradient and each side of
-the Hessian-vector product, the rest of the budget for ``D``); and the same with the
-``expected`` oracle (exact means of the rollout costs: no trajectory noise, only the
-finite-horizon bias of ``l = 50``, which no estimator from such rollouts can remove).
+the Hessian-vector product, the rest of the budget for ``D``); the same with
+``stationary=True`` (the fast setting of issue 19: the late-window costs, which have no start
+transient, with each noise path's centre cost as a control variate; ``M = dk``, one frame for
+``g_i`` and for each side of the Hessian-vector product, whose terms are about 1 % of the
+meta-gradient at check's eta, ``eta ||H|| <= 0.01``; the rest for ``D``, less the
+counted ``ceil(sqrt(dk + 1) P)`` centre rollouts of the control mean; module docstring of
+:mod:`lqr_meta_analysis.learning.hessian_free`); and the same as HF with the ``expected``
+oracle (exact means of the rollout costs: no trajectory noise, only the finite-horizon bias of
+``l = 50``, which no estimator of the full-horizon costs can remove).
+
+Timing: one thread for BLAS *and* for the compiled rollout kernel (every estimator on one
+core; the paper's noise generation keeps its own thread pool), the wall time and the process
+CPU time of each estimate, in turn, with the load average recorded. ``--focus`` runs only the
+(20, 10) sets at 3000 rollouts per system (no floor row) and writes
+``bench_meta_estimators_20x10.{json,png}``.
 
 The "rollouts needed" table gives, per estimator, the budget at which the median error reaches
 ``target_error`` (log-log interpolation between budgets; beyond the largest, extrapolated by
 the ``1/sqrt(budget)`` law and marked ``~``).
 
-Measured (seed 0, 8 seeds at (20, 10), 10 at (2, 2) and (3, 2), 3000 rollouts per system,
-load 3-7 on 2 cores, 11 min): median relative error at (20, 10), paper-20x10 / gen-0 / gen-1 /
-gen-2: paper 72 / 72 / 70 / 62; fast 0.39 / 0.38 / 0.39 / 0.32; paired two-point 0.45 / 0.45 /
-0.42 / 0.43; HF 0.23 / 0.38 / 0.26 / 0.23 (the ``l = 50`` floor, expected oracle: 0.17 / 0.18
-/ 0.21 / 0.17). At 10000 rollouts per system: fast 0.28 / 0.25 / 0.28 / 0.22, HF 0.23 / 0.27 /
-0.16 / 0.21. At (2, 2) and (3, 2): HF 0.08 / 0.11 / 0.13, fast 0.23 / 0.33 / 0.12. Wall times at
-equal budgets are within a factor 3 of each other (rollouts dominate); the paper's estimator
-needs about 1e5 times the rollouts for the same error.
+Measured before the HF estimator's shared frames and the stationary row (seed 0, 8 seeds at (20,
+10), 10 at (2, 2) and (3, 2), 3000 rollouts per system, load 3-7 on 2 cores, 11 min): median
+relative error at (20, 10), paper-20x10 / gen-0 / gen-1 / gen-2: paper 72 / 72 / 70 / 62; fast
+0.39 / 0.38 / 0.39 / 0.32; paired two-point 0.45 / 0.45 / 0.42 / 0.43; HF 0.23 / 0.38 / 0.26 /
+0.23 (the ``l = 50`` floor, expected oracle: 0.17 / 0.18 / 0.21 / 0.17). At 10000 rollouts per
+system: fast 0.28 / 0.25 / 0.28 / 0.22, HF 0.23 / 0.27 / 0.16 / 0.21. At (2, 2) and (3, 2): HF
+0.08 / 0.11 / 0.13, fast 0.23 / 0.33 / 0.12. Wall times at equal budgets are within a factor 3
+of each other (rollouts dominate); the paper's estimator needs about 1e5 times the rollouts for
+the same error.
 
-Run: ``OPENBLAS_NUM_THREADS=1 python experiments/bench_meta_estimators.py [--quick] [--seed 0]
-[--out paper_figs]``. Writes ``<out>/bench_meta_estimators.{json,png}``.
+Measured after (the same command, seed 0, one thread, load 0.6-4.4 on 2 cores, 10 min), at
+3000 rollouts per system, paper-20x10 / gen-0 / gen-1 / gen-2: median relative error HF 0.22 /
+0.38 / 0.26 / 0.22 (as before: the noise paths are the same draws, and their spread is the
+error), HF stationary 0.21 / 0.10 / 0.13 / 0.15 (<= 0.3 on all four; 0.07 / 0.05 / 0.07 / 0.07
+at 10000, where HF stays at 0.16-0.27; 0.5-0.8 at 1000, where D has 1-2 paths and no
+control); CPU time per estimate: paper 0.39-0.46 s, HF stationary 0.20-0.21 s (1.9 / 2.1 /
+1.9 / 2.3 times faster; wall time 1.8 / 1.4 / 3.3 / 1.8 times). The rollout kernel is the same
+for all (about 0.14 s of the 0.2 s; the paper's estimator adds 0.26 s of noise generation and
+direction sampling), so at equal rollouts the speed-up is bounded by about 2.5 on one core. At
+(2, 2) and (3, 2): HF stationary 0.17 / 0.08 / 0.14, HF 0.11 / 0.12 / 0.13.
+
+Run: ``OPENBLAS_NUM_THREADS=1 python experiments/bench_meta_estimators.py [--quick | --focus]
+[--seed 0] [--out paper_figs]``. Writes ``<out>/bench_meta_estimators.{json,png}`` (``--focus``:
+``bench_meta_estimators_20x10``).
 """
 
 from __future__ import annotations
@@ -48,7 +73,8 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +89,7 @@ PAPER = "paper (one-point, D = M)"
 FAST = "fast (baseline + CRN(10) + orthogonal, M = 1)"
 PAIRED = "two-point + CRN(10) + orthogonal + paired inner, M = 1"
 HF = "HF (baseline, orthogonal, a path per frame)"
+HF_STATIONARY = "HF stationary (late window + path control variate, M = dk)"
 HF_EXPECTED = "HF, expected oracle (no trajectory noise)"
 
 #: name -> (method, EstimatorOptions fields); Algorithm 2 rows with M = 1 say so in "M"
@@ -84,6 +111,8 @@ ESTIMATORS: dict[str, dict[str, Any]] = {
         },
     },
     HF: {"method": "hf", "options": {}},
+    # the fast setting: one frame for g_i and each side of the HVP, the rest for D (module docstring)
+    HF_STATIONARY: {"method": "hf", "M": "frame", "stationary": True, "options": {}},
     # a reference, at the largest budget only: what is left without trajectory noise
     HF_EXPECTED: {"method": "hf", "options": {"oracle": "expected"}, "floor": True},
 }
@@ -105,6 +134,15 @@ FULL: dict[str, Any] = {
     "horizon": 50,
     "target_error": 0.3,
     "headline_budget": {"20x10": 3000, "2x2": 3000, "3x2": 3000},
+}
+#: ``--focus``: the (20, 10) done-when of issue 19 only (the headline budget, no floor row)
+FOCUS: dict[str, Any] = {
+    **FULL,
+    "sets": [
+        {"name": "paper-20x10", "seeds": 8, "budgets": [3000]},
+        *({"generate": [20, 10], "replicate": i, "seeds": 8, "budgets": [3000]} for i in range(3)),
+    ],
+    "floor": False,
 }
 QUICK: dict[str, Any] = {
     **FULL,
@@ -141,11 +179,18 @@ def allocation(entry: dict[str, Any], budget: int, dk: int) -> tuple[int, int]:
 
     if entry["method"] == "hf":
         fields = {**HF_DEFAULTS, **entry["options"]}
-        M = next((m for m in (2 * dk, dk, max(1, dk // 2)) if 6 * m <= budget), 1)
+        if entry.get("M") == "frame":
+            M = dk
+        else:
+            M = next((m for m in (2 * dk, dk, max(1, dk // 2)) if 6 * m <= budget), 1)
+        stationary = bool(entry.get("stationary"))
 
         def cost(D: int) -> int:
             return hf_rollouts_per_task(
-                EstimatorOptions(num_meta_samples=D, num_inner_samples=M, **fields), 1, dk
+                EstimatorOptions(num_meta_samples=D, num_inner_samples=M, **fields),
+                1,
+                dk,
+                stationary=stationary,
             )
     else:
         o = entry["options"]
@@ -186,7 +231,9 @@ def estimate(
     fields = {**(HF_DEFAULTS if entry["method"] == "hf" else {}), **entry["options"]}
     opts = EstimatorOptions(num_meta_samples=D, num_inner_samples=M, radius=r, horizon=horizon, **fields)
     if entry["method"] == "hf":
-        return estimate_meta_gradient_hf(S, K, eta=eta, options=opts, rng=rng)
+        return estimate_meta_gradient_hf(
+            S, K, eta=eta, options=opts, rng=rng, stationary=bool(entry.get("stationary"))
+        )
     return estimate_meta_gradient(S, K, eta=eta, options=opts, rng=rng)
 
 
@@ -211,10 +258,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lqr_meta_analysis import lqr, maml
     from lqr_meta_analysis.certify import safe_step_sizes
 
-    args, timer, cfg = C.start(__doc__, argv, __file__, FULL, QUICK)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    focus = "--focus" in argv
+    if focus:
+        argv.remove("--focus")
+    args, timer, cfg = C.start(__doc__, argv, __file__, FOCUS if focus else FULL, QUICK)
+    if focus:
+        args.command += " --focus"
     load_before = os.getloadavg()
     sets = []
-    with threadpool_limits(1):
+    with threadpool_limits(1), _one_numba_thread():
         for si, spec in enumerate(cfg["sets"]):
             name, S = load_set(spec, cfg, args.seed)
             K = np.zeros((S.k, S.d))
@@ -226,7 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             rows = []
             for ei, (est_name, entry) in enumerate(ESTIMATORS.items()):
                 for bi, budget in enumerate(spec["budgets"]):
-                    if entry.get("floor") and budget != max(spec["budgets"]):
+                    if entry.get("floor") and (budget != max(spec["budgets"]) or not cfg.get("floor", True)):
                         continue
                     D, M = allocation(entry, budget, S.k * S.d)
                     runs = []
@@ -234,9 +287,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         rng = np.random.default_rng(
                             np.random.SeedSequence(args.seed, spawn_key=(si, ei, bi, seed))
                         )
-                        t0 = time.perf_counter()
+                        t0, c0 = time.perf_counter(), time.process_time()
                         est = estimate(entry, S, K, eta=eta, r=r, D=D, M=M, horizon=cfg["horizon"], rng=rng)
-                        seconds = time.perf_counter() - t0
+                        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
                         g = est.gradient
                         runs.append(
                             {
@@ -244,6 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 "cosine": float(np.sum(g * G) / (np.linalg.norm(g) * nG)),
                                 "rel_std_estimate": float(np.sqrt(est.trace_variance) / nG),
                                 "seconds": seconds,
+                                "cpu_seconds": cpu,
                                 "rollouts": int(est.rollouts),
                                 "diverged": int(est.diverged),
                             }
@@ -258,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         )
                         if np.isfinite([x[key] for x in runs]).any()
                         else {"q25": None, "median": None, "q75": None}
-                        for key in ("rel_error", "cosine", "rel_std_estimate", "seconds")
+                        for key in ("rel_error", "cosine", "rel_std_estimate", "seconds", "cpu_seconds")
                     }
                     assert len({x["rollouts"] for x in runs}) == 1, "the budget is deterministic"
                     rows.append(
@@ -274,7 +328,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     )
                     print(
                         f"{name:14s} {est_name:55s} B={budget:6d} D={D:5d} M={M:4d} "
-                        f"err {stats['rel_error']['median']:.3g} t {stats['seconds']['median']:.2f}s",
+                        f"err {stats['rel_error']['median']:.3g} t {stats['seconds']['median']:.2f}s "
+                        f"cpu {stats['cpu_seconds']['median']:.2f}s",
                         flush=True,
                     )
             sets.append(
@@ -302,8 +357,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     C.save(
         fig,
         args,
-        NAME,
-        config={**cfg, "estimators": ESTIMATORS, "blas_threads": 1},
+        NAME + ("_20x10" if focus else ""),
+        config={**cfg, "estimators": ESTIMATORS, "blas_threads": 1, "numba_threads": 1, "focus": focus},
         seconds=timer.seconds,
         data={
             "sets": sets,
@@ -314,6 +369,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         },
     )
     return 0
+
+
+@contextmanager
+def _one_numba_thread() -> Iterator[None]:
+    """The compiled rollout kernel on one thread (as BLAS): every estimator on one core."""
+    from lqr_meta_analysis.tasks._lqr_kernels import HAVE_NUMBA
+
+    if not HAVE_NUMBA:
+        yield
+        return
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
 
 
 def summarize(
@@ -328,8 +401,10 @@ def summarize(
         b = min(budgets, key=lambda x: abs(x - cfg["headline_budget"].get(size, x)))
         at = {r["estimator"]: r for r in s["rows"] if r["budget"] == b}
         t_paper = at[PAPER]["seconds"]["median"]
+        c_paper = at[PAPER]["cpu_seconds"]["median"]
         for name, r in at.items():
             err, sec = r["rel_error"]["median"], r["seconds"]["median"]
+            cpu = r["cpu_seconds"]["median"]
             headline.append(
                 {
                     "set": s["set"],
@@ -339,9 +414,12 @@ def summarize(
                     "rel_error": err,
                     "rel_std_estimate": r["rel_std_estimate"]["median"],
                     "seconds": sec,
+                    "cpu_seconds": cpu,
                     "speedup_vs_paper": t_paper / sec,
+                    "cpu_speedup_vs_paper": c_paper / cpu,
                     "meets_error_target": err <= cfg["target_error"],
                     "meets_speed_target": t_paper / sec >= 2.0,
+                    "meets_cpu_speed_target": c_paper / cpu >= 2.0,
                 }
             )
         for name in (n for n, e in ESTIMATORS.items() if not e.get("floor")):
@@ -375,12 +453,16 @@ def print_tables(
             f"eta = {s['eta']:.3g} (eta max||H|| = {s['eta_times_max_hessian_norm']:.3f}, "
             f"first-order differs by {s['first_order_rel_diff']:.3f}), ||G|| = {s['exact_norm']:.4g}"
         )
-        print(f"  {'estimator':55s} {'budget':>7s} {'rel.err':>8s} {'est.std':>8s} {'s':>6s} {'x paper':>8s}")
+        print(
+            f"  {'estimator':60s} {'budget':>7s} {'rel.err':>8s} {'est.std':>8s} {'s':>6s} {'x paper':>8s} "
+            f"{'cpu s':>6s} {'x paper':>8s}"
+        )
         for h in (h for h in headline if h["set"] == s["set"]):
             std = "nan" if h["rel_std_estimate"] is None else f"{h['rel_std_estimate']:.3f}"
             print(
-                f"  {h['estimator']:55s} {h['budget']:7d} {h['rel_error']:8.3f} {std:>8s} "
-                f"{h['seconds']:6.2f} {h['speedup_vs_paper']:8.1f}"
+                f"  {h['estimator']:60s} {h['budget']:7d} {h['rel_error']:8.3f} {std:>8s} "
+                f"{h['seconds']:6.2f} {h['speedup_vs_paper']:8.1f} {h['cpu_seconds']:6.2f} "
+                f"{h['cpu_speedup_vs_paper']:8.1f}"
             )
     print(
         f"\nrollouts per system for median relative error <= {cfg['target_error']} "

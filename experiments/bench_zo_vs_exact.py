@@ -23,6 +23,14 @@ own iteration, streams ``iteration_rng(seed, n)``):
     the same with ``M = D = 8 dk``, the finite-difference step ``r / 4`` and ``variance_step`` (the
     step of each iteration shrunk by ``(||g_hat||^2 - V) / ||g_hat||^2``, ``V`` the estimate's own
     variance);
+``zo_hf-vl``
+    ``zo_hf-v`` with the rollout horizon from the contraction: the shortest ``l >= 50`` with
+    ``(1 + rho^2) / (l (1 - rho^2)) <= 0.1``, ``rho`` the slowest closed loop at ``K0`` of models
+    *identified from rollouts* (:func:`~lqr_meta_analysis.learning.steps.choose_horizon`), and
+    ``zo_hf-v``'s budget of queries split between ``M`` and ``D`` by
+    :func:`~lqr_meta_analysis.learning.steps.hf_sample_sizes` (``M`` the fewest frames whose
+    noise moves an adapted gain by <= 0.1 r, ``D`` the rest; a probe at ``K0``); the
+    identification's and the probe's rollouts are counted;
 ``zo-paper``
     the paper's Algorithm 2 (one-point, ``D = M = 100``) at check's steps.
 
@@ -30,10 +38,12 @@ Each ZO run is scored by ``L`` (:func:`lqr_meta_analysis.maml.meta_objective`) a
 on the true models after every iteration: the fraction of exact MAML's decrease
 ``(L(K0) - L(K_n)) / (L(K0) - L_maml(K_60))`` reached at the end (target >= 0.9), whether the run
 ever ended on a gain that destabilizes a system (target: never), and the cumulative rollouts at the
-first iteration that reached 90 % (``None``: not within the run). The exact diagnostics never
-influence the ZO iterates.
+first iteration that reached 90 % (``None``: not within the run), and the simulated time steps
+(rollouts x horizon) to it. The exact diagnostics never influence the ZO iterates.
 
-Run: ``python experiments/bench_zo_vs_exact.py [--quick] [--seed 0] [--out paper_figs]``.
+Run: ``python experiments/bench_zo_vs_exact.py [--quick] [--seed 0] [--out paper_figs]
+[--only SET ...] [--methods METHOD ...]`` (``--only``: the sets with these labels; ``--methods``:
+these ZO runs instead of the configured ones).
 Writes ``<out>/bench_zo_vs_exact.json`` and ``<out>/bench_zo_vs_exact.png``.
 """
 
@@ -57,6 +67,8 @@ METHODS: dict[str, dict[str, Any]] = {
     "zo2-auto": {"method": "zo2", "steps": "auto"},
     "zo_hf": {"method": "zo_hf", "directions": "orthogonal", "common_noise": 1000},  # M = D = 4 dk (below)
     "zo_hf-v": {"method": "zo_hf", "directions": "orthogonal", "common_noise": 1000, "variance_step": True},
+    "zo_hf-vl": {"method": "zo_hf", "directions": "orthogonal", "common_noise": 1000, "variance_step": True,
+                 "horizon_tolerance": 0.1, "split_budget": True},  # these two: not TrainConfig fields here
     "zo-paper": {"method": "zo", "num_meta_samples": 100, "num_inner_samples": 100},
 }
 FULL: dict[str, Any] = {
@@ -67,6 +79,7 @@ FULL: dict[str, Any] = {
     "spread": 0.25,
     "iterations": 60,
     "methods": list(METHODS),
+    "only": None,  # or a list of set labels
     "paper_max_d": 3,  # zo-paper (D = M = 100) only up to this d: 2e5 rollouts per iteration at 20x10
     "target_fraction": 0.9,
     "train_seed": 7,
@@ -91,22 +104,42 @@ def _L(S: Any, K: Any, eta: float) -> float:
         return math.inf
 
 
-def run(S: Any, K0: Any, cfg: Any, eta_check: float, iterations: int) -> dict[str, Any]:
-    """``iterations`` trainer iterations from ``K0``: L at check's eta after each, rollouts, stop."""
+def run(
+    S: Any,
+    K0: Any,
+    cfg: Any,
+    eta_check: float,
+    iterations: int,
+    *,
+    horizon_tolerance: float = 0.0,
+    split_budget: bool = False,
+) -> dict[str, Any]:
+    """``iterations`` trainer iterations from ``K0``: L at check's eta after each, rollouts, stop;
+    ``horizon_tolerance > 0``: the horizon from
+    :func:`~lqr_meta_analysis.learning.steps.choose_horizon`; ``split_budget``: ``D, M`` from
+    :func:`~lqr_meta_analysis.learning.steps.hf_sample_sizes`."""
     import numpy as np
 
     from lqr_meta_analysis.learning.diagnostics import exact_reference
-    from lqr_meta_analysis.learning.steps import choose_steps
+    from lqr_meta_analysis.learning.steps import choose_horizon, choose_steps, hf_sample_sizes
     from lqr_meta_analysis.learning.trainer import _STEPS_KEY, TrainState, _key_rng, iteration_rng, meta_step
     from lqr_meta_analysis.tasks import as_task_set
 
     T = as_task_set(S)
     reference = exact_reference(T)
     t0 = time.perf_counter()
-    steps = None
+    steps, stream = None, _key_rng(cfg.seed, _STEPS_KEY)
     if cfg.steps == "auto":
         choice = choose_steps(T, K0, cfg, rng=_key_rng(cfg.seed, _STEPS_KEY))
         cfg, steps = choice.apply(cfg), choice.to_dict()
+    elif horizon_tolerance > 0:  # only the horizon, from models identified around K0
+        horizon = choose_horizon(T, K0, cfg, tolerance=horizon_tolerance, rng=stream)
+        cfg, steps = cfg.replace(horizon=horizon.horizon), horizon.to_dict()
+    if split_budget:
+        sizes = hf_sample_sizes(T, K0, cfg, rng=stream.spawn(1)[0])
+        cfg = cfg.replace(num_meta_samples=sizes.num_meta_samples, num_inner_samples=sizes.num_inner_samples)
+        spent = (steps or {}).get("probe_rollouts", 0) + sizes.probe_rollouts
+        steps = {"horizon": steps, "sample_sizes": sizes.to_dict(), "probe_rollouts": spent}
     state = TrainState(K=np.asarray(K0, dtype=float))
     L, rollouts, unstable = [_L(S, state.K, eta_check)], [steps["probe_rollouts"] if steps else 0], False
     for n in range(iterations):
@@ -137,18 +170,23 @@ def run(S: Any, K0: Any, cfg: Any, eta_check: float, iterations: int) -> dict[st
                 "num_inner_samples",
                 "directions",
                 "common_noise",
+                "horizon",
             )
         },
     }
 
 
-def score(L: list[float], L0: float, decrease: float, rollouts: list[int], target: float) -> dict[str, Any]:
-    """The fraction of exact MAML's decrease reached at the end, and the rollouts to ``target`` of it."""
+def score(
+    L: list[float], L0: float, decrease: float, rollouts: list[int], target: float, horizon: int
+) -> dict[str, Any]:
+    """The fraction of exact MAML's decrease reached at the end, and the rollouts (and simulated
+    steps, rollouts x ``horizon``) to ``target`` of it."""
     frac = [(L0 - x) / decrease if decrease > 0 and math.isfinite(x) else -math.inf for x in L]
     first = next((i for i, f in enumerate(frac) if f >= target), None)
     return {
         "fraction": frac[-1],
         "rollouts_to_target": None if first is None else rollouts[first],
+        "steps_to_target": None if first is None else rollouts[first] * horizon,
         "iterations_to_target": first,
     }
 
@@ -190,16 +228,18 @@ def one_set(label: str, S: Any, cfg: dict[str, Any], origin: dict[str, Any]) -> 
         "decreased_every_iteration": all(b <= a for a, b in zip(exact["L"], exact["L"][1:], strict=False))
     }
     for name in cfg["methods"]:
-        fields = METHODS[name]
+        fields = dict(METHODS[name])
+        rules = {key: fields.pop(key) for key in ("horizon_tolerance", "split_budget") if key in fields}
         if name == "zo-paper" and S.d > cfg["paper_max_d"]:
             continue
         if name == "zo_hf":  # four orthogonal frames per gradient estimate
             fields = fields | {"num_meta_samples": 4 * S.d * S.k, "num_inner_samples": 4 * S.d * S.k}
-        if name == "zo_hf-v":  # eight frames (the batch-means variance has 7 degrees of freedom)
+        if name in ("zo_hf-v", "zo_hf-vl"):  # eight frames (batch-means variance: 7 degrees of freedom)
             n = 8 * S.d * S.k
             fields = fields | {"num_meta_samples": n, "num_inner_samples": n, "hvp_step": rec.r / 4}
-        out = run(S, K0, base.replace(**fields), rec.eta, cfg["iterations"])
-        row[name] = out | score(out["L"], L0, decrease, out["cumulative_rollouts"], cfg["target_fraction"])
+        out = run(S, K0, base.replace(**fields), rec.eta, cfg["iterations"], **rules)
+        rollouts, horizon = out["cumulative_rollouts"], out["config"]["horizon"]
+        row[name] = out | score(out["L"], L0, decrease, rollouts, cfg["target_fraction"], horizon)
     return row
 
 
@@ -208,7 +248,10 @@ def _sets(cfg: dict[str, Any], root_seed: int):
     ``spawn_key = (100 + size index, replicate)`` (not those bench_steps used)."""
     from experiments.bench_steps import _sets as sets
 
-    return sets(cfg, root_seed, key_offset=100)
+    only = cfg.get("only")
+    for label, S, origin in sets(cfg, root_seed, key_offset=100):
+        if only is None or label in only:
+            yield label, S, origin
 
 
 def _fmt(x: Any, spec: str = ".3g") -> str:
@@ -241,6 +284,27 @@ def table(rows: list[dict[str, Any]], methods: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
+def budget_table(rows: list[dict[str, Any]], methods: Sequence[str]) -> str:
+    """Rollouts and simulated steps (rollouts x horizon) to 90 % of exact MAML's decrease, and the
+    horizon, per method; ``x paper``: ``zo-paper``'s rollouts over the method's (where both got there)."""
+    head = f"{'set':22s} " + " ".join(f"{m + ' l':>12s} {'rollouts90':>10s} {'steps90':>9s} {'x paper':>7s}"
+                                      for m in methods)
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        if "maml" not in r:
+            continue
+        paper = (r.get("zo-paper") or {}).get("rollouts_to_target")
+        cells = []
+        for m in methods:
+            x = r.get(m) or {}
+            n = x.get("rollouts_to_target")
+            ratio = paper / n if paper and n else None
+            cells.append(f"{_fmt((x.get('config') or {}).get('horizon')):>12s} {_fmt(n):>10s} "
+                         f"{_fmt(x.get('steps_to_target')):>9s} {_fmt(ratio, '.3g'):>7s}")
+        lines.append(f"{r['set']:22s} " + " ".join(cells))
+    return "\n".join(lines)
+
+
 def plot(rows: list[dict[str, Any]], methods: Sequence[str]) -> Any:
     import matplotlib.pyplot as plt
 
@@ -269,7 +333,15 @@ def plot(rows: list[dict[str, Any]], methods: Sequence[str]) -> Any:
 def main(argv: Sequence[str] | None = None) -> int:
     from threadpoolctl import threadpool_limits
 
-    args, timer, cfg = C.start(__doc__, argv, __file__, FULL, QUICK)
+    p = C.parser(__doc__.splitlines()[0])
+    p.add_argument("--only", nargs="+", metavar="SET", help="run only the sets with these labels")
+    p.add_argument("--methods", nargs="+", choices=list(METHODS), help="these ZO runs (default: all)")
+    args = C.parse(p, argv, __file__)
+    timer, cfg = C.Timer(), dict(QUICK if args.quick else FULL)
+    if args.only:
+        cfg["only"] = list(args.only)
+    if args.methods:
+        cfg["methods"] = list(args.methods)
     rows: list[dict[str, Any]] = []
     with threadpool_limits(1):
         for label, S, origin in _sets(cfg, int(args.seed)):
@@ -291,6 +363,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "median_fraction": float(sorted(x["fraction"] for x in ran)[len(ran) // 2]) if ran else None,
         }
     print()
+    print(budget_table(rows, cfg["methods"]))
+    print()
     for m in cfg["methods"]:
         s = summary[m]
         print(
@@ -303,7 +377,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args,
         NAME,
         config=cfg | {"method_fields": METHODS},
-        data={"rows": rows, "summary": summary, "table": table(rows, cfg["methods"])},
+        data={"rows": rows, "summary": summary, "table": table(rows, cfg["methods"]),
+              "budget_table": budget_table(rows, cfg["methods"])},
         seconds=timer.seconds,
         notes="L at check's eta on the true models after each iteration; the exact diagnostics never "
         "influence the ZO iterates.",

@@ -5,19 +5,23 @@ held-out systems are further draws of the same generator (:func:`fig_heldout.tra
 Three gains, each adapted on every held-out system by 0, 1 and 3 exact steps
 ``K <- K - eta grad J_i(K)`` (:func:`lqr_meta_analysis.learning.evaluate.evaluate_adaptation`):
 
-* **ZO meta-gain**: model-free training (:func:`lqr_meta_analysis.learning.trainer.train`, one-point
-  with baseline, common random numbers and orthogonal directions, the paper's D = M = 100, the
-  certified radius and alpha) for ``iterations`` steps, one run per seed (M stays 100: with an
-  eta that matters the inner estimate must be accurate);
+* **ZO meta-gain**: model-free training (:func:`lqr_meta_analysis.learning.trainer.train`, method
+  ``zo_hf``: the Hessian-free estimator on ``frames`` orthogonal frames, ``M = D = frames dk``,
+  common random numbers, the finite-difference step ``r / 4``, the variance-aware step, and the
+  adapted-gain probe, so that no iterate leaves the domain of ``L``) for ``iterations`` steps at
+  the certified radius and the descent alpha at that eta, one run per seed;
 * **exact MAML gain**: the stationary point of the exact meta-objective with inner step eta
   (``certify.stationary.check_stationary_point``, at most ``exact_iterations`` iterations, no
   time budget, so the result does not depend on the machine's load);
 * **no-adaptation gain**: the same with eta = 0 (gradient descent on ``sum_i p_i J_i``).
 
-``eta`` is taken two ways, both from :func:`lqr_meta_analysis.certify.safe_step_sizes` at the
-start gain (what ``lqr-meta check`` reports): the *certified* recommendation (``rec.eta``) and
-half the exact one-step stability limit along ``-grad J_i`` (``rec.eta_max_at_K / 2``, not
-certified for perturbed gains, as in fig_heldout). The pooled held-out ratio
+All three start from the same gain, ``check``'s recommended start
+(:func:`lqr_meta_analysis.certify.check_meta_learnability`, quick options: the certified common
+gain of lowest mean cost ratio). ``eta`` is taken two ways, both from
+:func:`lqr_meta_analysis.certify.safe_step_sizes` at that start (what ``lqr-meta check``
+reports): the *certified* recommendation (``rec.eta``) and half the exact one-step stability
+limit along ``-grad J_i`` (``rec.eta_max_at_K / 2``, not certified for perturbed gains, as in
+fig_heldout). The pooled held-out ratio
 ``sum_i (J_i - J_i*) / sum_i J_i*`` is computed on the held-out systems every gain stabilizes;
 the ZO rows give the median and IQR over seeds.
 
@@ -43,12 +47,10 @@ FULL = {
     "etas": ["certified", "half_exact_limit"],
     "n_heldout": 20,
     "steps": [0, 1, 3],
-    "seeds": 3,
+    "seeds": 5,
     "iterations": 60,
     "exact_iterations": 1000,
-    "D": 100,
-    "M": 100,
-    "common_noise": 10,
+    "frames": 8,
     "paper_eta": 1e-5,
 }
 QUICK = {
@@ -59,23 +61,21 @@ QUICK = {
     "seeds": 2,
     "iterations": 2,
     "exact_iterations": 20,
-    "D": 6,
-    "M": 6,
-    "common_noise": 2,
+    "frames": 1,
     "paper_eta": 1e-5,
 }
 
 
-def start_gain(S: Any, rng: Any) -> Any:
+def start_gain(S: Any) -> Any:
+    """``check``'s recommended start (quick options; deterministic)."""
     import numpy as np
 
-    from lqr_meta_analysis.certify.stabilizer import certify_common_stabilizer
-    from lqr_meta_analysis.lqr import is_stabilizing
+    from lqr_meta_analysis.certify import CheckOptions, check_meta_learnability
 
-    K0 = np.zeros((S.k, S.d))
-    if all(is_stabilizing(s, K0) for s in S):
-        return K0
-    return certify_common_stabilizer(S, rng=np.random.default_rng(0)).K
+    res = check_meta_learnability(S, options=CheckOptions.quick(), rng=0)
+    if res.recommended_start is None:
+        raise RuntimeError(f"{S.name}: check recommends no start ({res.verdict})")
+    return np.asarray(res.recommended_start.gain, dtype=float)
 
 
 def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
@@ -88,20 +88,23 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
     from lqr_meta_analysis.lqr import is_stabilizing
 
     S, H = train_and_heldout(config["systems"], config["n_heldout"])
-    K0 = start_gain(S, rng)
+    K0 = start_gain(S)
     rec = safe_step_sizes(S, K0, eta=config["paper_eta"])
     eta = float(rec.eta) if config["eta_choice"] == "certified" else 0.5 * float(rec.eta_max_at_K)
     steps_alpha = safe_step_sizes(S, K0, eta=eta)
+    n = config["frames"] * S.d * S.k
     zo_cfg = TrainConfig(
-        method="zo",
+        method="zo_hf",
         iterations=config["iterations"],
         alpha=float(steps_alpha.alpha),
         eta=eta,
         radius=float(rec.r),
-        num_meta_samples=config["D"],
-        num_inner_samples=config["M"],
-        baseline=True,
-        common_noise=config["common_noise"],
+        num_meta_samples=n,
+        num_inner_samples=n,
+        hvp_step=float(rec.r) / 4,
+        variance_step=True,
+        adapted_probe=True,
+        common_noise=1000,
         directions="orthogonal",
         seed=int(rng.integers(2**31)),
     )
@@ -114,6 +117,7 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
         exact[label] = {"status": sp.status, "grad_norm": sp.grad_norm, "message": sp.message}
     steps = tuple(config["steps"])
     out: dict[str, Any] = {
+        "K0": K0,
         "eta": eta,
         "alpha": zo_cfg.alpha,
         "radius": zo_cfg.radius,
@@ -149,9 +153,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "steps",
             "iterations",
             "exact_iterations",
-            "D",
-            "M",
-            "common_noise",
+            "frames",
             "paper_eta",
         )
     }

@@ -102,7 +102,7 @@ _MATRICES = ("A", "B", "Q", "R", "Psi", "Sigma0")
 _SYSTEM_KEYS = frozenset(("name", *_MATRICES, "weight", "identification"))
 _ID_KEYS = frozenset(
     ("eps", "confidence", "samples", "noise_cov", "noise_known", "gram_min_eig", "diagnostics", "metric",
-     "gamma")
+     "gamma", "row_gamma")
 )
 _DIAG_KEYS = frozenset(ResidualDiagnostics.__dataclass_fields__)
 _TOP_KEYS = frozenset(("format", "version", "name", "systems"))
@@ -345,6 +345,11 @@ def _identification_from_json(value: Any, where: str, d: int) -> IdentificationR
     gamma = _json_number(value.get("gamma"), f"{where}.gamma", nullable=True)
     if not (math.isnan(gamma) or gamma >= 0):
         raise FileFormatError(f"{where}.gamma: must be >= 0, got {gamma!r}")
+    row_gamma = None
+    if value.get("row_gamma") is not None:
+        row_gamma = _json_matrix([value["row_gamma"]], f"{where}.row_gamma")[0]
+        if row_gamma.shape != (d,) or not np.all(row_gamma >= 0):
+            raise FileFormatError(f"{where}.row_gamma: expected {d} numbers >= 0, got {value['row_gamma']!r}")
     diagnostics = None
     diag = value.get("diagnostics")
     if diag is not None:
@@ -376,6 +381,7 @@ def _identification_from_json(value: Any, where: str, d: int) -> IdentificationR
         diagnostics=diagnostics,
         metric=metric,
         gamma=gamma,
+        row_gamma=row_gamma,
     )
 
 
@@ -397,6 +403,8 @@ def identification_to_dict(record: IdentificationRecord) -> dict[str, Any]:
     if record.metric is not None:  # the matrix ellipsoid (additive keys, written since 0.2.0)
         out["metric"] = np.asarray(record.metric).tolist()
         out["gamma"] = num(record.gamma)
+        if record.row_gamma is not None:  # the row bounds (additive key, written since 0.3.0)
+            out["row_gamma"] = np.asarray(record.row_gamma).tolist()
     dg = record.diagnostics
     if dg is not None:
         out["diagnostics"] = {

@@ -356,11 +356,11 @@ def test_methods_are_the_stages_in_cost_order():
 
     assert st.METHODS == tuple(s.method for s in st.STAGES) == (
         "pbh", "zero_gain", "slab_lp", "jury_lp", "necessary_lp", "coeff_hull", "given_gain", "search",
-        "moment_sdp", "cqlf_lmi", "dilated_lmi", "wide_search",
+        "moment_sdp", "shor_sdp", "cqlf_lmi", "dilated_lmi", "wide_search",
     )
     auto_skipped = {s.method for s in st.STAGES if s.only_without_witness}
     assert auto_skipped == {
-        "necessary_lp", "coeff_hull", "moment_sdp", "cqlf_lmi", "dilated_lmi", "wide_search",
+        "necessary_lp", "coeff_hull", "moment_sdp", "shor_sdp", "cqlf_lmi", "dilated_lmi", "wide_search",
     }
 
 

@@ -15,13 +15,24 @@ from lqr_meta_analysis.cli import main
 #: Documented exit status of ``check`` per bundled example (0 certified, 1 refuted).
 CHECK_EXIT = {"paper-1x1": 0, "paper-2x2": 0, "paper-scalar-empty": 1, "boeing747": 0, "boeing747-family": 0,
               "paper-20x10": 0, "compleib-wec": 0, "compleib-ac-transport": 0}
-#: Bundled examples that ``check`` leaves inconclusive (exit 2: nothing to prove); issue 20.
-INCONCLUSIVE = {"compleib-ac-transport3"}
+#: Bundled examples whose verdict is proved by the package's own exact re-check but has no rule in
+#: the standalone checker (no certificate file): the scaled Shor identity (``shor_sdp``, issue 20).
+PACKAGE_PROVED = {"compleib-ac-transport3": 1}
 SLOW = {"paper-20x10", "compleib-wec"}
 
 
 def test_every_bundled_example_has_a_documented_check_outcome():
-    assert set(CHECK_EXIT) | INCONCLUSIVE == set(examples.names())
+    assert set(CHECK_EXIT) | set(PACKAGE_PROVED) == set(examples.names())
+
+
+@pytest.mark.parametrize("name", sorted(PACKAGE_PROVED))
+def test_check_proves_in_the_package_and_writes_no_certificate(name, tmp_path, capsys):
+    cert, out = tmp_path / "c.json", tmp_path / "check.json"
+    code = main(["check", name, "--quick", "--certificate", str(cert), "--json", str(out)])
+    assert code == PACKAGE_PROVED[name]
+    data = json.loads(out.read_text())
+    assert data["proof"]["verdict"] == "proved" and not cert.exists()
+    assert "no certificate written" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n

@@ -241,3 +241,87 @@ def test_identification_ellipsoid_is_inscribed_in_the_ball_of_eps():
         ident = identify(x, u, confidence=0.9, noise_cov=0.04 * np.eye(2) if known else None)
         m = model_set_from_identification(ident.A, ident.B, ident.record, name="S")
         assert m.ball_radius() == pytest.approx(ident.eps, rel=1e-9)
+
+
+# ----------------------------------------------------------------------------- row-wise sets
+def _record(W, row_gamma, confidence=0.9):
+    from lqr_meta_analysis.sysid.least_squares import IdentificationRecord
+
+    rows = np.asarray(row_gamma, dtype=float)
+    return IdentificationRecord(eps=1.0, confidence=confidence, samples=100,
+                                metric=np.asarray(W, dtype=float), gamma=float(rows.sum()), row_gamma=rows)
+
+
+def test_row_wise_set_closed_form():
+    """``beta = (1, 0.1)``, ``W = I``. With ``p`` proportional to ``beta``, ``C = (sum beta)
+    diag(beta)``, and the error whose rows are ``beta_j u`` (``||u|| = 1``: every row bound active,
+    rows aligned: Cauchy-Schwarz is tight) lies on the boundary: ``C - E E^T = (sum beta)
+    diag(beta) - beta beta^T`` is singular, its null vector ``(1, 1)``. ``p = beta^2 / gamma``
+    is the isotropic set; an error with ``e_2^T W e_2 = gamma > beta_2^2`` (violating the row
+    bound, so outside the event) is in the isotropic set but not in the row-wise one."""
+    beta = np.array([1.0, 0.1])
+    rec = _record(np.eye(3), beta**2)
+    Th = np.array([[0.5, 0.0, 1.0], [0.0, 0.5, 1.0]])
+    rows = model_set_from_identification(Th[:, :2], Th[:, 2:], rec, name="S", row_weights=beta)
+    np.testing.assert_allclose(rows.C, beta.sum() * np.diag(beta), rtol=1e-15)
+    u = np.array([0.6, 0.0, 0.8])
+    E = np.outer(beta, u)
+    S = rows.C - E @ E.T
+    w, V = np.linalg.eigh(S)
+    assert abs(w[0]) < 1e-14 and w[1] > 0.1
+    np.testing.assert_allclose(abs(V[:, 0]), np.full(2, 2**-0.5), atol=1e-12)
+    assert rows.contains(Th[:, :2] + E[:, :2], Th[:, 2:] + E[:, 2:])
+    E_out = 1.01 * E
+    assert not rows.contains(Th[:, :2] + E_out[:, :2], Th[:, 2:] + E_out[:, 2:])
+    iso = model_set_from_identification(Th[:, :2], Th[:, 2:], rec, name="S")
+    same = model_set_from_identification(Th[:, :2], Th[:, 2:], rec, name="S", row_weights=beta**2)
+    np.testing.assert_allclose(iso.C, 1.01 * np.eye(2), rtol=1e-15)
+    np.testing.assert_allclose(same.C, iso.C, rtol=1e-15)
+    E2 = np.outer([0.0, np.sqrt(1.01)], u)
+    assert iso.contains(Th[:, :2] + E2[:, :2], Th[:, 2:] + E2[:, 2:])
+    assert not rows.contains(Th[:, :2] + E2[:, :2], Th[:, 2:] + E2[:, 2:])
+
+
+def test_row_wise_sets_cover_the_true_system():
+    """The row-wise sets hold on the event of the row bounds, with probability >= 1 - delta: over
+    100 data sets at delta = 0.1 (known, strongly anisotropic noise ``Psi = diag(0.04, 4e-6)``)
+    the true [A, B] is outside some row bound at most 20 times (binomial(100, 0.1) exceeds 20
+    with probability < 1e-3; the bound is conservative, so few or none are expected). Whenever
+    every row bound holds, every row-wise set contains the truth (the containment is
+    deterministic on the event); and the well-measured row's size is far below ``gamma``."""
+    import scipy.stats
+
+    assert scipy.stats.binom.sf(20, 100, 0.1) < 1e-3
+    rng = np.random.default_rng(12)
+    Psi = np.diag([0.04, 4e-6])
+    misses = 0
+    for _ in range(100):
+        N, L = 4, 25
+        x = np.zeros((N, L + 1, 2))
+        u = np.zeros((N, L, 1))
+        for t in range(L):
+            u[:, t] = -x[:, t] @ K0.T + rng.standard_normal((N, 1))
+            x[:, t + 1] = x[:, t] @ A2.T + u[:, t] @ B2.T + rng.multivariate_normal(np.zeros(2), Psi, N)
+        ident = identify(x, u, confidence=0.9, noise_cov=Psi)
+        rec, Th = ident.record, np.hstack([ident.A, ident.B])
+        E = Th - np.hstack([A2, B2])
+        on_event = bool(np.all(np.einsum("ji,ik,jk->j", E, rec.metric, E) <= rec.row_gamma))
+        misses += not on_event
+        for p in (np.sqrt(rec.row_gamma), np.ones(2), [0.3, 0.7]):
+            m = model_set_from_identification(Th[:, :2], Th[:, 2:], rec, name="S", row_weights=p)
+            assert m.contains(A2, B2) or not on_event
+            assert m.C[1, 1] < 0.05 * rec.gamma
+    assert misses <= 20
+
+
+def test_row_weights_bad_input_is_named():
+    rec = _record(np.eye(3), [1.0, 0.01])
+    with pytest.raises(ValidationError, match="system 'S': row_weights must be 2 positive"):
+        model_set_from_identification(np.eye(2), np.ones((2, 1)), rec, name="S", row_weights=[1.0, 0.0])
+    with pytest.raises(ValidationError, match="system 'S': row_weights must be 2 positive"):
+        model_set_from_identification(np.eye(2), np.ones((2, 1)), rec, name="S", row_weights=[1.0])
+    from dataclasses import replace
+
+    with pytest.raises(ValidationError, match="system 'S': the identification record has no row bounds"):
+        model_set_from_identification(np.eye(2), np.ones((2, 1)), replace(rec, row_gamma=None), name="S",
+                                      row_weights=[1.0, 1.0])

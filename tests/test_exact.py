@@ -134,8 +134,10 @@ def test_near_boundary_uncontrollable_mode(sign):
     c = certify_common_stabilizer(S, rng=0)
     if sign > 0:
         assert c.status == "refuted" and c.proved
-    else:  # the float PBH flags the mode; the exact test clears it, and nothing is proved
-        assert c.status == "inconclusive" and c.proof is None, c.message
+    else:  # the float PBH flags the mode; the exact test clears it; A itself is stable (rho = r < 1),
+        # too close to 1 for the numpy margins, so the Jury LP's exact witness proves it (issue 20)
+        assert c.status == "certified" and c.proved and c.exact_witness, c.message
+        assert c.proof.block["kind"] == "schur_cohn"
         assert "exactly" in c.attempts[0].message and c.attempts[0].status == "inconclusive"
 
 

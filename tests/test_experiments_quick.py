@@ -380,6 +380,7 @@ def test_fig1_20x10_steps_are_certified_and_curves_are_exact_ratios(tmp_path):
 
 def test_meta_benefit_rows_are_the_package_adaptation_ratios(tmp_path):
     from experiments.fig_heldout import train_and_heldout
+    from experiments.fig_meta_benefit import start_gain
     from lqr_meta_analysis.certify import safe_step_sizes
     from lqr_meta_analysis.learning.evaluate import evaluate_adaptation
     from lqr_meta_analysis.systems import SystemSet
@@ -387,7 +388,10 @@ def test_meta_benefit_rows_are_the_package_adaptation_ratios(tmp_path):
     rec = run("fig_meta_benefit", tmp_path)
     for t in rec["data"]["table"]:
         S, H = train_and_heldout(t["systems"], rec["config"]["n_heldout"])
-        rs = safe_step_sizes(S, np.zeros((S.k, S.d)), eta=rec["config"]["paper_eta"])
+        K0 = start_gain(S)  # check's recommended start, the same for every seed
+        for r in t["runs"]:
+            np.testing.assert_array_equal(np.array(r["K0"]), K0)
+        rs = safe_step_sizes(S, K0, eta=rec["config"]["paper_eta"])
         if t["eta_choice"] == "half_exact_limit":
             assert t["eta"] == pytest.approx(0.5 * rs.eta_max_at_K, rel=RTOL)
         Hc = SystemSet([s for s in H if s.label in t["heldout_common"]])

@@ -16,6 +16,7 @@ import pytest
 
 from lqr_meta_analysis import examples, lqr, maml
 from lqr_meta_analysis.errors import ValidationError
+from lqr_meta_analysis.learning import hessian_free as hf
 from lqr_meta_analysis.learning.hessian_free import (
     estimate_hessian_vector_product,
     estimate_meta_gradient_hf,
@@ -171,3 +172,62 @@ def test_bad_input_is_refused_with_one_line() -> None:
         estimate_meta_gradient_hf(S, K0, eta=1e-5, hvp_step=0.0)
     with pytest.raises(ValidationError, match="K has shape"):
         estimate_meta_gradient_hf(S, np.zeros((3, 2)), eta=1e-5)
+
+
+def test_frames_are_signed_copies_of_one_haar_frame_and_their_sums_are_the_generic_ones() -> None:
+    """Every block of dk directions is the member's frame with its columns' signs redrawn, so
+    orthonormal at radius r (U U^T = r^2 I); the mean and variance from the per-block products
+    equal those of the generic per-direction code (_weighted_mean, _mean_variance), with
+    partial blocks, diverged terms, shared and unshared paths."""
+    s, opts = S[0], EstimatorOptions(directions="orthogonal", radius=0.1)
+    rng = np.random.default_rng(0)
+    base = hf._base_frame(s, opts, rng)
+    for n, G in ((10, 1000), (12, 2), (7, 0)):
+        V, signs = hf._directions(s, n, opts, base, rng)
+        for b in range(0, n - 3, 4):
+            F = V[b : b + 4].reshape(4, 4)
+            assert np.allclose(F @ F.T, 0.01 * np.eye(4))
+            assert np.allclose(np.abs(F), np.abs(base.reshape(4, 4)))
+        coef, ok = rng.standard_normal(n), rng.random(n) > 0.2
+        block = np.arange(n) // 4
+        groups = block % G if G else block
+        fast = hf._mean_and_variance(coef, ok, V, groups, signs, base)
+        slow = hf._mean_and_variance(coef, ok, V, groups, None, None)
+        assert np.allclose(fast[0], slow[0], rtol=1e-12, atol=0) and fast[1] == slow[1]
+        assert fast[2] == pytest.approx(slow[2], rel=1e-12)
+
+
+def test_stationary_estimate_has_no_finite_horizon_bias() -> None:
+    """Horizon l = 40 on two systems (rho(A) = 0.9 and 0.73, Sigma0 = I): the mean of N = 150
+    plain estimates misses the ergodic meta-gradient by the start transient (13 %, about 4.5
+    standard errors per entry: the test requires 3), the stationary one (late window + path
+    control variate) is within Z_SIGMA standard errors per entry and within 8 % (the late
+    window's own transient, rho^(2 l / 2) ~ 1.5 %, and the control's O(1/P) bias)."""
+    N, eta = 150, 1.7e-5
+    T = S[2:4]
+    G = maml.meta_gradient(T, K0, eta)
+    kw = {"num_meta_samples": 40, "num_inner_samples": 4, "radius": 0.05, "horizon": 40}
+    means = {}
+    for stationary in (False, True):
+        est = np.array(
+            [
+                estimate_meta_gradient_hf(T, K0, eta=eta, rng=q, stationary=stationary, **kw).gradient
+                for q in range(N)
+            ]
+        )
+        se = est.std(axis=0, ddof=1) / np.sqrt(N)
+        means[stationary] = (est.mean(axis=0), se)
+    plain, st = means[False], means[True]
+    assert np.all(np.abs(plain[0] - G) > 3 * plain[1])
+    assert np.all(np.abs(st[0] - G) < Z_SIGMA * st[1])
+    assert rel(st[0], G) < 0.08 < rel(plain[0], G)
+
+
+def test_stationary_rollout_count_and_options() -> None:
+    opts = EstimatorOptions(num_meta_samples=10, num_inner_samples=4, radius=0.05, **hf.HF_DEFAULTS)
+    est = estimate_meta_gradient_hf(S, K0, eta=1e-5, options=opts, rng=3, stationary=True)
+    # 3 (4 + 1) + (10 + 3) + ceil(sqrt(5) 3) = 7 centres of the control mean
+    assert hf_rollouts_per_task(opts, 2, 2, stationary=True) == 3 * 5 + 13 + 7
+    assert est.rollouts == len(S) * (3 * 5 + 13 + 7) and np.all(np.isfinite(est.gradient))
+    with pytest.raises(ValidationError, match="stationary=True needs variant='baseline_subtracted'"):
+        estimate_meta_gradient_hf(S, K0, eta=1e-5, variant="two_point", stationary=True)

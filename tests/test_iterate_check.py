@@ -248,3 +248,60 @@ def test_bad_input_is_named():
         check_iterate(T, K_GOOD, 0, DataLedger.empty(T), cfg, rng=0, fallback="maybe")
     with pytest.raises(ValidationError, match="gain"):
         check_iterate(T, np.zeros((2, 2)), 0, DataLedger.empty(T), cfg, rng=0)
+
+
+def test_a_well_measured_row_lets_the_row_wise_set_certify():
+    """The linearized lagged pendulum LP5-0 (``x_0 ~ N(0, Psi)``, ``Psi = diag(1e-6, 1e-4, 1e-4)``:
+    the first row 100x better measured) at ``K0``, from 64 x 200 transitions: the isotropic set
+    ``gamma I`` of the same identification does not certify ``K0`` (the SDP finds no Lyapunov
+    matrix), the row-wise set does, with the same confidence. Checked against the truth: the set
+    contains the true ``[A, B]`` (fails with probability <= delta_0 = 0.025), and every model on
+    its boundary sampled (``Theta_hat + C^{1/2} F W^{-1/2}``, ``||F||_2 = 1``) is stabilized."""
+    from lqr_meta_analysis.certify.ellipsoid import certify_gain_from_data, model_set_from_identification
+    from lqr_meta_analysis.examples import lagged_pendulum as lp
+    from lqr_meta_analysis.learning.ledger import task_identification
+
+    s0 = lp.linearized()[0]
+    Psi = np.diag(np.square(lp.NOISE_STD))
+    s = lm.LQRSystem(s0.A, s0.B, s0.Q, s0.R, Psi, Psi, name="LP")
+    T = as_task_set([s])
+    ledger = DataLedger.empty(T)
+    check = check_iterate(T, lp.K0, 0, ledger, lm.TrainConfig(probe_rollouts=64), rng=0)
+    assert check.status == "certified", check.statement
+    assert "row-wise sets for ['LP']" in check.statement and check.confidence == pytest.approx(0.975)
+    rows = check.model_sets[0]
+    assert rows.C[0, 0] < 0.05 * rows.C[1, 1] and rows.contains(s.A, s.B)
+    ident = task_identification(commit(ledger, check).data[0], 3, confidence=1 - iterate_delta(0, 0.95))
+    assert ident is not None and rows.confidence == ident.record.confidence
+    iso = model_set_from_identification(ident.A, ident.B, ident.record, name="LP")
+    np.testing.assert_allclose(rows.Theta_hat, iso.Theta_hat, rtol=1e-12)
+    assert certify_gain_from_data([iso], lp.K0, prove=False).status == "inconclusive"
+    rng = np.random.default_rng(1)
+    Ci = scipy.linalg.sqrtm(rows.C).real
+    Wi = np.linalg.inv(scipy.linalg.sqrtm(rows.W).real)
+    for _ in range(200):
+        F = rng.standard_normal((3, 4))
+        Th = rows.Theta_hat + Ci @ (F / np.linalg.norm(F, 2)) @ Wi
+        assert max(abs(np.linalg.eigvals(Th[:, :3] - Th[:, 3:] @ lp.K0))) < 1
+
+
+def test_the_final_check_pools_the_ledger_at_the_rest_of_the_budget():
+    """After checks 0 .. 2 the final check spends ``sum_{m >= 3} delta_m = 0.05 / 4`` (so all four
+    fail together with probability <= 0.05) on the ledger's data plus 100 x 50 fresh transitions
+    a task."""
+    from lqr_meta_analysis.learning.iterate_check import certify_final_gain, remaining_delta
+
+    T = as_task_set([_task("a"), _task("b")])
+    ledger, cfg = DataLedger.empty(T), lm.TrainConfig()
+    for n in range(3):
+        ledger = commit(ledger, check_iterate(T, K_GOOD, n, ledger, cfg, rng=n))
+    final = certify_final_gain(T, K_GOOD, ledger, cfg, rng=7)
+    assert sum(iterate_delta(n, 0.95) for n in range(3)) + remaining_delta(3, 0.95) == pytest.approx(0.05)
+    assert final.n == 3 and final.confidence == pytest.approx(1 - 0.05 / 4, rel=1e-15)
+    assert final.status == "certified", final.statement
+    assert final.transitions == (3 * 16 * 200 + 100 * 50,) * 2
+    assert "(final check 3, delta = 0.0125: the rest of the run's budget;" in final.statement
+    assert "100 rollouts x 50 steps per task this check" in final.statement
+    assert all(m.contains(A, B) for m in final.model_sets)
+    with pytest.raises(ValidationError, match="check index n must be an integer >= 0"):
+        remaining_delta(-1, 0.95)

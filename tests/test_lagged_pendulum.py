@@ -1,54 +1,19 @@
-"""The lagged, saturating pendulum family: exact Jacobians, the start gain, the slow failure mode."""
+"""The lagged, saturating pendulum family: saturation, the start gain, the slow failure mode (the
+Jacobians, seeds and tasks with the other step family: tests/test_examples_step_families.py)."""
 
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from lqr_meta_analysis import cost, optimal_cost, spectral_radius
 from lqr_meta_analysis.cli import main
 from lqr_meta_analysis.examples import lagged_pendulum as lp
 from lqr_meta_analysis.io import load_systems, save_gain
 from lqr_meta_analysis.learning.trainer import probe_stability
-from lqr_meta_analysis.tasks.adapters import StepFunctionTask
 
-#: Central differences of a smooth step with h = 1e-6: truncation ~h^2 |f'''| <= 1e-10, rounding
-#: ~eps/h ~ 1e-10; 1e-8 leaves a factor 100.
-FD_TOL = 1e-8
 ENTRY = "lqr_meta_analysis.examples.lagged_pendulum"
-
-
-def _jacobian(p: lp.LaggedPendulum, h: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """Central differences of the noiseless step at x = 0, u = 0."""
-    z = np.zeros(4)
-    cols = []
-    for j in range(4):
-        e = np.zeros(4)
-        e[j] = h
-        plus, minus = z + e, z - e
-        f = lp.step(p, np.stack([plus[:3], minus[:3]]), np.stack([plus[3:], minus[3:]]))
-        cols.append((f[0] - f[1]) / (2 * h))
-    J = np.stack(cols, axis=1)
-    return J[:, :3], J[:, 3:]
-
-
-@pytest.mark.parametrize("p", lp.TRAIN + lp.HELDOUT, ids=lambda p: p.name)
-def test_linearization_is_the_jacobian_of_the_step(p):
-    S = lp.linearized([p])
-    A, B = _jacobian(p)
-    np.testing.assert_allclose(S[0].A, A, rtol=0, atol=FD_TOL)
-    np.testing.assert_allclose(S[0].B, B, rtol=0, atol=FD_TOL)
-    np.testing.assert_array_equal(lp.step(p, np.zeros((1, 3)), np.zeros((1, 1))), np.zeros((1, 3)))
-
-
-def test_linearization_sees_the_change_of_a_parameter():
-    """The Jacobian test is not vacuous: a pendulum 10 % longer has a different Jacobian."""
-    p = lp.TRAIN[0]
-    A_long, _ = _jacobian(replace(p, l=1.1 * p.l))
-    assert np.max(np.abs(lp.linearized([p])[0].A - A_long)) > 100 * FD_TOL
 
 
 def test_actuator_saturates():
@@ -58,33 +23,6 @@ def test_actuator_saturates():
     nxt = lp.step(p, x, np.array([[1e6], [-1e6]]))
     a = np.exp(-lp.DT / p.T)
     np.testing.assert_allclose(nxt[:, 2], [(1 - a) * lp.U_MAX, -(1 - a) * lp.U_MAX], rtol=1e-15)
-
-
-def test_family_is_seeded_and_within_its_ranges():
-    assert lp.family(5, seed=5) == lp.TRAIN
-    assert lp.family(5, seed=7) != lp.TRAIN
-    names = [p.name for p in lp.TRAIN + lp.HELDOUT]
-    assert len(set(names)) == len(names) == 8
-    for p in lp.TRAIN + lp.HELDOUT:
-        for key, (lo, hi) in lp.RANGES.items():
-            assert lo <= getattr(p, key) <= hi
-
-
-def test_tasks_are_step_function_tasks():
-    for make, params in ((lp.tasks, lp.TRAIN), (lp.heldout, lp.HELDOUT)):
-        T = make()
-        assert all(isinstance(t, StepFunctionTask) and (t.d, t.k) == (3, 1) for t in T)
-        assert [t.name for t in T] == [p.name for p in params]
-    S = lp.linearized()
-    assert (S.d, S.k, len(S)) == (3, 1, 5) and list(S.names) == [p.name for p in lp.TRAIN]
-
-
-def test_same_seed_same_rollouts():
-    t = lp.tasks()[1]
-    K = np.broadcast_to(lp.K0, (4, 1, 3))
-    a = t.rollout_costs(K, horizon=30, rng=3).costs
-    np.testing.assert_array_equal(a, t.rollout_costs(K, horizon=30, rng=3).costs)
-    assert not np.array_equal(a, t.rollout_costs(K, horizon=30, rng=4).costs)
 
 
 def test_start_gain_stabilizes_every_linearization_with_room_to_improve():

@@ -77,6 +77,7 @@ LAYERS: dict[str, int] = {
     "sysid": 1,
     "sysid.least_squares": 1,
     "tasks": 2,
+    "examples._family": 2,
     "examples.pendulum": 2,
     "examples.lagged_pendulum": 2,
     "examples.magnetic_bearing": 2,

@@ -15,6 +15,7 @@ from lqr_meta_analysis.certify._radii import (
     sigma_max_at,
 )
 from lqr_meta_analysis.certify.lemma1 import _paper_radii, safe_step_sizes, step_radii
+from lqr_meta_analysis.generate import similar_systems
 from lqr_meta_analysis.systems import LQRSystem, SystemSet
 
 #: python-control's norm(sys, 'inf') is accurate to about 1e-6 relative (observed), ours to 1e-9.
@@ -206,6 +207,20 @@ def test_step_radii_singular_Q_reports_nan():
     assert math.isnan(rad.paper_radius) and math.isnan(rad.fazel_radius)
     assert rad.small_gain_radius > 0 and any("sigma_min(Q) = 0" in n for n in rad.notes)
     assert rad.to_dict()["paper_radius"] is None
+
+
+def test_step_radii_without_the_real_radius_keeps_every_other_radius():
+    """``real=False`` skips only Qiu's estimate: every other radius is the same number."""
+    s = similar_systems(4, 2, 1, spread=0.25, rng=7)[0]
+    K = np.zeros((2, 4))
+    V = -lqr.evaluate(s, K).gradient
+    full, lean = step_radii(s, K, direction=V), step_radii(s, K, direction=V, real=False)
+    assert full.real_stability_radius > 0 and math.isnan(lean.real_stability_radius)
+    for name in ("rho", "paper_radius", "fazel_radius", "small_gain_radius", "hinf_lower", "hinf_upper",
+                 "directional_radius", "direction_norm"):
+        assert getattr(lean, name) == getattr(full, name), name
+    assert any("real stability radius not computed" in n for n in lean.notes)
+    assert math.isnan(lean.conservativeness["small_gain_over_real"])
 
 
 def test_step_radii_not_stabilizing_is_a_status():

@@ -1,12 +1,11 @@
-"""The magnetic-bearing family: exact Jacobians, the start gain, the slow failure mode, the data check."""
+"""The magnetic-bearing family: the force, the start gain, the slow failure mode, the data check (the
+Jacobians, seeds and tasks with the other step family: tests/test_examples_step_families.py)."""
 
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from lqr_meta_analysis import cost, optimal_cost, spectral_radius
 from lqr_meta_analysis.cli import main
@@ -16,45 +15,10 @@ from lqr_meta_analysis.learning.config import TrainConfig
 from lqr_meta_analysis.learning.iterate_check import DataLedger, check_iterate
 from lqr_meta_analysis.learning.trainer import probe_stability
 from lqr_meta_analysis.tasks import as_task_set
-from lqr_meta_analysis.tasks.adapters import StepFunctionTask
 
-#: Central differences of the smooth sampled map with h = 1e-6: truncation ~h^2 |f'''| (measured
-#: 7e-9 at h = 1e-4 and 7e-11 at 1e-5: the h^2 law of an exact Jacobian) plus rounding ~eps/h
-#: ~ 1e-10; 1e-8 leaves a factor 100.
-FD_TOL = 1e-8
 ENTRY = "lqr_meta_analysis.examples.magnetic_bearing"
 #: The data check's excitation on this family (the benchmark's choice, made on seed 0).
 CHECK = TrainConfig(check_input_noise=0.2)
-
-
-def _jacobian(p: mb.MagneticBearing, h: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """Central differences of the noiseless sampled map at x = 0, u = 0."""
-    cols = []
-    for j in range(4):
-        e = np.zeros(4)
-        e[j] = h
-        f = mb.step(p, np.stack([e[:3], -e[:3]]), np.stack([e[3:], -e[3:]]))
-        cols.append((f[0] - f[1]) / (2 * h))
-    J = np.stack(cols, axis=1)
-    return J[:, :3], J[:, 3:]
-
-
-@pytest.mark.parametrize("p", mb.TRAIN + mb.HELDOUT, ids=lambda p: p.name)
-def test_linearization_is_the_jacobian_of_the_sampled_map(p):
-    S = mb.linearized([p])
-    A, B = _jacobian(p)
-    np.testing.assert_allclose(S[0].A, A, rtol=0, atol=FD_TOL)
-    np.testing.assert_allclose(S[0].B, B, rtol=0, atol=FD_TOL)
-    np.testing.assert_array_equal(mb.step(p, np.zeros((1, 3)), np.zeros((1, 1))), np.zeros((1, 3)))
-
-
-@pytest.mark.parametrize("key", sorted(mb.RANGES))
-def test_linearization_sees_the_change_of_each_parameter(key):
-    """The Jacobian test is not vacuous: each parameter 10 % larger changes the Jacobian."""
-    p = mb.TRAIN[0]
-    A, B = _jacobian(replace(p, **{key: 1.1 * getattr(p, key)}))
-    S = mb.linearized([p])[0]
-    assert max(np.max(np.abs(S.A - A)), np.max(np.abs(S.B - B))) > 100 * FD_TOL
 
 
 def test_the_force_is_odd_and_stiffens_away_from_the_centre():
@@ -79,33 +43,6 @@ def test_amplifier_saturates_and_retainer_bearing_stops_the_rotor():
     np.testing.assert_allclose(nxt[:, 2], [(1 - a_n) * mb.I_MAX, -(1 - a_n) * mb.I_MAX], rtol=1e-12)
     down = mb.step(p, np.array([[0.45, 1.0, 0.0], [-0.45, -1.0, 0.0]]), np.zeros((2, 1)))
     np.testing.assert_array_equal(down[:, :2], [[mb.Y_TOUCHDOWN, 0.0], [-mb.Y_TOUCHDOWN, 0.0]])
-
-
-def test_family_is_seeded_and_within_its_ranges():
-    assert mb.family(5, seed=11) == mb.TRAIN
-    assert mb.family(5, seed=13) != mb.TRAIN
-    names = [p.name for p in mb.TRAIN + mb.HELDOUT]
-    assert len(set(names)) == len(names) == 8
-    for p in mb.TRAIN + mb.HELDOUT:
-        for key, (lo, hi) in mb.RANGES.items():
-            assert lo <= getattr(p, key) <= hi
-
-
-def test_tasks_are_step_function_tasks():
-    for make, params in ((mb.tasks, mb.TRAIN), (mb.heldout, mb.HELDOUT)):
-        T = make()
-        assert all(isinstance(t, StepFunctionTask) and (t.d, t.k) == (3, 1) for t in T)
-        assert [t.name for t in T] == [p.name for p in params]
-    S = mb.linearized()
-    assert (S.d, S.k, len(S)) == (3, 1, 5) and list(S.names) == [p.name for p in mb.TRAIN]
-
-
-def test_same_seed_same_rollouts():
-    t = mb.tasks()[1]
-    K = np.broadcast_to(mb.K0, (4, 1, 3))
-    a = t.rollout_costs(K, horizon=30, rng=3).costs
-    np.testing.assert_array_equal(a, t.rollout_costs(K, horizon=30, rng=3).costs)
-    assert not np.array_equal(a, t.rollout_costs(K, horizon=30, rng=4).costs)
 
 
 def test_start_gain_stabilizes_every_linearization_with_room_to_improve():

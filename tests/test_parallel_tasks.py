@@ -311,9 +311,10 @@ def test_a_dead_worker_is_reported_and_the_pool_restarts(procs):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="flaky: the workers were still alive after the interrupt in one CI "
-                   "run and when run alone (open problem, in the session note)")
 def test_keyboard_interrupt_terminates_the_workers(procs, monkeypatch):
+    """When the interrupt reaches the caller, every worker has exited and been reaped: no join
+    here (the executor's manager thread reaps workers too; a join in this thread could return
+    while is_alive() still read True, the race that once made this test flaky)."""
     procs["lin"].rollout_costs(_gains(), horizon=5, rng=0)  # workers up
     workers = list(procs["lin"].pool._res.executor._processes.values())
     assert workers and all(p.is_alive() for p in workers)
@@ -324,8 +325,6 @@ def test_keyboard_interrupt_terminates_the_workers(procs, monkeypatch):
     monkeypatch.setattr(parallel, "wait", interrupted)
     with pytest.raises(KeyboardInterrupt):
         procs["lin"].rollout_costs(_gains(), horizon=5, rng=0)
-    for p in workers:  # terminate() signals; the process exits a moment later (slow under load)
-        p.join(timeout=30)
     assert not any(p.is_alive() for p in workers) and procs["lin"].pool._res.executor is None
     monkeypatch.undo()
     assert _same_costs(

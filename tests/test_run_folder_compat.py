@@ -112,6 +112,9 @@ def test_a_v0_1_check_json_is_rendered_and_the_check_writes_the_same_json(tmp_pa
     for doc in (old, new):
         doc.pop("recommended")
         doc["lemma1"].pop("step_sizes")
+    # a stage added since 0.2 (issue 20: the Shor relaxation, k = 1 and d >= 3), skipped here
+    assert [m["status"] for m in new["methods"] if m["method"] == "shor_sdp"] == ["skipped"]
+    new["methods"] = [m for m in new["methods"] if m["method"] != "shor_sdp"]
     _drop_added(new, old, {"recommended_start", "limits", "time_limit", "stopped_by", "max_iter",
                            "evaluations", "stopped"})
     assert _without_times(new) == _without_times(old)

@@ -121,6 +121,20 @@ def test_start_is_certified_and_not_worse_than_the_witness(name):
     assert start.work["cost_descent_iterations"] <= start_gain.COST_DESCENT_ITERATIONS
 
 
+def test_steps_at_a_new_start_are_those_of_safe_step_sizes():
+    """The start's steps skip only the real stability radius (reported, not used): every step and
+    limit is the number ``safe_step_sizes`` gives at the same gain with all radii."""
+    S = examples.load("paper-2x2")
+    start = recommend_start(S, certify_common_stabilizer(S, rng=0), eta=1e-5)
+    assert start.source != "witness" and start.work["step_size_runs"] == 1
+    full = safe_step_sizes(S, start.gain, eta=1e-5)
+    for name in ("r", "eta", "alpha", "r_max", "eta_max", "alpha_max", "alpha_curvature", "eta_curvature"):
+        assert getattr(start.steps, name) == getattr(full, name), name
+    assert start.steps.descent == full.descent
+    assert all(np.isnan(p["real_stability_radius"]) for p in start.steps.per_system)
+    assert all(p["real_stability_radius"] > 0 for p in full.per_system)
+
+
 def test_destabilizing_stationary_point_is_rejected():
     S = _identical()
     witness = certify_common_stabilizer(S, rng=0)

@@ -56,6 +56,12 @@ def test_bad_tolerance():
         check_stationary_point([LQRSystem([[0.9]], [[1.0]])], [[0.0]], 0.01, tol=0.0)
 
 
+@pytest.mark.parametrize("eta", [-1e-3, float("nan")])
+def test_bad_inner_step(eta):
+    with pytest.raises(ValueError, match="inner step eta"):
+        check_stationary_point([LQRSystem([[0.9]], [[1.0]])], [[0.0]], eta)
+
+
 def test_from_certified_witness_on_paper_2x2():
     from lqr_meta_analysis import examples
     from lqr_meta_analysis.certify import certify_common_stabilizer

@@ -155,7 +155,14 @@ def test_meta_point_is_maml_objective_and_gradient():
         assert p is not None
         assert p.L == pytest.approx(maml.meta_objective(S, K, eta), rel=1e-14)
         np.testing.assert_allclose(p.g, maml.meta_gradient(S, K, eta), rtol=1e-13, atol=0)
+        # the adapted closed loops (reused by the stationary-point descent) are at K - eta grad J_i(K)
+        for s, cl in zip(S, p.adapted, strict=True):
+            Kp = K - eta * lqr.gradient(s, K)
+            np.testing.assert_array_equal(cl.K, Kp)
+            assert cl.cost == pytest.approx(lqr.cost(s, Kp), rel=1e-14)
     assert lemma1._meta_point(S, 50 * np.ones((2, 3)), 1e-4) is None
+    with pytest.raises(NotStabilizingError, match="adapted gain"):  # K stabilizes, an adapted gain not
+        lemma1._meta_point_or_raise(S, K, 1e3)
 
 
 def test_hessian_max_is_the_largest_eigenvalue_of_the_fd_hessian(issue_case):

@@ -2,24 +2,30 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
 import numpy as np
 import pytest
 
-from lqr_meta_analysis import examples, maml
+from lqr_meta_analysis import examples, lqr, maml
 from lqr_meta_analysis.certify.lemma1 import DESCENT_GAMMA, safe_step_sizes
 from lqr_meta_analysis.errors import ValidationError
 from lqr_meta_analysis.generate import similar_systems
 from lqr_meta_analysis.learning import TrainConfig, estimate_meta_gradient
 from lqr_meta_analysis.learning.steps import (
     AUTO_GAMMA,
+    HORIZON_TOLERANCE,
     INNER_DISPLACEMENT,
     TRUST_RTOL,
     ProbeOptions,
+    choose_horizon,
     choose_steps,
+    hf_sample_sizes,
+    horizon_bias_bound,
     norm_test_sample_size,
+    rollout_horizon,
     rollouts_per_iteration,
     trust_step,
     variance_aware_step,
@@ -253,7 +259,7 @@ def test_choose_steps_model_free_rules(zo2_choice):
     assert ch.rollouts_per_iteration == cost <= rollouts_per_iteration(TrainConfig(method="zo2")
                                                                        .estimator_options(), 5)
     assert set(ch.why) == {"models", "radius", "eta", "alpha", "num_meta_samples", "num_inner_samples",
-                           "trust_fraction"}
+                           "trust_fraction", "horizon"}
     assert all("\n" not in line for line in ch.why.values())
 
 
@@ -333,3 +339,99 @@ def test_choose_steps_without_trajectories_keeps_the_configured_steps(paper2x2):
     assert cfg.eta**2 * ch.inner_trace_variance / M <= bound < cfg.eta**2 * ch.inner_trace_variance / (M - 1)
     assert ch.num_meta_samples == norm_test_sample_size(
         ch.per_sample_trace_variance, ch.grad_norm, theta=0.5, minimum=10, maximum=10_000)
+
+
+# ------------------------------------------------------------------------------------- the horizon
+
+
+def test_rollout_horizon_closed_form_and_bounds():
+    """l = ceil((1 + rho^2) / (tol (1 - rho^2))) at the slowest closed loop, within [minimum, maximum]."""
+    slow, fast = LQRSystem([[0.9]], [[1.0]]), LQRSystem([[0.5]], [[1.0]])
+    assert rollout_horizon([slow], [[0.0]], minimum=1) == 96  # 1.81 / (0.1 x 0.19) = 95.26
+    assert rollout_horizon([fast, slow], [[0.0]], minimum=1) == 96  # the slowest loop decides
+    assert rollout_horizon([fast], [[0.0]], minimum=1) == math.ceil(1.25 / (HORIZON_TOLERANCE * 0.75))
+    assert rollout_horizon([slow], [[0.0]], tolerance=0.01, minimum=1) == 953
+    assert rollout_horizon([fast], [[0.0]]) == 50  # the paper's l is the floor
+    assert rollout_horizon([slow], [[0.0]], minimum=1, maximum=60) == 60
+    assert horizon_bias_bound(0.9, 96) <= HORIZON_TOLERANCE < horizon_bias_bound(0.9, 95)
+    with pytest.raises(ValidationError, match="does not stabilize"):
+        rollout_horizon([LQRSystem([[1.1]], [[1.0]])], [[0.0]])
+    with pytest.raises(ValidationError, match="above"):
+        rollout_horizon([slow], [[0.0]], minimum=10, maximum=5)
+    with pytest.raises(ValidationError, match="rho"):
+        horizon_bias_bound(1.0, 50)
+
+
+@pytest.mark.parametrize("sigma0", [1e-9, 0.5, 1.0])
+def test_horizon_bias_bound_bounds_the_exact_gradient_bias(sigma0):
+    """Scalar a = 0.9 at K = 0 (fixed stage weight), 0 < Sigma0 <= Psi: the relative error of the
+    gradient of the exact l-step mean cost (central difference of lqr.expected_rollout_cost) against
+    the ergodic gradient is at most the bound, and within 15 % of it (tight as Sigma0 -> 0)."""
+    s = LQRSystem([[0.9]], [[1.0]], Sigma0=[[sigma0]])
+    g = float(lqr.gradient(s, [[0.0]])[0, 0])
+    for l in (20, rollout_horizon([s], [[0.0]], minimum=1), 400):
+        h = 1e-6
+        g_l = (lqr.expected_rollout_cost(s, [[h]], l) - lqr.expected_rollout_cost(s, [[-h]], l)) / (2 * h)
+        bias, bound = abs(g_l - g) / abs(g), horizon_bias_bound(0.9, l)
+        assert 0.85 * bound < bias <= bound * (1 + 1e-6), (l, bias, bound)
+        if l > 20:
+            assert bias <= HORIZON_TOLERANCE * (1 + 1e-6)  # the rule's horizon meets its tolerance
+
+
+def test_choose_steps_horizon_from_the_identified_contraction(paper2x2):
+    """horizon_tolerance > 0: the horizon is the rule's at the slowest loop of the models identified
+    around K0 (close to the true one), the same in choose_horizon and choose_steps (same stream), and
+    it is applied to the config; tolerance 0 keeps the config's horizon."""
+    S = similar_systems(2, 2, 3, spread=0.1, rng=np.random.default_rng(5))
+    K0 = np.zeros((2, 2))
+    rho = max(max(abs(np.linalg.eigvals(s.A))) for s in S)
+    cfg = TrainConfig(method="zo2", steps="auto", horizon_tolerance=0.02, num_meta_samples=20,
+                      num_inner_samples=5)
+    hc = choose_horizon(S, K0, cfg, tolerance=0.02, rng=0)
+    assert hc.models == "identified" and hc.probe_rollouts == ProbeOptions().identify_rollouts * len(S)
+    assert hc.max_rho == pytest.approx(rho, abs=0.02)
+    assert hc.horizon == max(50, math.ceil(horizon_bias_bound(hc.max_rho, 1) / 0.02))
+    assert hc.horizon == pytest.approx(rollout_horizon(S, K0, tolerance=0.02), rel=0.3) and hc.horizon > 50
+    ch = choose_steps(S, K0, cfg, rng=0)
+    assert ch.horizon == hc.horizon and ch.apply(cfg).horizon == hc.horizon
+    assert "horizon_tolerance 0.02" in ch.why["horizon"] and "identified" in hc.why
+    off = choose_horizon(S, K0, cfg, tolerance=0.0, rng=0)
+    assert (off.horizon, off.models, off.probe_rollouts) == (50, "none", 0)
+    assert choose_steps(paper2x2, K0, TrainConfig(method="maml", horizon=70), rng=0).horizon == 70
+
+
+# ---------------------------------------------------------------------- the Hessian-free budget split
+
+
+def _hf_config(S, **changes):
+    n = 8 * S.d * S.k
+    return TrainConfig(method="zo_hf", directions="orthogonal", common_noise=1000, num_meta_samples=n,
+                       num_inner_samples=n, radius=0.05, eta=1e-5).replace(**changes)
+
+
+def test_hf_sample_sizes_split_the_budget(paper2x2):
+    """M: the fewest whole frames (>= 2) with eta sqrt(v_in / M) <= 0.1 r; D: the most whole frames
+    within the configured queries. At a small eta M is two frames; at an eta where the displacement
+    rule binds (4.5 frames needed) it is five."""
+    from lqr_meta_analysis.learning.hessian_free import hf_rollouts_per_task
+
+    K0, f = np.zeros((2, 2)), 4
+    cfg = _hf_config(paper2x2)
+    small = hf_sample_sizes(paper2x2, K0, cfg, rng=0)
+    assert small.num_inner_samples == 2 * f and small.num_meta_samples % f == 0
+    opts = cfg.estimator_options()
+    cost = lambda D, M: hf_rollouts_per_task(  # noqa: E731
+        dataclasses.replace(opts, num_meta_samples=D, num_inner_samples=M), 2, 2)
+    budget = hf_rollouts_per_task(opts, 2, 2)
+    D, M = small.num_meta_samples, small.num_inner_samples
+    assert small.rollouts_per_task == cost(D, M) <= budget < cost(D + f, M)
+    assert D > cfg.num_meta_samples and small.probe_rollouts > 0
+    v_in, bound = small.inner_trace_variance, INNER_DISPLACEMENT * cfg.radius
+    eta = math.sqrt(4.5 * f * bound**2 / v_in)  # the rule asks for 18 directions: 5 frames
+    big = hf_sample_sizes(paper2x2, K0, cfg.replace(eta=eta), rng=0)
+    assert big.inner_trace_variance == v_in  # the probe runs at eta = 0
+    assert big.num_inner_samples == 5 * f
+    assert eta * math.sqrt(v_in / (5 * f)) <= bound < eta * math.sqrt(v_in / (4 * f))
+    assert hf_sample_sizes(paper2x2, K0, cfg.replace(eta=100 * eta), rng=0).num_inner_samples == 8 * f  # cap
+    with pytest.raises(ValidationError, match="zo_hf"):
+        hf_sample_sizes(paper2x2, K0, TrainConfig(method="zo2"), rng=0)

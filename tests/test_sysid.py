@@ -109,3 +109,52 @@ def test_identified_set_certifies_robustly(identified):
     assert cert.status == "certified" and cert.confidence == pytest.approx(0.95)
     for s in lm.examples.load("paper-2x2"):
         assert np.max(np.abs(np.linalg.eigvals(s.A - s.B @ cert.K))) < 1
+
+
+def test_identification_from_statistics_is_identify_s_tail():
+    """From the sufficient statistics alone (a QR factor of ``[Z, Y]``, as the data ledger keeps
+    them) the same estimate, bound, metric and row bounds as :func:`identify` on the
+    trajectories; ``row_gamma`` sums to ``gamma`` and each is ``2 Psi_jj-bound x log term``."""
+    from lqr_meta_analysis.sysid import identification_from_statistics, identify
+    from lqr_meta_analysis.sysid.least_squares import row_bounds
+
+    rng = np.random.default_rng(3)
+    A, B = np.array([[0.9, 0.2], [0.0, 0.7]]), np.array([[0.0], [1.0]])
+    x = np.zeros((5, 31, 2))
+    u = rng.standard_normal((5, 30, 1))
+    for t in range(30):
+        x[:, t + 1] = x[:, t] @ A.T + u[:, t] @ B.T + rng.standard_normal((5, 2)) * [0.1, 0.01]
+    ref = identify(x, u, confidence=0.9)
+    Z = np.concatenate([x[:, :-1], u], axis=2).reshape(-1, 3)
+    Y = x[:, 1:].reshape(-1, 2)
+    F = np.linalg.qr(np.hstack([Z, Y]), mode="r")
+    Theta = np.linalg.solve(F[:3, :3], F[:3, 3:]).T
+    got = identification_from_statistics(Theta, F[:3, :3].T @ F[:3, :3], F[3:, 3:].T @ F[3:, 3:], 150,
+                                         confidence=0.9)
+    for a, b in ((got.A, ref.A), (got.B, ref.B), (got.record.metric, ref.record.metric),
+                 (got.record.row_gamma, ref.record.row_gamma), (got.record.noise_cov, ref.record.noise_cov)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-15)
+    assert got.eps == pytest.approx(ref.eps, rel=1e-12) and got.lam == ref.lam
+    assert ref.record.row_gamma.sum() == pytest.approx(ref.record.gamma, rel=1e-15)
+    G = Z.T @ Z
+    np.testing.assert_allclose(ref.record.row_gamma, row_bounds(G, ref.noise_bound, ref.lam, delta=0.05),
+                               rtol=1e-9)
+    assert ref.record.row_gamma[1] < 0.05 * ref.record.row_gamma[0]  # the second row: 10x less noise
+    with pytest.raises(ValidationError, match="system 'S': 3 transitions for 3 unknowns"):
+        identification_from_statistics(Theta, G, np.eye(2), 3, confidence=0.9, name="S")
+
+
+def test_stage_cost_fit_properties():
+    from lqr_meta_analysis.sysid import fit_quadratic_cost
+
+    rng = np.random.default_rng(0)
+    x, u = rng.standard_normal((40, 2)), rng.standard_normal((40, 1))
+    fit = fit_quadratic_cost(x, u, x[:, 0] ** 2 + 0.5 * u[:, 0] ** 2)
+    assert fit.exact and fit.definite
+    Q, R = fit.matrices()
+    np.testing.assert_allclose(Q, np.diag([1.0, 0.0]), atol=1e-12)
+    assert np.linalg.eigvalsh(Q)[0] >= -1e-15 and R[0, 0] == pytest.approx(0.5)  # shifted to Q >= 0
+    bad = fit_quadratic_cost(x, u, x[:, 0] ** 2 - u[:, 0] ** 2)
+    assert not bad.definite
+    clipped = fit_quadratic_cost(x, u, x[:, 0] ** 2 + np.minimum(u[:, 0] ** 2, 0.5))
+    assert clipped.definite and not clipped.exact

@@ -18,6 +18,11 @@ A strict system is infeasible iff (Motzkin's transposition theorem) there are mu
 ``y >= 0``, ``y != 0`` with ``G^T y = 0`` and ``c^T y <= 0``: adding the inequalities with
 weights ``y`` gives ``0 < c^T y <= 0``. :func:`solve_strict` finds ``y`` by LP (HiGHS) and
 :func:`verify_motzkin` re-derives it exactly in rational arithmetic on the LP's support.
+
+At the precision limit (a feasible set thinner than the LP tolerances, ``t*`` near 0) the
+float LP decides nothing; :func:`solve_strict_exact` then solves the same LP by an exact simplex
+in rationals: ``t* > 0`` with an exact rational interior point ``x`` (``G x < c`` exactly), or
+``t* <= 0`` with exact Motzkin multipliers.
 """
 
 from __future__ import annotations
@@ -29,7 +34,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._rational import affine_det_coefficients, frac_matrix, nullspace
+from ._rational import (
+    affine_det_coefficients,
+    exact_simplex,
+    frac_matrix,
+    nullspace,
+    pivot_columns,
+    solve_linear,
+)
 
 __all__ = [
     "LPResult",
@@ -40,6 +52,8 @@ __all__ = [
     "necessary_system",
     "solve_strict",
     "verify_motzkin",
+    "ExactLP",
+    "solve_strict_exact",
 ]
 
 #: Largest d for which the k = 1 determinant conditions are added to the necessary LP
@@ -236,6 +250,12 @@ def verify_motzkin(st: StrictSystem, y_float: NDArray[np.float64]) -> MotzkinCer
          for j in range(len(support))]
     if len(N) == 1 and all(v <= 0 for v in y) and any(v < 0 for v in y):
         y = [-v for v in y]
+    return _motzkin(st, support, y)
+
+
+def _motzkin(st: StrictSystem, support: list[int], y: list[Fraction]) -> MotzkinCertificate | None:
+    """The certificate of exact multipliers ``y`` on the rows ``support``, or None if they fail
+    ``y >= 0``, ``y != 0``, ``sum_j y_j G_j = 0`` or ``sum_j y_j c_j <= 0``."""
     if any(v < 0 for v in y) or not any(v > 0 for v in y):
         return None
     cy = sum((yv * st.c[j] for yv, j in zip(y, support, strict=True)), Fraction(0))
@@ -299,3 +319,98 @@ def solve_strict(st: StrictSystem, *, chebyshev_box: float | None = None) -> LPR
     cert = verify_motzkin(st, dual.x) if dual.status == 0 and dual.fun <= FEAS_TOL else None
     return LPResult(feasible=None if cert is None else False, t=t, x=None, certificate=cert,
                     lp_status=res.message, dual_lp_status=dual.message)
+
+
+@dataclass(frozen=True)
+class ExactLP:
+    """Result of :func:`solve_strict_exact` (every number exact).
+
+    Attributes
+    ----------
+    t : Fraction
+        The exact optimum ``t* = max {t <= 1 : G x + t <= c}``.
+    x : tuple of Fraction or None
+        When ``t* > 0``: an optimal ``x``, re-checked to satisfy ``G x < c`` exactly.
+    certificate : MotzkinCertificate or None
+        When ``t* <= 0``: the optimal dual multipliers, re-checked exactly.
+    """
+
+    t: Fraction
+    x: tuple[Fraction, ...] | None
+    certificate: MotzkinCertificate | None
+
+    @property
+    def feasible(self) -> bool:
+        return self.x is not None
+
+
+def solve_strict_exact(st: StrictSystem) -> ExactLP:
+    """Decide ``G x < c`` exactly: the LP of :func:`solve_strict` (``s = 1``) in rationals.
+
+    Only the columns of ``G`` in a maximal independent set are kept (the others are 0 in ``x``:
+    ``G x`` ranges over the same vectors; all of them when ``G`` has full column rank in floating
+    point, which the nonsingular exact basis then confirms), so the dual LP
+    ``min c^T y + u`` s.t. ``G^T y = 0``, ``1^T y + u = 1``, ``y, u >= 0`` has full row rank and
+    is solved by :func:`~._rational.exact_simplex`. Its optimal basis gives the primal vertex
+    ``(x, t*)`` (the basic rows hold with equality); dual optimality is primal feasibility, so
+    ``G x + t* <= c`` and ``t* > 0`` give ``G x < c``, which is re-checked row by row. When
+    ``t* <= 0`` (then ``u = 0``), ``y`` is a Motzkin certificate (re-checked as in
+    :func:`verify_motzkin`). The optimal basis of the same LP in floating point
+    (:func:`_float_basis`) is tried first; it is usually optimal, and then no pivot is made.
+    """
+    m = len(st.c)
+    cost = list(st.c) + [Fraction(1)]
+    full = m >= st.n and np.linalg.matrix_rank(st.floats()[0]) == st.n
+    solved = None
+    for rank in ("float", "exact") if full else ("exact",):  # the exact pivot columns only if needed
+        keep = list(range(st.n)) if rank == "float" else pivot_columns(st.G, st.n) if m else []
+        rows = [[st.G[j][col] for j in range(m)] + [Fraction(0)] for col in keep]  # G^T y = 0
+        rows.append([Fraction(1)] * (m + 1))  # 1^T y + u = 1
+        try:
+            solved = exact_simplex(rows, [Fraction(0)] * len(keep) + [Fraction(1)], cost,
+                                   basis=_float_basis(st, keep))
+            break
+        except ValueError:  # G is rank deficient after all: the exact pivot columns next
+            continue
+    if solved is None:  # impossible: the primal is feasible and bounded (t <= 1)
+        raise ArithmeticError("solve_strict_exact: the dual LP has no optimum")
+    y, basis = solved
+    t = sum((yj * cj for yj, cj in zip(y, cost, strict=True)), Fraction(0))
+    if t <= 0:
+        support = [j for j in range(m) if y[j] != 0]
+        return ExactLP(t=t, x=None, certificate=_motzkin(st, support, [y[j] for j in support]))
+    # the primal vertex: [G_j, 1] (x_keep, t) = c_j on the basic rows (u basic: t = 1)
+    M = [([st.G[j][col] for col in keep] if j < m else [Fraction(0)] * len(keep)) + [Fraction(1)]
+         for j in basis]
+    rhs = [st.c[j] if j < m else Fraction(1) for j in basis]
+    z = solve_linear(M, rhs)
+    x = [Fraction(0)] * st.n
+    for col, v in zip(keep, z, strict=False):
+        x[col] = v
+    strict = all(sum((g * v for g, v in zip(G, x, strict=True)), Fraction(0)) < cj
+                 for G, cj in zip(st.G, st.c, strict=True))
+    return ExactLP(t=t, x=tuple(x) if strict else None, certificate=None)
+
+
+def _float_basis(st: StrictSystem, keep: list[int]) -> list[int] | None:
+    """A guess of the optimal basis of the dual LP of :func:`solve_strict_exact`: its ``n + 1`` rows
+    (index ``m`` is ``t <= 1``) with the largest HiGHS dual values, then the smallest slacks,
+    linearly independent in floating point; None if HiGHS fails."""
+    import scipy.optimize
+
+    G, c = st.floats()
+    m, p = len(c), len(keep) + 1
+    M = np.vstack([np.hstack([G[:, keep], np.ones((m, 1))]), np.eye(1, p, p - 1)])
+    rhs = np.append(c, 1.0)
+    res = scipy.optimize.linprog(-np.eye(1, p, p - 1)[0], A_ub=M, b_ub=rhs, bounds=[(None, None)] * p,
+                                 method="highs")
+    if res.status != 0:
+        return None
+    dual, slack = -res.ineqlin.marginals, rhs - M @ res.x
+    chosen: list[int] = []
+    for j in sorted(range(m + 1), key=lambda j: (-dual[j], slack[j])):
+        if np.linalg.matrix_rank(M[chosen + [j]]) == len(chosen) + 1:
+            chosen.append(j)
+            if len(chosen) == p:
+                return chosen
+    return None

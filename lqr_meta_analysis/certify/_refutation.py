@@ -8,6 +8,8 @@ systems (the float data as exact rationals) and verifies the certificate's numbe
   ``y != 0``, ``sum_j y_j G_j = 0``, ``sum_j y_j c_j <= 0`` hold exactly;
 * ``moment_sdp``: :func:`~._moment.check_certificate` with exact arithmetic on the rebuilt
   constraints (for a split, on both halves, which must be the two sides of one hyperplane);
+* ``shor_sdp``: :func:`~._shor.recheck_shor` (the scaled constraints rebuilt from the data and the
+  certificate's basis, the identity checked in exact arithmetic);
 * ``pbh``: the PBH test of the named system, run again, finds it not stabilizable.
 """
 
@@ -19,6 +21,7 @@ from ._coeff import coeff_hull_system
 from ._lp import MotzkinCertificate, jury2_system, necessary_system, slab_system
 from ._moment import BranchCertificate, MomentCertificate, check_certificate, relaxation_constraints
 from ._pbh import PBHResult, pbh_test
+from ._shor import ShorCertificate, recheck_shor
 
 __all__ = ["recheck_refutation"]
 
@@ -44,6 +47,8 @@ def recheck_refutation(systems, refutation) -> tuple[bool, str]:
         again = [pbh_test(s) for s in systems if s.label == cert.name]
         ok = bool(again) and not again[0].stabilizable
         return ok, "PBH test re-run on the named system"
+    if isinstance(cert, ShorCertificate):
+        return recheck_shor(systems, cert)
     if isinstance(cert, BranchCertificate):
         sides = {p.branch[2] for p in cert.pieces if p.branch is not None}
         same = len({(p.branch[0], p.branch[1]) for p in cert.pieces if p.branch is not None}) == 1

@@ -18,6 +18,7 @@ from ._coeff import coeff_hull_system
 from ._lp import MotzkinCertificate
 from ._moment import BranchCertificate, MomentCertificate, checker_piece
 from ._refutation import recheck_refutation
+from ._shor import ShorCertificate
 from .proof import (
     PROOF_BUDGET,
     ExactProof,
@@ -25,6 +26,7 @@ from .proof import (
     identify_rows,
     motzkin_rows,
     prove_common_stabilizer,
+    prove_schur_stabilizer,
     prove_uncontrollable_mode,
 )
 
@@ -80,7 +82,7 @@ class Proof:
         ex = self.exact
         return {
             "verdict": self.verdict, "reason": self.reason, "claim": self.claim, "seconds": self.seconds,
-            "bits": None if ex is None else (ex.bits or 53),
+            "bits": None if ex is None or ex.P is None else (ex.bits or 53),
             "gamma": None if ex is None or ex.gamma is None else str(ex.gamma),
             "stopped_by": self.stopped_by,
         }
@@ -96,7 +98,10 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
     S = as_system_set(systems)
     t0 = time.perf_counter()
     if result.status == "certified":
-        ex = prove_common_stabilizer(S, result.K, result.P, result.decay_rate, time_budget=time_budget)
+        if getattr(result, "K_exact", None) is not None:  # an exact rational witness, no P_i
+            ex = prove_schur_stabilizer(S, result.K_exact)
+        else:
+            ex = prove_common_stabilizer(S, result.K, result.P, result.decay_rate, time_budget=time_budget)
         return Proof("proved" if ex.proved else "certified", ex.reason, "common_stabilizer",
                      ex.stabilizer_block() if ex.K is not None else None, time.perf_counter() - t0, ex)
     if result.status != "refuted" or result.refutation is None:
@@ -138,6 +143,8 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         except (certcheck.NotProved, certcheck.Malformed) as exc:  # the package and the checker disagree
             reason = f"the independent checker rejects the Positivstellensatz identity: {exc}"
             verdict = "numerical"
+    elif isinstance(cert, ShorCertificate):  # until the standalone checker has a rule for it
+        return _package_only(S, result.refutation, t0, " (no rule yet for the scaled Shor identity)")
     else:
         return Proof("numerical", f"the independent checker has no rule for a refutation by {method!r}",
                      "no_common_stabilizer", None, time.perf_counter() - t0)

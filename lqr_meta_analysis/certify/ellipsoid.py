@@ -13,7 +13,17 @@ that contains the true ``Theta`` with a stated probability (:class:`ModelSet`). 
   ``e_j = G^{-1} S_j`` obeys ``S_j^T (G + lambda I)^{-1} S_j <= beta_j^2``, i.e.
   ``e_j^T W e_j <= beta_j^2`` with ``W = G (G + lambda I)^{-1} G``, for every ``lambda`` of the
   grid at once with probability ``1 - delta``; hence ``E W E^T <= (sum_j beta_j^2) I``:
-  ``C = gamma I``, ``gamma = sum_j beta_j^2``. The small-gain test of
+  ``C = gamma I``, ``gamma = sum_j beta_j^2``. **Row-wise** (``row_weights = p``, ``p_j > 0``,
+  ``sum_j p_j = 1``): on the same event ``E W E^T <= diag(beta_j^2 / p_j)``. Proof: for any
+  ``v``, ``v^T E W E^T v = ||sum_j v_j W^{1/2} e_j||^2 <= (sum_j |v_j| beta_j)^2
+  = (sum_j sqrt(p_j) |v_j| beta_j / sqrt(p_j))^2 <= (sum_j p_j)(sum_j v_j^2 beta_j^2 / p_j)``
+  (triangle inequality, then Cauchy-Schwarz). It holds for every ``p`` of the simplex at once,
+  so ``p`` may be chosen after seeing the data, and several ``p`` tried, at no extra failure
+  probability; ``p_j = beta_j^2 / gamma`` gives ``gamma I`` back. In the robust LMI below it
+  is the S-procedure with one multiplier ``mu_j`` per row constraint ``e_j^T W e_j <=
+  beta_j^2`` (the ``d`` bounds of Petersen's lemma sum to the LMI with this ``C``, at
+  ``mu = 1 / sum_j mu_j^{-1}`` and ``p_j = mu / mu_j``), so a well-measured row (small
+  ``beta_j``) is no longer charged the worst row's bound. The small-gain test of
   :mod:`~lqr_meta_analysis.certify.robust` keeps only the ball
   ``||E||_2^2 <= gamma / lambda_min(W)`` around the same estimate, i.e. the worst direction
   of ``W``; the Gram matrix of closed-loop data is strongly anisotropic, and the ellipsoid
@@ -90,6 +100,7 @@ from .proof import dyadic, fraction_str, symmetric_dyadic
 
 __all__ = [
     "ModelSet",
+    "identification_model_sets",
     "model_set_from_identification",
     "model_set_from_noise_bound",
     "robust_lmi_matrix",
@@ -100,6 +111,7 @@ __all__ = [
     "synthesize_gain_from_data",
     "synthesize_gain_from_noise_bound",
     "prove_data_certificate",
+    "recheck_margin",
     "RECHECK_RTOL",
     "LMI_MARGIN",
 ]
@@ -216,15 +228,42 @@ class ModelSet:
 
 
 def model_set_from_identification(
-    A_hat: ArrayLike, B_hat: ArrayLike, record: IdentificationRecord, *, name: str
+    A_hat: ArrayLike,
+    B_hat: ArrayLike,
+    record: IdentificationRecord,
+    *,
+    name: str,
+    row_weights: ArrayLike | None = None,
 ) -> ModelSet:
-    """The ellipsoid of an identified model (module docstring): ``W = record.metric``,
-    ``C = record.gamma I``, with the identification's confidence.
+    """The ellipsoid of an identified model (module docstring): ``W = record.metric`` and
+    ``C = record.gamma I``, or the row-wise ``C = diag(beta_j^2 / p_j)``, with the
+    identification's confidence (the same event for every choice).
 
     ``record`` is the :class:`~lqr_meta_analysis.sysid.IdentificationRecord` of
     :func:`~lqr_meta_analysis.sysid.identify` (``Identification.record``) or of an identified
     systems file (:func:`~lqr_meta_analysis.io.load_identified`); its residual diagnostics set
     ``flagged``.
+
+    Parameters
+    ----------
+    row_weights : array_like, shape (d,), optional
+        Positive weights ``p`` (normalized to sum 1) of the row-wise set; needs
+        ``record.row_gamma``. ``p = sqrt(row_gamma)`` (``p_j`` proportional to ``beta_j``) gives
+        ``C = (sum_i beta_i) diag(beta_j)``.
+
+    Examples
+    --------
+    Rows bounded by ``beta = (1, 0.1)``: the isotropic size ``1.01`` for both, the row-wise
+    ``1.1`` and ``0.11`` (``p`` proportional to ``beta``).
+
+    >>> rec = IdentificationRecord(eps=1.0, confidence=0.9, samples=10, metric=np.eye(3),
+    ...                            gamma=1.01, row_gamma=np.array([1.0, 0.01]))
+    >>> A, B = np.eye(2), np.ones((2, 1))
+    >>> np.diag(model_set_from_identification(A, B, rec, name="S").C).round(4).tolist()
+    [1.01, 1.01]
+    >>> rows = model_set_from_identification(A, B, rec, name="S", row_weights=[1.0, 0.1])
+    >>> np.diag(rows.C).round(4).tolist()
+    [1.1, 0.11]
     """
     if record.metric is None or not math.isfinite(record.gamma):
         raise ValidationError(
@@ -232,15 +271,50 @@ def model_set_from_identification(
             "identify again with this version (files of 0.1 store only eps)"
         )
     A = np.atleast_2d(np.asarray(A_hat, dtype=np.float64))
+    d = A.shape[0]
+    C = float(record.gamma) * np.eye(d)
+    if row_weights is not None:
+        if record.row_gamma is None:
+            raise ValidationError(
+                f"system {name!r}: the identification record has no row bounds (row_gamma) for a "
+                "row-wise ellipsoid"
+            )
+        p = np.asarray(row_weights, dtype=np.float64).reshape(-1)
+        if p.shape != (d,) or not (np.all(np.isfinite(p)) and np.all(p > 0)):
+            raise ValidationError(
+                f"system {name!r}: row_weights must be {d} positive finite numbers, got {p.tolist()}"
+            )
+        C = np.diag(np.asarray(record.row_gamma, dtype=np.float64) * (float(np.sum(p)) / p))
     return ModelSet(
         name=name,
         Theta_hat=np.hstack([A, np.atleast_2d(np.asarray(B_hat, dtype=np.float64))]),
         W=record.metric,
-        C=float(record.gamma) * np.eye(A.shape[0]),
+        C=C,
         confidence=float(record.confidence),
         source="identification",
         flagged=bool(record.diagnostics is not None and record.diagnostics.flagged),
     )
+
+
+def identification_model_sets(
+    A_hat: ArrayLike, B_hat: ArrayLike, record: IdentificationRecord, *, name: str
+) -> tuple[ModelSet, ...]:
+    """The sets a certificate tries for one identified task, in order: the isotropic ellipsoid,
+    then (``d >= 2`` and ``record.row_gamma`` recorded) the row-wise ones with uniform ``p`` and
+    with ``p`` proportional to ``beta``. All contain the true ``[A, B]`` on the same event (module
+    docstring), so a gain certified over any of them holds at the record's confidence.
+
+    On the lagged pendulum of :mod:`lqr_meta_analysis.examples.lagged_pendulum` (first row 100x
+    better measured) uniform ``p`` certifies ``K0`` from 6 400-12 800 transitions a task, ``p``
+    proportional to ``beta`` from 48 000, the isotropic set not within 400 000
+    (``experiments/bench_row_ellipsoid.py``).
+    """
+    sets = [model_set_from_identification(A_hat, B_hat, record, name=name)]
+    rows = record.row_gamma
+    if rows is not None and rows.size >= 2 and bool(np.all(rows > 0)):
+        sets += [model_set_from_identification(A_hat, B_hat, record, name=name, row_weights=p)
+                 for p in (np.ones(rows.size), np.sqrt(rows))]
+    return tuple(sets)
 
 
 def model_set_from_noise_bound(
@@ -493,13 +567,15 @@ def robust_cost_scale(
     if found is None:
         return fail
     sv, tv = found[0], found[1] * a / g
-    if not sv > 0 or _recheck(sense * (F0 + sv * F1) - tv * G) == -math.inf:
+    if not sv > 0 or recheck_margin(sense * (F0 + sv * F1) - tv * G) == -math.inf:
         return fail
     return sv
 
 
-def _recheck(M: NDArray[np.float64]) -> float:
-    """``lambda_min(M) / ||M||_2`` if ``M - RECHECK_RTOL ||M|| I`` factors (Cholesky), else -inf."""
+def recheck_margin(M: ArrayLike) -> float:
+    """``lambda_min(M) / ||M||_2`` if ``M - RECHECK_RTOL ||M|| I`` factors (Cholesky), else -inf:
+    the numpy re-check of every LMI this module certifies (e.g. :func:`robust_lmi_matrix`)."""
+    M = np.asarray(M, dtype=np.float64)
     scale = float(np.linalg.norm(M, 2))
     try:
         np.linalg.cholesky(M - RECHECK_RTOL * scale * np.eye(M.shape[0]))
@@ -707,7 +783,7 @@ def _margin(model: ModelSet, K: NDArray[np.float64], status: str, Y, mu: float) 
     if Y is None:
         return EllipsoidMargin(model.name, False, -math.inf, None, math.nan, rho_hat, status)
     Y = 0.5 * (Y + Y.T)
-    margin = _recheck(robust_lmi_matrix(model, K, Y, mu))
+    margin = recheck_margin(robust_lmi_matrix(model, K, Y, mu))
     return EllipsoidMargin(model.name, margin > 0, margin, Y, mu, rho_hat, status)
 
 

@@ -5,7 +5,10 @@ Methods, strongest first; the first that certifies decides, and the record says 
 
 ``ellipsoid_given``
     the user's gain, by the robust LMI over each task's matrix ellipsoid
-    (:func:`~lqr_meta_analysis.certify.ellipsoid.certify_gain_from_data`);
+    (:func:`~lqr_meta_analysis.certify.ellipsoid.certify_gain_from_data`); a task it does not
+    certify over the isotropic ellipsoid is tried over its row-wise ones
+    (:func:`~lqr_meta_analysis.certify.ellipsoid.identification_model_sets`: the same event, so
+    the same confidence), when its record has the row bounds;
 ``ellipsoid_synthesis``
     a gain designed over the ellipsoids (shared Lyapunov matrix and ``L = K Y``;
     :func:`~lqr_meta_analysis.certify.ellipsoid.synthesize_gain_from_data`);
@@ -42,6 +45,7 @@ from .ellipsoid import (
     ModelSet,
     certify_gain_from_data,
     covers_line,
+    identification_model_sets,
     model_set_from_identification,
     synthesize_gain_from_data,
 )
@@ -163,7 +167,10 @@ def check_stability_from_data(
             model_set_from_identification(s.A, s.B, r, name=s.label) for s, r in zip(S, recs, strict=True)
         )
         if K_user is not None:
-            methods["ellipsoid_given"] = certify_gain_from_data(sets, K_user, prove=prove)
+            given_cert = _given_over_sets(S, recs, sets, K_user, prove)
+            methods["ellipsoid_given"] = given_cert
+            if given_cert.status == "certified":
+                sets = given_cert.models
         else:
             methods["ellipsoid_given"] = {"status": "skipped", "reason": "no gain given"}
         given_ok = isinstance(methods["ellipsoid_given"], DataCertificate) and (
@@ -233,6 +240,29 @@ def check_stability_from_data(
     return DataCheck(
         "inconclusive", None, message, covers, small.K, joint, small.margin, given, methods, sets
     )
+
+
+def _given_over_sets(
+    S: SystemSet, recs: Sequence[IdentificationRecord], sets: Sequence[ModelSet], K: NDArray[np.float64],
+    prove: bool,
+) -> DataCertificate:
+    """:func:`certify_gain_from_data` of ``K`` over the isotropic ``sets``; if a task fails, over
+    the first of its :func:`identification_model_sets` that certifies ``K`` alone (numpy re-check),
+    the joint verdict (re-checked, proved if ``prove``) then over the chosen sets."""
+    cert = certify_gain_from_data(sets, K, prove=prove)
+    if cert.status == "certified" or cert.K is None:
+        return cert
+    chosen = list(sets)
+    for i, (s, r, mg) in enumerate(zip(S, recs, cert.margins, strict=True)):
+        if mg.ok:
+            continue
+        for alt in identification_model_sets(s.A, s.B, r, name=s.label)[1:]:
+            if certify_gain_from_data([alt], K, prove=False).status == "certified":
+                chosen[i] = alt
+                break
+    if all(c is m for c, m in zip(chosen, sets, strict=True)):
+        return cert
+    return certify_gain_from_data(chosen, K, prove=prove)
 
 
 def _short(result: Any) -> str:

@@ -156,7 +156,9 @@ def _paper_radii(system: LQRSystem, cl: lqr.ClosedLoop) -> tuple[float, float, l
     return min(fazel, nK), fazel, notes
 
 
-def step_radii(system: LQRSystem, K: ArrayLike, *, direction: ArrayLike | None = None) -> StepRadii:
+def step_radii(
+    system: LQRSystem, K: ArrayLike, *, direction: ArrayLike | None = None, real: bool = True
+) -> StepRadii:
     """All Lemma 1 radii of ``system`` at ``K`` (see the module docstring).
 
     Parameters
@@ -165,6 +167,10 @@ def step_radii(system: LQRSystem, K: ArrayLike, *, direction: ArrayLike | None =
     K : array_like, shape (k, d)
     direction : array_like, shape (k, d), optional
         Direction ``V`` for the exact directional radius ``t*`` (e.g. ``-grad J(K)``).
+    real : bool, optional
+        Also estimate the real stability radius (Qiu et al.; the costliest radius, and one that
+        :func:`safe_step_sizes` only reports). ``False``: ``real_stability_radius`` is NaN (with
+        a note) and so are the ratios to it.
 
     Returns
     -------
@@ -201,7 +207,11 @@ def step_radii(system: LQRSystem, K: ArrayLike, *, direction: ArrayLike | None =
     else:
         sg, by = _NAN, "none"
         notes.append("H-infinity iteration did not converge")
-    rR, _ = real_stability_radius(cl.A_K, system.B)
+    rR = _NAN
+    if real:
+        rR, _ = real_stability_radius(cl.A_K, system.B)
+    else:
+        notes.append("real stability radius not computed (real=False)")
     tstar, vnorm = _NAN, _NAN
     if V is not None:
         vnorm = float(np.linalg.norm(V, 2))
@@ -358,9 +368,11 @@ class StepSizeRecommendation:
 @dataclass(frozen=True)
 class _MetaPoint:
     """``L``, ``grad L`` at ``K`` (as :func:`~lqr_meta_analysis.maml.meta_objective` and
-    :func:`~lqr_meta_analysis.maml.meta_gradient`, one pass) and whether every inner step
-    decreased its ``J_i`` sufficiently (``inner_curvature``: the largest secant curvature
-    ``2 (J_i(K') - J_i(K) + eta ||g_i||^2) / (eta^2 ||g_i||^2)`` of the inner steps)."""
+    :func:`~lqr_meta_analysis.maml.meta_gradient`, bit for bit, in one pass) and whether every
+    inner step decreased its ``J_i`` sufficiently (``inner_curvature``: the largest secant
+    curvature ``2 (J_i(K') - J_i(K) + eta ||g_i||^2) / (eta^2 ||g_i||^2)`` of the inner steps).
+    ``adapted``: the closed loops at the adapted gains ``K - eta grad J_i(K)``, in system order
+    (for Hessian-vector products there, :mod:`.stationary`)."""
 
     K: np.ndarray
     L: float
@@ -368,41 +380,53 @@ class _MetaPoint:
     g2: float
     inner_ok: bool
     inner_curvature: float
+    adapted: tuple[lqr.ClosedLoop, ...] = ()
+
+
+def _meta_point_or_raise(S, K: np.ndarray, eta: float) -> _MetaPoint:
+    """:class:`_MetaPoint` at ``K``; raises NotStabilizingError (naming the system and the
+    gain) where ``L`` is undefined (``K`` or an adapted gain not stabilizing)."""
+    L = 0.0
+    G = np.zeros_like(K)
+    ok, curv = True, -math.inf
+    adapted = []
+    for s, p in zip(S, S.weights, strict=True):
+        at_K = lqr.evaluate(s, K)
+        gi = at_K.gradient
+        # at eta = 0 the adapted gain is K itself (K - 0 g == K exactly): no second evaluation
+        at_ad = at_K if eta == 0 else lqr.evaluate(s, K - eta * gi,
+                                                   what=f"adapted gain K - eta grad J(K) (eta = {eta:g})")
+        adapted.append(at_ad)
+        g = at_ad.gradient
+        if eta > 0:
+            g = g - eta * lqr.hessian_vector_product(s, K, g, at=at_K)
+        G += p * g
+        L += p * at_ad.cost
+        n2 = float(np.sum(gi * gi))
+        if eta > 0 and n2 > 0:
+            drop = at_K.cost - at_ad.cost
+            curv = max(curv, 2.0 * (eta * n2 - drop) / (eta * eta * n2))
+            if drop < DESCENT_C * eta * n2 - ROUNDING_RTOL * abs(at_K.cost):
+                ok = False
+    return _MetaPoint(K, float(L), G, float(np.sum(G * G)), ok, curv, tuple(adapted))
 
 
 def _meta_point(S, K: np.ndarray, eta: float) -> _MetaPoint | None:
     """None where ``L`` is undefined (``K`` or an adapted gain not stabilizing)."""
-    L = 0.0
-    G = np.zeros_like(K)
-    ok, curv = True, -math.inf
     try:
-        for s, p in zip(S, S.weights, strict=True):
-            at_K = lqr.evaluate(s, K)
-            gi = at_K.gradient
-            at_ad = lqr.evaluate(s, K - eta * gi)
-            g = at_ad.gradient
-            if eta > 0:
-                g = g - eta * lqr.hessian_vector_product(s, K, g, at=at_K)
-            G += p * g
-            L += p * at_ad.cost
-            n2 = float(np.sum(gi * gi))
-            if eta > 0 and n2 > 0:
-                drop = at_K.cost - at_ad.cost
-                curv = max(curv, 2.0 * (eta * n2 - drop) / (eta * eta * n2))
-                if drop < DESCENT_C * eta * n2 - ROUNDING_RTOL * abs(at_K.cost):
-                    ok = False
+        return _meta_point_or_raise(S, K, eta)
     except NotStabilizingError:
         return None
-    return _MetaPoint(K, float(L), G, float(np.sum(G * G)), ok, curv)
 
 
-def _hessian_max(S, K: np.ndarray, eta: float, h: float) -> float:
+def _hessian_max(S, K: np.ndarray, eta: float, h: float, *, at: _MetaPoint | None = None) -> float:
     """``lambda_max(nabla^2 L(K))`` (largest, not largest in modulus) by Lanczos with full
     reorthogonalization on ``(grad L(K + h V) - grad L(K)) / h`` (``h`` far inside the certified
     ball, so the relative error ``O(h / r_max)`` is about ``1e-4``), at most
     ``HESSIAN_LANCZOS_STEPS`` products (exact Krylov space when ``k d`` is at most that; else a
-    Ritz value, which never exceeds ``lambda_max``). ``inf`` if ``L`` is undefined within ``h``."""
-    c = _meta_point(S, K, eta)
+    Ritz value, which never exceeds ``lambda_max``). ``inf`` if ``L`` is undefined within ``h``.
+    ``at``: :func:`_meta_point` at ``K`` if the caller has it."""
+    c = at if at is not None else _meta_point(S, K, eta)
     if c is None:
         return math.inf
     k, d = K.shape
@@ -434,11 +458,15 @@ def _hessian_max(S, K: np.ndarray, eta: float, h: float) -> float:
     return theta
 
 
-def _path(S, K0: np.ndarray, eta: float, alpha: float, steps: int) -> dict:
+def _path(
+    S, K0: np.ndarray, eta: float, alpha: float, steps: int, *, start: _MetaPoint | None = None
+) -> dict:
     """The exact descent ``K_{n+1} = K_n - alpha grad L(K_n)`` from ``K0`` for ``steps`` steps,
     stopped at the first step without sufficient decrease or with
-    ``<g_{n+1}, g_n> < (1 - gamma) ||g_n||^2`` (a gradient secant curvature above ``gamma / alpha``)."""
-    P = _meta_point(S, K0, eta)
+    ``<g_{n+1}, g_n> < (1 - gamma) ||g_n||^2`` (a gradient secant curvature above ``gamma / alpha``).
+    ``start``: the :func:`_meta_point` at ``K0`` if the caller has it; ``end`` in the result is
+    the meta point where the path stopped."""
+    P = start if start is not None else _meta_point(S, K0, eta)
     assert P is not None  # the caller evaluated L at K0
     out: dict = {"ok": True, "curvature": -math.inf, "steps_taken": 0, "stopped": "steps",
                  "objective_start": P.L, "inner_descent": P.inner_ok, "inner_curvature": P.inner_curvature}
@@ -466,19 +494,23 @@ def _path(S, K0: np.ndarray, eta: float, alpha: float, steps: int) -> dict:
         out["inner_descent"] = out["inner_descent"] and Q.inner_ok
         out["inner_curvature"] = max(out["inner_curvature"], Q.inner_curvature)
     out["objective_end"] = P.L
-    out["K_end"] = P.K
+    out["end"] = P
     return out
 
 
 def _descent_alpha(
-    S, K0: np.ndarray, eta: float, cap: float, h: float, steps: int, lam0: float | None = None
+    S, K0: np.ndarray, eta: float, cap: float, h: float, steps: int, lam0: float | None = None,
+    start: _MetaPoint | None = None,
 ) -> dict:
     """The largest trial ``alpha`` of ``a_0 = min(cap, gamma / lambda_max(nabla^2 L(K0)))``,
     ``a_{j+1} = min(DESCENT_SHRINK a_j, gamma / ell_j)`` whose path passes :func:`_path` with
     ``a_j ell_j <= gamma``, ``ell_j`` the largest curvature found (the path's secants and
-    ``lambda_max`` at its ends). ``alpha`` is None if no trial passed."""
+    ``lambda_max`` at its ends). ``alpha`` is None if no trial passed. ``start``: the
+    :func:`_meta_point` at ``K0`` if the caller has it (every trial path starts there)."""
+    if start is None:
+        start = _meta_point(S, K0, eta)
     if lam0 is None:
-        lam0 = _hessian_max(S, K0, eta, h)
+        lam0 = _hessian_max(S, K0, eta, h, at=start)
     a = min(cap, DESCENT_GAMMA / lam0) if lam0 > 0 else cap
     trials: list[float] = []
     res: dict = {}
@@ -487,18 +519,19 @@ def _descent_alpha(
         if not (math.isfinite(a) and a > 0):
             break
         trials.append(a)
-        res = _path(S, K0, eta, a, steps)
+        res = _path(S, K0, eta, a, steps, start=start)
         ell = res["curvature"]
         lamN = math.nan
         if res["ok"]:
-            lamN = _hessian_max(S, res["K_end"], eta, h) if res["steps_taken"] else lam0
+            end = res["end"]
+            lamN = _hessian_max(S, end.K, eta, h, at=end) if res["steps_taken"] else lam0
             ell = max(ell, lam0, lamN)
             if a * ell <= DESCENT_GAMMA * (1 + 1e-12):
-                res.pop("K_end")
+                res.pop("end")
                 return {"eta": eta, "alpha": a, **res, "curvature": ell, "rounds": len(trials),
                         "trials": trials, "hessian_max_start": lam0, "hessian_max_end": lamN}
         a = min(DESCENT_SHRINK * a, DESCENT_GAMMA / ell) if math.isfinite(ell) and ell > 0 else 0.25 * a
-    res.pop("K_end", None)
+    res.pop("end", None)
     if not trials:
         res = {"stopped": "no positive finite trial step (the stability limit is unbounded and L has no "
                           "positive curvature at K, or L is undefined next to K)", "steps_taken": 0}
@@ -696,14 +729,15 @@ def safe_step_sizes(
         # (the first trial is below gamma / lambda_max(nabla^2 L(K)) for both, so one pass suffices
         # unless a path finds more curvature)
         etas = list(dict.fromkeys([eta_rec, eta_alpha]))
-        lam0 = {e: _hessian_max(S, Kg, e, h) for e in etas}
+        start = {e: _meta_point(S, Kg, e) for e in etas}
+        lam0 = {e: _hessian_max(S, Kg, e, h, at=start[e]) for e in etas}
         a = min([cap, *(DESCENT_GAMMA / v for v in lam0.values() if v > 0)])
         last: dict[float, dict] = {}
         for _pass in range(4):
             for e in etas:
                 if e in last and last[e]["alpha"] == a:
                     continue
-                info = _descent_alpha(S, Kg, e, a, h, descent_steps, lam0=lam0[e])
+                info = _descent_alpha(S, Kg, e, a, h, descent_steps, lam0=lam0[e], start=start[e])
                 last[e] = info
                 if info["alpha"] is None:
                     a = math.nan

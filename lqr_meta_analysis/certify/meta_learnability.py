@@ -904,8 +904,10 @@ def check_meta_learnability(
         witness = as_gain(cert.K, S.k, S.d, system="witness")
         K = witness
         verification = clock.run("verification", lambda: _verify_witness(S, witness, cert))
-        if not verification.ok:
+        if not verification.ok and not cert.exact_witness:
             # Never trust a certificate blindly: a witness failing the numpy re-check is no witness.
+            # An exact rational witness was proved by the exact Schur-Cohn test instead; its float
+            # rounding may fail the numpy margins (a set narrower than they are).
             recheck_failed = "; ".join(verification.reasons) or "re-check failed"
             verdict, K = "inconclusive", None
     no_witness = None if K is not None else _NO_WITNESS.format(verdict=verdict)

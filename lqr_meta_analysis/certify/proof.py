@@ -14,6 +14,11 @@ checker accepts the certificate.
   and ``gamma^2 P_i - A_Ki^T P_i A_Ki >= 0`` (non-strict suffices for ``rho(A_Ki) <= gamma``) are
   decided exactly. A short form keeps the integers small; when an inequality fails the next,
   longer form is tried, and finally the float values themselves.
+* **Exact witness** (:func:`prove_schur_stabilizer`): an exact rational ``K`` (e.g. an interior
+  point of an exact LP, :func:`~._lp.solve_strict_exact`) with no Lyapunov matrices: the
+  characteristic polynomial of every ``A_i - B_i K`` passes the exact Schur-Cohn recursion. This
+  proves witnesses so close to the boundary that ``P_i`` is too ill-conditioned for the
+  floating-point re-check (a common stabilizing set thinner than the LP tolerances).
 * **Motzkin refutations** (:func:`identify_rows`, :func:`motzkin_rows`): the LP's rows are named
   by family (``slab``, ``jury2``, ``trace``, ``jury_det``, ``coeff_hull``), so the checker
   recomputes each from the data; the rows of the lifted ``coeff_hull`` LP (``k >= 2``, in
@@ -45,6 +50,7 @@ __all__ = [
     "starting_bits",
     "PROOF_BUDGET",
     "prove_common_stabilizer",
+    "prove_schur_stabilizer",
     "ExactPBH",
     "prove_uncontrollable_mode",
     "identify_rows",
@@ -140,7 +146,7 @@ class ExactProof:
         was used up.
     K, P, gamma
         The rounded gain, Lyapunov matrices and contraction factor of the last attempt (exact
-        rationals), or None.
+        rationals), or None (``P`` and ``gamma`` are None for :func:`prove_schur_stabilizer`).
     bits : int or None
         Significant bits of the last attempt (None: the float values).
     seconds : float
@@ -161,8 +167,10 @@ class ExactProof:
     stopped_by: str = "done"
 
     def stabilizer_block(self) -> dict:
-        """The ``stabilizer`` object of the certificate."""
-        assert self.K is not None and self.P is not None
+        """The ``stabilizer`` object of the certificate (``kind`` ``"schur_cohn"`` without ``P``)."""
+        assert self.K is not None
+        if self.P is None:
+            return {"kind": "schur_cohn", "K": _strs(self.K)}
         return {
             "K": _strs(self.K),
             "P": [_strs(P) for P in self.P],
@@ -242,6 +250,32 @@ def prove_common_stabilizer(
     tried = ", ".join(f"{a[0] or 53} bits: {a[1]}" for a in attempts)
     return ExactProof(False, f"not proved at any precision ({tried})", seconds=time.perf_counter() - t0,
                       attempts=tuple(attempts), **last)
+
+
+def prove_schur_stabilizer(systems, K: Sequence[Sequence[Fraction]]) -> ExactProof:
+    """Prove exactly that the rational gain ``K`` stabilizes every system: the characteristic
+    polynomial of each ``A_i - B_i K`` passes the Schur-Cohn recursion
+    (:func:`certcheck.schur_failure`); no Lyapunov matrices, no rounding of ``K``.
+
+    Returns
+    -------
+    ExactProof
+        With ``P`` and ``gamma`` None (its :meth:`~ExactProof.stabilizer_block` has kind
+        ``"schur_cohn"``).
+    """
+    t0 = time.perf_counter()
+    Kq: FracMatrix = tuple(tuple(Fraction(x) for x in r) for r in K)
+    names = [s.label for s in as_system_set(systems)]
+    for i, (A, B) in enumerate(exact_systems(systems)):
+        fails = certcheck.schur_failure(A, B, [list(r) for r in Kq])
+        if fails:
+            reason = f"system {names[i]!r}: {fails} fails"
+            return ExactProof(False, reason, K=Kq, seconds=time.perf_counter() - t0,
+                              attempts=((None, reason, time.perf_counter() - t0),))
+    reason = (f"proved in exact rational arithmetic (exact rational K): every root of det(zI - A_i + B_i K) "
+              f"lies in |z| < 1 for all {len(names)} systems (Schur-Cohn recursion)")
+    return ExactProof(True, reason, K=Kq, seconds=time.perf_counter() - t0,
+                      attempts=((None, "proved", time.perf_counter() - t0),))
 
 
 #: Row families tried, in order, when naming the rows of an LP refutation (certcheck.rows_of).

@@ -12,7 +12,9 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
 ``slab_lp`` (``d = 1``) and ``jury_lp`` (``d = 2, k = 1``)
     Exact LPs (:mod:`._lp`): infeasible -> refuted with Motzkin multipliers verified in exact
     rational arithmetic; feasible -> a witness (minimax for the slabs, Chebyshev center of the
-    Jury polytope).
+    Jury polytope). At the precision limit (the float LP undecided, or its witness failing the
+    numpy re-check: a common stabilizing set thinner than the tolerances) the LP is kept for the
+    exact step below.
 ``necessary_lp``
     Affine necessary conditions (``|tr(A_i - B_i K)| < d``; Jury's for ``k = 1``); refutes only.
 ``coeff_hull``
@@ -20,7 +22,8 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     coefficients of every system lie in the open simplex spanned by ``(z-1)^j (z+1)^(d-j)``. An
     exact strict LP in ``vec(K)`` for ``k = 1`` (implies the trace test, strictly stronger for
     ``d >= 3``), in the lifted monomials of ``vec(K)`` for ``k >= 2``; refutes only, with exact
-    Motzkin multipliers.
+    Motzkin multipliers. For ``k = 1`` at the precision limit (float LP undecided) the LP is
+    kept for the exact step below.
 ``given_gain``
     The user's gain, re-checked.
 ``search``
@@ -38,6 +41,14 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     relaxation's optimum); if neither decides, it is retried with all cross-system products,
     and then split in two at the first moment of ``z_0 = K[0, 0]`` (refuted if both halves are,
     each with its own exact identity).
+``shor_sdp`` (``k = 1``, ``3 <= d <= 12``)
+    The first-order (Shor) relaxation of the Schur-Cohn QMI at any ``d`` (:mod:`._shor`): the
+    fixed (uncontrollable) factor of each closed-loop polynomial divided out exactly, a scaled
+    basis (frequency scaling, a congruence of the Schur-Cohn matrices, affine coordinates around the
+    search's best gain), hull rows and their products within each system, then across systems;
+    only where no witness was found. ``t* < 0`` refutes with a Positivstellensatz identity
+    re-checked in exact rational arithmetic; otherwise the BFGS search is restarted from the first
+    moments.
 ``cqlf_lmi`` and ``dilated_lmi``
     Sufficient LMIs (:mod:`._lmi`, cvxpy + Clarabel). With ``methods=None`` they run only when no
     witness was found by the cheaper methods (both can fail when a stabilizer exists, the search
@@ -49,8 +60,18 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     at most :data:`WIDE_EVALUATIONS` evaluations of ``max rho`` (a work budget: the same gains on
     any machine), and within what is left of the time budget when one is given.
 
-Every witness is re-checked by :func:`~.verify.verify_common_stabilizer` (eigenvalues, Cholesky
-of ``P_i - m ||P_i|| I`` and ``P_i - A_K^T P_i A_K - m ||P_i|| I``). A gain with every
+*The precision limit.* When every stage has run and none found a floating-point witness, the LPs
+kept by ``slab_lp``, ``jury_lp`` and ``coeff_hull`` are solved by an exact simplex
+(:func:`~._lp.solve_strict_exact`), in that order, until one decides; its attempt is updated:
+``t* <= 0`` refutes with exact multipliers; ``t* > 0`` gives an exact rational interior point,
+the witness if the exact Schur-Cohn test of every closed loop proves it stabilizing
+(:func:`~.proof.prove_schur_stabilizer`; always for the slab and Jury rows, which are exact).
+This proves sets whose common stabilizing set is thinner than the LP tolerances and the numpy
+margins (e.g. two ``d = 2, k = 1`` systems whose sets overlap on a width ``2^-40``), and changes
+nothing where a floating-point witness exists.
+
+Every floating-point witness is re-checked by :func:`~.verify.verify_common_stabilizer`
+(eigenvalues, Cholesky of ``P_i - m ||P_i|| I`` and ``P_i - A_K^T P_i A_K - m ||P_i|| I``). A gain with every
 ``rho < 1`` that fails this re-check is ill-conditioned (a minimizer of ``max rho`` typically
 has a defective closed loop, where ``||P_i||`` is beyond ``1/m``): it is moved to a
 better-conditioned gain nearby (:func:`~._search.condition_witness`, descent on
@@ -61,7 +82,10 @@ best certified common contraction factor is found per system, exactly: for any
 has a solution with ``A_Ki^T P_i A_Ki = gamma^2 (P_i - I) < gamma^2 P_i``; ``gamma`` is lowered
 towards ``max_i rho(A_Ki)`` while the Cholesky re-check of ``gamma^2 P_i - A_Ki^T P_i A_Ki``
 succeeds. (With per-system ``P_i`` and ``K`` fixed, the infimum of certifiable ``gamma`` is
-exactly ``max_i rho(A_Ki)``, so no LMI is needed for the decay margin.)
+exactly ``max_i rho(A_Ki)``, so no LMI is needed for the decay margin.) An exact rational
+witness (``Candidate.K_exact``) is certified by the exact Schur-Cohn test instead, which is
+stronger than the numpy re-check (still reported: the eigenvalues of its float rounding); it
+carries no ``P_i`` and no decay rate, and is chosen only when no floating-point witness exists.
 
 Extension points
 ----------------
@@ -104,7 +128,15 @@ from .._core.validation import as_gain
 from .._core.values import to_jsonable
 from ..systems import SystemSet, as_system_set
 from ._coeff import MAX_MONOMIALS, coeff_hull_system
-from ._lp import MotzkinCertificate, StrictSystem, jury2_system, necessary_system, slab_system, solve_strict
+from ._lp import (
+    MotzkinCertificate,
+    StrictSystem,
+    jury2_system,
+    necessary_system,
+    slab_system,
+    solve_strict,
+    solve_strict_exact,
+)
 from ._moment import BranchCertificate, MomentCertificate
 from ._pbh import PBHResult, pbh_test
 from ._result import STATUSES, MethodOutcome
@@ -115,8 +147,9 @@ from ._search import (
     improve_margin,
     search_common_stabilizer,
 )
+from ._shor import ShorCertificate, shor_relaxation
 from .certificate import Proof, prove_verdict, unproved
-from .proof import PROOF_BUDGET, prove_uncontrollable_mode
+from .proof import PROOF_BUDGET, FracMatrix, prove_schur_stabilizer, prove_uncontrollable_mode
 from .verify import Verification, lyapunov_certificates, verify_common_stabilizer
 
 __all__ = [
@@ -132,6 +165,7 @@ __all__ = [
     "StageOutcome",
     "certified_decay_rate",
     "certify_common_stabilizer",
+    "lyapunov_evidence",
 ]
 
 #: Values of ``margin_effort`` (see :func:`certify_common_stabilizer`).
@@ -165,7 +199,7 @@ class Refutation:
 
     method: str
     explanation: str
-    certificate: PBHResult | MotzkinCertificate | MomentCertificate | BranchCertificate
+    certificate: PBHResult | MotzkinCertificate | MomentCertificate | BranchCertificate | ShorCertificate
     t: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -214,6 +248,10 @@ class StabilizerCertificate:
         rational arithmetic, else ``"certified"`` (a stabilizer) or ``"numerical"`` (a
         refutation) with ``proof.reason`` (skipped, time budget used up, an inequality that
         failed). None when inconclusive.
+    K_exact : tuple of tuple of Fraction or None
+        An exact rational witness (an interior point of an exact LP) certified by the exact
+        Schur-Cohn test; then ``K`` is its float rounding, ``P`` and ``decay_rate`` are None and
+        ``verification`` (the numpy re-check of ``K``) may fail its Cholesky margins.
     """
 
     status: str
@@ -229,14 +267,21 @@ class StabilizerCertificate:
     refutation: Refutation | None = None
     verification: Verification | None = None
     proof: Proof | None = None
+    K_exact: FracMatrix | None = None
 
     @property
     def proved(self) -> bool:
         """The verdict is proved in exact arithmetic (see ``proof``)."""
         return self.proof is not None and self.proof.proved
 
+    @property
+    def exact_witness(self) -> bool:
+        """Certified by an exact rational witness whose exact proof passed (``K_exact``): the
+        numpy re-check of its float rounding does not decide it."""
+        return self.status == "certified" and self.K_exact is not None and self.proved
+
     def to_dict(self) -> dict:
-        return {
+        out = {
             "status": self.status, "method": self.method, "message": self.message,
             "K": to_jsonable(self.K), "rho": to_jsonable(self.rho), "max_rho": to_jsonable(self.max_rho),
             "P": to_jsonable(self.P), "decay_rate": to_jsonable(self.decay_rate),
@@ -245,6 +290,9 @@ class StabilizerCertificate:
             "verification": to_jsonable(self.verification),
             "proof": to_jsonable(self.proof),
         }
+        if self.K_exact is not None:
+            out["K_exact"] = [[str(x) for x in r] for r in self.K_exact]
+        return out
 
 
 @dataclass(frozen=True)
@@ -284,17 +332,39 @@ def certified_decay_rate(systems, K: ArrayLike, *, margin: float = 1e-9) -> Deca
     return best
 
 
+def lyapunov_evidence(
+    systems, K: ArrayLike, *, margin: float = 1e-9
+) -> tuple[tuple[NDArray[np.float64], ...] | None, float | None, Verification]:
+    """``(P, gamma, verification)`` of a gain: the Lyapunov matrices and contraction factor of
+    :func:`certified_decay_rate`, else the plain Stein certificate (``gamma`` None, ``P_i`` solving
+    ``P = A_Ki^T P A_Ki + I``, re-checked by :func:`~.verify.verify_common_stabilizer`). ``P`` is
+    None when some ``rho(A_i - B_i K) >= 1``; ``verification.ok`` says whether the re-check passed.
+
+    Paper: Assumption 1 (a common stabilizer, with its Lyapunov certificates).
+    """
+    S = as_system_set(systems)
+    K = as_gain(K, S.k, S.d)
+    dec = certified_decay_rate(S, K, margin=margin)
+    if dec is not None:
+        return dec.P, dec.gamma, dec.verification
+    P = lyapunov_certificates([s.A - s.B @ K for s in S])
+    return (None if P is None else tuple(P)), None, verify_common_stabilizer(S, K, margin=margin)
+
+
 # --------------------------------------------------------------------------------------------
 # stages
 
 
 @dataclass(frozen=True)
 class Candidate:
-    """A witness gain that passed the numpy re-check, with the method that found it."""
+    """A witness gain that passed the numpy re-check, with the method that found it; or an
+    exact rational witness ``K_exact`` that passed the exact Schur-Cohn test (``K`` its float
+    rounding, ``max_rho`` the numpy value there)."""
 
     method: str
     K: NDArray[np.float64]
     max_rho: float
+    K_exact: FracMatrix | None = None
 
 
 @dataclass(frozen=True)
@@ -340,6 +410,8 @@ class StageContext:
         The attempts so far.
     candidates : list of Candidate
         The re-checked witnesses so far.
+    exact_lps : list of (method, StrictSystem)
+        LPs that floating point left undecided, for the exact step at the precision limit.
     """
 
     systems: SystemSet
@@ -352,6 +424,7 @@ class StageContext:
     margin_effort: str = "bounded"
     attempts: list[MethodOutcome] = field(default_factory=list)
     candidates: list[Candidate] = field(default_factory=list)
+    exact_lps: list[tuple[str, StrictSystem]] = field(default_factory=list)
     t0: float = field(default_factory=time.perf_counter)
 
     def remaining(self) -> float | None:
@@ -447,21 +520,63 @@ def _lp_refutation(
                         evidence={"t": t, **cert.to_dict()})
 
 
+#: Said by an LP stage that keeps its LP for the exact step (module docstring, the precision limit).
+KEPT = "; kept for the exact simplex if no floating-point witness is found"
+
+
 def _exact_lp(ctx: StageContext, method: str, st: StrictSystem, *, chebyshev: bool) -> StageOutcome:
     out = solve_strict(st)
     if out.feasible is False and out.certificate is not None:
         return _lp_refutation(method, out.t, out.certificate, "the strict inequalities",
                               "have no common solution")
     if out.feasible is None or out.x is None:
-        return StageOutcome(status="inconclusive", message=f"LP undecided (t* = {out.t}, {out.lp_status})",
-                            evidence=out.to_dict())
+        ctx.exact_lps.append((method, st))
+        return StageOutcome(status="inconclusive", evidence=out.to_dict(),
+                            message=f"LP undecided (t* = {out.t}, {out.lp_status}){KEPT}")
     x = out.x
     if chebyshev:
         cheb = solve_strict(st, chebyshev_box=1e3 * (1.0 + float(np.max(np.abs(x)))))
         if cheb.feasible and cheb.x is not None:
             x = cheb.x
     S = ctx.systems
-    return ctx.propose(method, x.reshape(S.k, S.d), f"exact LP feasible (t* = {out.t:.6g}); witness")
+    found = ctx.propose(method, x.reshape(S.k, S.d), f"exact LP feasible (t* = {out.t:.6g}); witness")
+    if found.status != "certified":
+        ctx.exact_lps.append((method, st))
+        return replace(found, message=found.message + KEPT)
+    return found
+
+
+def _exact_point(ctx: StageContext, method: str, st: StrictSystem, floating: MethodOutcome) -> StageOutcome:
+    """The precision limit: ``st`` solved by the exact simplex after the float LP and its
+    witness (the attempt ``floating``) decided nothing. ``t* <= 0`` refutes with exact
+    multipliers; ``t* > 0`` gives an exact rational interior point, a witness if the exact
+    Schur-Cohn test proves it stabilizing (always for the slab and Jury rows, which are exact)."""
+    exact = solve_strict_exact(st)
+    t = f"{exact.t} ~ {float(exact.t):.6g}" if len(str(exact.t)) <= 40 else f"{float(exact.t):.6g}"
+    what = f"{floating.message.removesuffix(KEPT)}; exact simplex in rationals: t* = {t}"
+    evidence = {**floating.evidence, "exact_t": str(exact.t)}
+    if exact.certificate is not None:
+        return _lp_refutation(method, float(exact.t), exact.certificate,
+                              f"{what} <= 0: the strict inequalities", "have no common solution")
+    if exact.x is None:  # t* <= 0 without a certificate, or a vertex failing its re-check: never seen
+        return StageOutcome(status="inconclusive", evidence=evidence,
+                            message=f"{what}, but its exact re-check failed")
+    S = ctx.systems
+    K_exact: FracMatrix = tuple(tuple(exact.x[a * S.d:(a + 1) * S.d]) for a in range(S.k))
+    proof = prove_schur_stabilizer(S, K_exact)
+    K = np.array([[float(x) for x in r] for r in K_exact])
+    evidence.update({"K": K, "K_exact": [[str(x) for x in r] for r in K_exact]})
+    if not proof.proved:
+        return StageOutcome(status="inconclusive", evidence=evidence,
+                            message=f"{what} > 0; its exact interior point is no stabilizer ({proof.reason})")
+    chk = verify_common_stabilizer(S, K, margin=ctx.margin)
+    evidence.update({"max_rho": chk.max_rho, "rho": list(chk.rho)})
+    numpy = "passes" if chk.ok else "fails: too close to the boundary for its Lyapunov margins"
+    message = (f"{what} > 0: exact rational interior point K, every A_i - B_i K Schur stable by the exact "
+               f"Schur-Cohn test; the numpy re-check of its float rounding (max rho = {chk.max_rho:.16g}) "
+               f"{numpy}")
+    return StageOutcome(status="certified", message=message, evidence=evidence,
+                        candidate=Candidate(method=method, K=K, max_rho=chk.max_rho, K_exact=K_exact))
 
 
 def _slab_lp(ctx: StageContext) -> StageOutcome:
@@ -515,12 +630,16 @@ def _coeff_hull(ctx: StageContext) -> StageOutcome:
         return _lp_refutation("coeff_hull", out.t, out.certificate,
                               f"coefficient-hull conditions (Fam-Meditch, linear in {space})",
                               "are incompatible", meaning)
-    return StageOutcome(
+    outcome = StageOutcome(
         status="inconclusive",
         message=f"coefficient-hull conditions ({len(st.c)} strict inequalities in {space}) are satisfiable "
         f"(t* = {out.t}); necessary only",
         evidence={"t": out.t, "rows": st.labels, "lp_status": out.lp_status},
     )
+    if S.k == 1 and out.feasible is None:  # the precision limit
+        ctx.exact_lps.append(("coeff_hull", st))
+        return replace(outcome, message=f"coefficient-hull LP undecided in float (t* = {out.t}){KEPT}")
+    return outcome
 
 
 def _moment_sdp(ctx: StageContext) -> StageOutcome:
@@ -575,6 +694,46 @@ def _moment_sdp(ctx: StageContext) -> StageOutcome:
         out = ctx.propose("moment_sdp", res.K, res.message)
         return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
                             evidence={**evidence, **out.evidence})
+    return StageOutcome(status="inconclusive", message=res.message, evidence=evidence)
+
+
+#: Largest d of the Shor stage (exact closed-loop coefficients and Schur-Cohn matrices in rationals).
+MAX_SHOR_DIM = MAX_COEFF_DIM
+
+
+def _shor_sdp(ctx: StageContext) -> StageOutcome:
+    S = ctx.systems
+    if S.k != 1 or not 3 <= S.d <= MAX_SHOR_DIM:
+        return StageOutcome(status="skipped",
+                            message=f"implemented for k = 1, 3 <= d <= {MAX_SHOR_DIM} (jury_lp is exact "
+                            f"below); here (d, k) = ({S.d}, {S.k})")
+    # the scaling's reference gain: the search's best (deterministic: a work budget), else K = 0
+    ref = next((np.asarray(a.evidence["K"], dtype=np.float64) for a in reversed(ctx.attempts)
+                if a.method == "search" and a.evidence.get("K") is not None), None)
+    levels = []
+    for products in ("system", "all"):  # within-system hull-row products, then all pairs
+        res = shor_relaxation(S, K_ref=ref, products=products)
+        levels.append(res)
+        if res.status not in ("feasible", "inconclusive"):
+            break
+    if len(levels) > 1:
+        res = replace(res, seconds=sum(r.seconds for r in levels),
+                      message=f"within-system products: {levels[0].message}; all products: {res.message}")
+    per_level = [{"products": r.basis.products, "status": r.status, "t": r.t, "seconds": r.seconds,
+                  "solver_status": r.moment.solver_status, "sizes": r.moment.sizes} for r in levels]
+    evidence = {**res.evidence(), "levels": per_level,
+                "reference_gain": "search" if ref is not None else "zero"}
+    if res.status == "refuted" and res.certificate is not None:
+        cert = res.certificate
+        refutation = Refutation(method="shor_sdp", explanation=cert.explanation, certificate=cert, t=res.t)
+        return StageOutcome(status="refuted", message=res.message, evidence=evidence, refutation=refutation)
+    if res.K is not None and res.status in ("candidate", "feasible"):  # the first moments as a start
+        found = search_common_stabilizer(S, gains=[res.K], n_starts=2, rng=ctx.rng)
+        if found.max_rho < 1:
+            out = ctx.propose("shor_sdp", found.K, f"{res.message}; BFGS from its first moments")
+            if out.candidate is not None:
+                return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
+                                    evidence={**evidence, **out.evidence})
     return StageOutcome(status="inconclusive", message=res.message, evidence=evidence)
 
 
@@ -711,6 +870,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("given_gain", _given_gain),
     Stage("search", _search),
     Stage("moment_sdp", _moment_sdp, only_without_witness=True),
+    Stage("shor_sdp", _shor_sdp, only_without_witness=True),
     Stage("cqlf_lmi", _cqlf_lmi, only_without_witness=True),
     Stage("dilated_lmi", _dilated_lmi, only_without_witness=True),
     Stage("wide_search", _wide_search, only_without_witness=True),
@@ -751,17 +911,14 @@ def _verdict(ctx: StageContext) -> StabilizerCertificate:
         return StabilizerCertificate(status="inconclusive", method=None, message=msg, margin=margin,
                                      attempts=tuple(ctx.attempts))
     best_candidate = min(ctx.candidates, key=lambda c: c.max_rho)
+    if best_candidate.K_exact is not None:  # only when there is no floating-point witness
+        return _exact_verdict(ctx, best_candidate)
     method, K = best_candidate.method, best_candidate.K
-    dec = certified_decay_rate(S, K, margin=margin)
-    if dec is not None:
-        gamma, P, chk = dec.gamma, dec.P, dec.verification
-    else:  # fall back on the plain Stein certificate without a decay rate
-        gamma, chk = None, verify_common_stabilizer(S, K, margin=margin)
-        P_or_none = lyapunov_certificates([s.A - s.B @ K for s in S])
-        # None only if some rho(A_i - B_i K) >= 1, but every candidate passed the same eigenvalue
-        # check in verify_common_stabilizer
-        assert P_or_none is not None, "a verified candidate gain has rho < 1 for every system"
-        P = tuple(P_or_none)
+    P_or_none, gamma, chk = lyapunov_evidence(S, K, margin=margin)
+    # None only if some rho(A_i - B_i K) >= 1, but every candidate passed the same eigenvalue
+    # check in verify_common_stabilizer
+    assert P_or_none is not None, "a verified candidate gain has rho < 1 for every system"
+    P = P_or_none
     rho = chk.rho
     msg = (f"certified by {method}: K with max_i rho(A_i - B_i K) = {max(rho):.6g} < 1; per-system Lyapunov "
            f"matrices re-checked in numpy (Cholesky with relative margin {margin:g})")
@@ -774,6 +931,35 @@ def _verdict(ctx: StageContext) -> StabilizerCertificate:
     return StabilizerCertificate(
         status="certified", method=method, message=msg, margin=margin, attempts=tuple(ctx.attempts),
         K=K, rho=rho, max_rho=max(rho), P=P, decay_rate=gamma, verification=chk,
+    )
+
+
+def _precision_limit(ctx: StageContext) -> StageOutcome | None:
+    """The exact step at the precision limit (module docstring): the kept LPs in order until one
+    decides; its attempt is replaced by the decided one (time added). None if none decides."""
+    for method, st in ctx.exact_lps:
+        i = next(j for j, a in enumerate(ctx.attempts) if a.method == method)
+        t, a = time.perf_counter(), ctx.attempts[i]
+        out = _exact_point(ctx, method, st, a)
+        seconds = a.seconds + time.perf_counter() - t
+        ctx.attempts[i] = MethodOutcome(method=method, status=out.status, seconds=seconds,
+                                        message=out.message, evidence=dict(out.evidence))
+        if out.candidate is not None:
+            ctx.candidates.append(out.candidate)
+        if out.status in ("certified", "refuted"):
+            return out
+    return None
+
+
+def _exact_verdict(ctx: StageContext, best: Candidate) -> StabilizerCertificate:
+    """The certificate of an exact rational witness (no floating-point witness was found)."""
+    chk = verify_common_stabilizer(ctx.systems, best.K, margin=ctx.margin)
+    msg = (f"certified by {best.method}: exact rational K with every A_i - B_i K Schur stable (exact "
+           f"Schur-Cohn test); its float rounding has numpy max rho = {best.max_rho:.16g}, and the numpy "
+           f"Lyapunov re-check {'passes' if chk.ok else 'fails'} (no P_i, no decay rate certified)")
+    return StabilizerCertificate(
+        status="certified", method=best.method, message=msg, margin=ctx.margin, attempts=tuple(ctx.attempts),
+        K=best.K, rho=chk.rho, max_rho=chk.max_rho, verification=chk, K_exact=best.K_exact,
     )
 
 
@@ -881,6 +1067,11 @@ def certify_common_stabilizer(
                                prove=prove, budget=proof_budget)
         if outcome.candidate is not None:
             ctx.candidates.append(outcome.candidate)
+    if not ctx.candidates:
+        exact = _precision_limit(ctx)
+        if exact is not None and exact.refutation is not None:
+            return _with_proof(S, _refuted(ctx, selected, exact.refutation, exact.message),
+                               prove=prove, budget=proof_budget)
     return _with_proof(S, _verdict(ctx), prove=prove, budget=proof_budget)
 
 

@@ -16,6 +16,9 @@ Claims and what is checked, for systems ``x+ = A_i x + B_i u`` and gains ``u = -
     (``A_Ki = A_i - B_i K``), hence ``rho(A_Ki) < 1`` for every ``i`` (discrete Lyapunov
     theorem); with ``gamma`` also ``gamma^2 P_i - A_Ki^T P_i A_Ki >= 0``, hence
     ``rho(A_Ki) <= gamma``. Definiteness is decided by fraction-free symmetric elimination.
+    Or (``kind = "schur_cohn"``, for a witness too close to the boundary for a Lyapunov matrix of
+    short entries): ``K`` alone, and the characteristic polynomial ``det(zI - A_Ki)`` of every
+    closed loop (Faddeev-LeVerrier) passes the Schur-Cohn recursion, hence ``rho(A_Ki) < 1``.
 ``robust_stabilizer`` by ``ellipsoid`` (a certificate from data)
     The systems are model centers ``Th_i = [A_i, B_i]``; ``models`` gives each a metric ``W_i``
     and a size ``C_i`` (float64 data, hashed like the systems): the models consistent with task
@@ -337,11 +340,31 @@ def ellipsoid_failure(Th: Matrix, W: Matrix, C: Matrix, K: Matrix, Y: Matrix, mu
     return None
 
 
+def schur_failure(A: Matrix, B: Matrix, K: Matrix) -> str | None:
+    """None if every root of ``det(zI - A_K)``, ``A_K = A - B K``, lies in the open unit disk
+    (exactly: Faddeev-LeVerrier, then the Schur-Cohn recursion), else the condition that fails."""
+    d, k = len(A), len(K)
+    AK = [[A[r][c] - sum((B[r][a] * K[a][c] for a in range(k)), Fraction(0)) for c in range(d)]
+          for r in range(d)]
+    p, _ = charpoly_affine(AK, [Fraction(0)] * d)
+    return None if schur_stable(p) else "every root of det(zI - A_i + B_i K) in |z| < 1 (Schur-Cohn)"
+
+
 def check_stabilizer(cert: dict, d: int, k: int, names: list[str], data: list) -> str:
     st = field(cert, "stabilizer", "certificate")
     if not isinstance(st, dict):
         raise Malformed("stabilizer: expected an object")
     K = matrix(field(st, "K", "stabilizer"), k, d, "stabilizer.K")
+    kind = st.get("kind", "lyapunov")
+    if kind == "schur_cohn":
+        for i, (A, B) in enumerate(data):
+            failed = schur_failure(A, B, K)
+            if failed:
+                raise NotProved(f"system {i} ({names[i]!r}): {failed} fails")
+        return (f"K stabilizes all {len(data)} systems (rho(A_i - B_i K) < 1 for every i: the Schur-Cohn "
+                "test of each closed-loop characteristic polynomial)")
+    if kind != "lyapunov":
+        raise Malformed(f"stabilizer.kind: expected 'lyapunov' or 'schur_cohn', got {kind!r}")
     Ps = field(st, "P", "stabilizer")
     if not isinstance(Ps, list) or len(Ps) != len(data):
         raise Malformed(f"stabilizer.P: expected one matrix per system ({len(data)})")

@@ -34,7 +34,8 @@ The stage is deterministic and bounded by work, not seconds: at most
 products per system and ``MAX_BACKTRACK`` trial evaluations, :mod:`.stationary`), one exact proof
 per candidate (at most three precisions each) and one run of
 :func:`~.lemma1.safe_step_sizes` at the recommended start (reused from the check when the
-witness is recommended).
+witness is recommended; at another start without the real stability radius, which the steps do
+not use, so ``steps.per_system[i].real_stability_radius`` is NaN there).
 """
 
 from __future__ import annotations
@@ -53,11 +54,11 @@ from ..lqr import evaluate
 from ..maml import meta_gradient, meta_objective, optimal_costs
 from ..systems import SystemSet, as_system_set
 from .certificate import Proof
-from .lemma1 import StepSizeRecommendation, safe_step_sizes
+from .lemma1 import StepSizeRecommendation, safe_step_sizes, step_radii
 from .proof import prove_common_stabilizer
-from .stabilizer import StabilizerCertificate, certified_decay_rate
+from .stabilizer import StabilizerCertificate, lyapunov_evidence
 from .stationary import StationaryPointResult, check_stationary_point
-from .verify import lyapunov_certificates, verify_common_stabilizer
+from .verify import verify_common_stabilizer
 
 __all__ = ["COST_DESCENT_ITERATIONS", "SOURCES", "StartCandidate", "StartRecommendation", "recommend_start"]
 
@@ -213,15 +214,9 @@ def _certify(
 ) -> tuple[NDArray[np.float64] | None, Proof | None, float | None, str]:
     """Certify ``K`` as the witness is certified: ``(K_certified, proof, gamma, reason)``, with
     ``K_certified`` None when the numpy re-check or the exact proof fails."""
-    dec = certified_decay_rate(S, K, margin=margin)
-    if dec is not None:
-        P, gamma = dec.P, dec.gamma
-    else:  # the plain Stein certificate, without a decay rate
-        chk = verify_common_stabilizer(S, K, margin=margin)
-        Ps = lyapunov_certificates([s.A - s.B @ K for s in S]) if chk.ok else None
-        if Ps is None:
-            return None, None, None, "numpy re-check failed: " + ("; ".join(chk.reasons) or "not stabilizing")
-        P, gamma = tuple(Ps), None
+    P, gamma, chk = lyapunov_evidence(S, K, margin=margin)  # as the witness (stabilizer._verdict)
+    if P is None or not chk.ok:
+        return None, None, None, "numpy re-check failed: " + ("; ".join(chk.reasons) or "not stabilizing")
     if not exact:
         reason = (f"re-checked in numpy: Lyapunov matrices P_i with Cholesky margin {margin:g}"
                   + (f", common contraction gamma = {gamma:.6g}" if gamma is not None else ""))
@@ -367,7 +362,9 @@ def recommend_start(
     if rec is None:
         runs = 1
         try:
-            rec = safe_step_sizes(S, best.K, eta=eta)
+            # the radii the steps need, without the real stability radius (only reported there)
+            radii = [step_radii(s, best.K, direction=-evaluate(s, best.K).gradient, real=False) for s in S]
+            rec = safe_step_sizes(S, best.K, eta=eta, radii=radii)
         except ValueError as exc:  # NotStabilizingError, an undefined bound
             reasons["steps"] = f"{type(exc).__name__}: {exc}"
     candidates = tuple(notes.get(src) or unscored[src] for src in SOURCES if src in notes or src in unscored)

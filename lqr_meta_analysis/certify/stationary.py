@@ -11,8 +11,9 @@ conjugate gradients on ``H D = -grad L(K)`` with ``H = sum_i p_i nabla^2 J_i(K'_
 Hessian-vector products at the adapted gains ``K'_i``; ``H`` is the Hessian of ``L`` up to
 ``O(eta)``), stopped at a relative residual ``min(0.1, sqrt(||grad L||_F))``, at negative
 curvature or after ``CG_MAX_ITER`` products per system. ``D = -grad L`` (with a Barzilai-Borwein
-step) when CG gives no descent direction. Armijo backtracking on
-:func:`~lqr_meta_analysis.maml.meta_objective` from ``a = 1`` (once the decrease falls
+step) when CG gives no descent direction. Armijo backtracking on ``L`` from ``a = 1`` (``L``,
+``grad L`` and the adapted closed loops of a trial in one pass, the numbers of
+:func:`~lqr_meta_analysis.maml.meta_objective` and ``meta_gradient``; once the decrease falls
 below the rounding level of ``L``, a step is accepted if it decreases ``||grad L||_F``); a trial
 at which ``K`` or some adapted gain ``K - eta grad J_i(K)`` is not stabilizing is rejected (the objective is
 undefined there) and the step halved, so every accepted iterate and every adapted gain is
@@ -40,8 +41,8 @@ from .._core.validation import as_gain
 from .._core.values import fields_jsonable
 from ..errors import NotStabilizingError
 from ..lqr import evaluate, hessian_vector_product
-from ..maml import meta_gradient, meta_objective
 from ..systems import as_system_set
+from .lemma1 import _meta_point, _meta_point_or_raise, _MetaPoint
 from .verify import verify_common_stabilizer
 
 __all__ = ["STOPS", "StationaryPointResult", "check_stationary_point", "projected_work"]
@@ -139,19 +140,15 @@ def _adapted_rho(S, K, eta) -> tuple[list[float], list[bool]]:
     return rhos, oks
 
 
-def _newton_direction(
-    S, K: NDArray[np.float64], eta: float, G: NDArray[np.float64]
-) -> NDArray[np.float64] | None:
-    """Truncated-CG solution of ``H D = -G`` (module docstring); None if no descent direction."""
-    adapted = []
-    for s in S:
-        Kp = K - eta * evaluate(s, K).gradient
-        adapted.append((s, Kp, evaluate(s, Kp)))
+def _newton_direction(S, at: _MetaPoint) -> NDArray[np.float64] | None:
+    """Truncated-CG solution of ``H D = -G`` (module docstring; ``G = grad L`` and the adapted
+    closed loops of ``H`` from the meta point ``at``); None if no descent direction."""
+    G = at.g
 
     def H(V: NDArray[np.float64]) -> NDArray[np.float64]:
         out = np.zeros_like(V)
-        for (s, Kp, cl), p in zip(adapted, S.weights, strict=True):
-            out += p * hessian_vector_product(s, Kp, V, at=cl)
+        for s, cl, p in zip(S, at.adapted, S.weights, strict=True):
+            out += p * hessian_vector_product(s, cl.K, V, at=cl)
         return out
 
     gn = float(np.linalg.norm(G))
@@ -219,6 +216,8 @@ def check_stationary_point(
     S = as_system_set(systems)
     K = as_gain(K0, S.k, S.d)
     eta = float(eta)
+    if not (np.isfinite(eta) and eta >= 0):
+        raise ValueError(f"inner step eta must be finite and >= 0, got {eta!r}")
     tol = float(tol)
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be finite and > 0, got {tol!r}")
@@ -243,11 +242,11 @@ def check_stationary_point(
         )
 
     try:
-        L = meta_objective(S, K, eta)
+        at = _meta_point_or_raise(S, K, eta)  # L, grad L and the adapted closed loops, one pass
     except NotStabilizingError as exc:
         return result("inconclusive", f"cannot start: {exc}", K, None, None, 0, None, None, [],
                       "not_stabilizing")
-    G = meta_gradient(S, K, eta)
+    L, G = at.L, at.g
     L0, g0 = L, float(np.linalg.norm(G))
     hist = [{"iteration": 0, "objective": L, "grad_norm": g0, "step": 0.0}]
     a = min(1.0, 0.1 / max(g0, 1e-300))
@@ -283,11 +282,7 @@ def check_stationary_point(
                 stopped_by = "time_limit"
                 break
         accepted = False
-        Gt = None
-        try:
-            D = _newton_direction(S, K, eta, G)
-        except NotStabilizingError:
-            D = None
+        D = _newton_direction(S, at)
         newton = D is not None
         if D is None:
             D = -G
@@ -295,34 +290,31 @@ def check_stationary_point(
         slope = float(np.sum(D * G))  # < 0: a descent direction
         for _ in range(MAX_BACKTRACK):
             Kt = K + a_try * D
-            try:
-                Lt = meta_objective(S, Kt, eta)
-            except NotStabilizingError:
+            trial = _meta_point(S, Kt, eta)
+            if trial is None:  # K or an adapted gain is not stabilizing: L is undefined there
                 a_try *= 0.5
                 continue
+            Lt = trial.L
             if Lt <= L + ARMIJO_C * a_try * slope and Lt < L:
                 accepted = True
                 break
-            if abs(Lt - L) <= ROUNDING_RTOL * abs(L):
-                # the decrease is below the resolution of L: accept if the gradient norm drops
-                Gt = meta_gradient(S, Kt, eta)
-                if np.linalg.norm(Gt) < gn:
-                    accepted = True
-                    break
-                Gt = None
+            # the decrease is below the resolution of L: accept if the gradient norm drops
+            if abs(Lt - L) <= ROUNDING_RTOL * abs(L) and np.linalg.norm(trial.g) < gn:
+                accepted = True
+                break
             a_try *= 0.5
         if not accepted:
             reason = (f"line search failed at iteration {it + 1} (no decrease along the "
                       f"{'Newton' if newton else 'steepest-descent'} direction with step >= {a_try:.3g})")
             stopped_by = "line_search"
             break
-        if Gt is None:
-            Gt = meta_gradient(S, Kt, eta)
+        assert trial is not None  # accepted
+        Gt = trial.g
         s, y = (Kt - K).ravel(), (Gt - G).ravel()
         sy = float(s @ y)
         a_used = a_try
         a = float(s @ s) / sy if sy > 0 else 2.0 * a
-        K, L, G = Kt, Lt, Gt
+        K, L, G, at = Kt, Lt, Gt, trial
         it += 1
         hist.append({"iteration": it, "objective": L, "grad_norm": float(np.linalg.norm(G)), "step": a_used})
     gn = float(np.linalg.norm(G))

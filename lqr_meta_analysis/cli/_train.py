@@ -95,6 +95,13 @@ def register(sub: Any) -> None:
         "probe (default) or never",
     )
     p.add_argument(
+        "--adapted-probe",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="model-free, eta > 0: also require every estimated adapted gain K - eta g_i to pass the "
+        "rollout probe (L is defined only there)",
+    )
+    p.add_argument(
         "--trust-region",
         type=float,
         metavar="F",
@@ -141,6 +148,7 @@ def _config(args: argparse.Namespace, run: Any = None) -> Any:
             ("steps", args.steps),
             ("iterate_check", args.iterate_check),
             ("iterate_fallback", args.iterate_fallback),
+            ("adapted_probe", args.adapted_probe),
             ("trust_region", args.trust_region),
             ("scheduler", args.scheduler),
         )

@@ -50,8 +50,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..systems import LQRSystem, SystemSet
+from ..systems import SystemSet
 from ..tasks.adapters.step import StepFunctionTask
+from ._family import StepFamily
 
 __all__ = [
     "DT",
@@ -124,7 +125,7 @@ def step(p: LaggedPendulum, x: NDArray[np.float64], u: NDArray[np.float64]) -> N
     return np.stack([theta + DT * omega_next, omega_next, tau_next], axis=1)
 
 
-def _linearized(p: LaggedPendulum) -> LQRSystem:
+def _jacobians(p: LaggedPendulum) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     alpha, beta, a = G / p.l, 1.0 / (p.m * p.l**2), np.exp(-DT / p.T)
     A = np.array(
         [
@@ -134,36 +135,28 @@ def _linearized(p: LaggedPendulum) -> LQRSystem:
         ]
     )
     B = np.array([[0.0], [0.0], [1.0 - a]])
-    Psi, Sigma0 = np.diag(np.square(NOISE_STD)), np.diag(np.square(X0_STD))
-    return LQRSystem(A, B, Q, R, Psi, Sigma0, name=p.name)
+    return A, B
+
+
+_FAMILY = StepFamily("lagged-pendulum", step, _jacobians, Q, R, noise_std=NOISE_STD, x0_std=X0_STD)
 
 
 def linearized(params: Sequence[LaggedPendulum] | None = None) -> SystemSet:
     """The exact Jacobians at upright of ``params`` (default :data:`TRAIN`), with the tasks' Q, R,
     Psi, Sigma0: for evaluating a gain (``J_i(K) / J_i^*``), not for training."""
-    params = TRAIN if params is None else params
-    return SystemSet([_linearized(p) for p in params], name="lagged-pendulum-linearized")
+    return _FAMILY.linearized(TRAIN if params is None else params)
 
 
 def make_task(p: LaggedPendulum) -> StepFunctionTask:
     """Pendulum ``p`` as a step-function task with the family's noise, cost and initial state."""
-    return StepFunctionTask(
-        lambda x, u, rng: step(p, x, u),
-        d=3,
-        k=1,
-        name=p.name,
-        Q=Q,
-        R=R,
-        Psi=np.diag(np.square(NOISE_STD)),
-        Sigma0=np.diag(np.square(X0_STD)),
-    )
+    return _FAMILY.task(p)
 
 
 def tasks() -> list[StepFunctionTask]:
     """The training family (``--tasks lqr_meta_analysis.examples.lagged_pendulum:tasks``)."""
-    return [make_task(p) for p in TRAIN]
+    return _FAMILY.tasks(TRAIN)
 
 
 def heldout() -> list[StepFunctionTask]:
     """Pendulums not used in training (``--tasks lqr_meta_analysis.examples.lagged_pendulum:heldout``)."""
-    return [make_task(p) for p in HELDOUT]
+    return _FAMILY.tasks(HELDOUT)

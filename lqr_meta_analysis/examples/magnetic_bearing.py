@@ -75,8 +75,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..systems import LQRSystem, SystemSet
+from ..systems import SystemSet
 from ..tasks.adapters.step import StepFunctionTask
+from ._family import StepFamily
 
 __all__ = [
     "DT",
@@ -169,7 +170,7 @@ def step(p: MagneticBearing, x: NDArray[np.float64], u: NDArray[np.float64]) -> 
     return np.stack([y, v, i], axis=1)
 
 
-def _linearized(p: MagneticBearing) -> LQRSystem:
+def _jacobians(p: MagneticBearing) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     h = DT / SUBSTEPS
     a, w2 = np.exp(-h / p.T), p.omega**2
     Jx = np.array(
@@ -184,36 +185,28 @@ def _linearized(p: MagneticBearing) -> LQRSystem:
     for _ in range(SUBSTEPS):  # B = sum_j Jx^j Ju, A = Jx^n
         B = B + A @ Ju
         A = Jx @ A
-    Psi, Sigma0 = np.diag(np.square(NOISE_STD)), np.diag(np.square(X0_STD))
-    return LQRSystem(A, B, Q, R, Psi, Sigma0, name=p.name)
+    return A, B
+
+
+_FAMILY = StepFamily("magnetic-bearing", step, _jacobians, Q, R, noise_std=NOISE_STD, x0_std=X0_STD)
 
 
 def linearized(params: Sequence[MagneticBearing] | None = None) -> SystemSet:
     """The exact Jacobians at the centre of ``params`` (default :data:`TRAIN`), with the tasks'
     Q, R, Psi, Sigma0: for evaluating a gain (``J_i(K) / J_i^*``), not for training."""
-    params = TRAIN if params is None else params
-    return SystemSet([_linearized(p) for p in params], name="magnetic-bearing-linearized")
+    return _FAMILY.linearized(TRAIN if params is None else params)
 
 
 def make_task(p: MagneticBearing) -> StepFunctionTask:
     """Bearing ``p`` as a step-function task with the family's noise, cost and initial state."""
-    return StepFunctionTask(
-        lambda x, u, rng: step(p, x, u),
-        d=3,
-        k=1,
-        name=p.name,
-        Q=Q,
-        R=R,
-        Psi=np.diag(np.square(NOISE_STD)),
-        Sigma0=np.diag(np.square(X0_STD)),
-    )
+    return _FAMILY.task(p)
 
 
 def tasks() -> list[StepFunctionTask]:
     """The training family (``--tasks lqr_meta_analysis.examples.magnetic_bearing:tasks``)."""
-    return [make_task(p) for p in TRAIN]
+    return _FAMILY.tasks(TRAIN)
 
 
 def heldout() -> list[StepFunctionTask]:
     """Bearings not used in training (``--tasks lqr_meta_analysis.examples.magnetic_bearing:heldout``)."""
-    return [make_task(p) for p in HELDOUT]
+    return _FAMILY.tasks(HELDOUT)

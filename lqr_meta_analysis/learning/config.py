@@ -56,6 +56,13 @@ class TrainConfig:
         ``r``, paper 0.05.
     horizon : int
         ``l``, paper 50.
+    horizon_tolerance : float
+        ``0`` (default: the horizon is ``horizon``), or, with ``steps = "auto"`` only, the
+        relative gradient bias of the rollout cost's transient allowed: the horizon is then the
+        shortest ``l >= horizon`` with ``(1 + rho^2) / (l (1 - rho^2)) <= horizon_tolerance``,
+        ``rho`` the slowest closed loop of the (identified) models at ``K0``
+        (:func:`~lqr_meta_analysis.learning.steps.rollout_horizon`;
+        :data:`~lqr_meta_analysis.learning.steps.HORIZON_TOLERANCE` = 0.1 suggested).
     batch_size : int or None
         ``None``: every system of the set each iteration (the paper's ``|S| = 5`` systems,
         weighted by ``p``); an integer: that many systems drawn with replacement from ``p``.
@@ -149,6 +156,11 @@ class TrainConfig:
         or residuals that look nonlinear) is accepted on the growing probe (``"probe"``,
         default; the row then says ``not_certified``) or never (``"reject"``: every accepted
         iterate certified from data).
+    adapted_probe : bool
+        ZO methods with ``eta > 0``: a proposed iterate must also keep every *adapted* gain
+        stabilizing, tested from rollouts (:func:`~lqr_meta_analysis.learning.trainer.probe_adapted`:
+        the probe at ``K - eta g_hat_i(K)``, ``g_hat_i`` the method's inner estimate). ``L``
+        (eq. (obj)) is defined only there; default False (the paper's rule).
     trust_region : float
         ``0`` (default, off) or a fraction in ``(0, 1]``: a step is at most this fraction of the
         distance from ``K_n`` to the boundary of the set stabilizing every (identified) model
@@ -173,6 +185,7 @@ class TrainConfig:
     num_inner_samples: int = 100
     radius: float = 0.05
     horizon: int = 50
+    horizon_tolerance: float = 0.0
     batch_size: int | None = None
     oracle: str = "rollout"
     baseline: bool = False
@@ -200,6 +213,7 @@ class TrainConfig:
     steps: str = "paper"
     iterate_check: str = "probe"
     iterate_fallback: str = "probe"
+    adapted_probe: bool = False
     trust_region: float = 0.0
     scheduler: str | None = None
     checkpoint_every: int = 10
@@ -244,6 +258,7 @@ class TrainConfig:
             ("cost_jump_factor", False),
             ("check_input_noise", True),
             ("hvp_step", False),
+            ("horizon_tolerance", False),
         ):
             v = getattr(self, name)
             if (
@@ -282,9 +297,14 @@ class TrainConfig:
         ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")
-        for name in ("record_exact", "baseline", "paired_inner", "variance_step"):
+        for name in ("record_exact", "baseline", "paired_inner", "variance_step", "adapted_probe"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
+        if self.horizon_tolerance > 0 and self.steps != "auto":
+            raise ValidationError(
+                f"config: horizon_tolerance = {self.horizon_tolerance!r} chooses the horizon at K0 with "
+                "steps = 'auto'; with steps = 'paper' set horizon itself (or horizon_tolerance = 0)"
+            )
         if self.paired_inner and self.method != "zo2":
             raise ValidationError("config: paired_inner = true pairs the inner directions of a two-point "
                                   "outer pair: it needs method 'zo2'")

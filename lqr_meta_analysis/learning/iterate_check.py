@@ -47,18 +47,24 @@ ellipsoid is then about the best linear fit, not the plant); like a task without
 it can only pass the growing probe.
 
 **Tasks without trajectories** get a probe whose horizon grows with its own growth estimate
-(:func:`growing_probe`): rounds of rollouts, each at least twice as long as the last; a
-per-step rate ``rho_hat`` from how the mean stage cost changes between rounds, and a next
-horizon of at least ``log(growth_factor) / |log rho_hat|`` (``~ c / |1 - rho_hat|``: a slow
-instability must show within it), until the cost has settled within :data:`SETTLED_TOL` at
-:data:`SETTLED_Z` standard errors (pass), grown by ``growth_factor`` (fail), or the horizon
-would pass :data:`PROBE_HORIZON_FACTOR` times ``probe_horizon`` (fail). A gain that passes is
+(:func:`~lqr_meta_analysis.learning.growing_probe.growing_probe`); a gain that passes it is
 "not certified: passed a probe of N rollouts x L steps", never stable.
 
-**Diagnostics without a model** (:func:`identified_cost_ratio`): ``J_i(K) / J_i*`` on the
-identified model with bounds over its whole ellipsoid (robust guaranteed-cost and Riccati
-dissipation inequalities with the S-procedure,
-:func:`~lqr_meta_analysis.certify.ellipsoid.robust_cost_scale`).
+**Diagnostics without a model**: the cost ratio on the identified models with bounds over their
+ellipsoids (:func:`~lqr_meta_analysis.learning.cost_ratio.identified_cost_ratio`).
+
+**Row-wise sets.** Each task is certified over its isotropic ellipsoid ``E W E^T <= gamma I``
+and, when that fails, over the row-wise ones ``E W E^T <= diag(beta_j^2 / p_j)``
+(:func:`~lqr_meta_analysis.certify.ellipsoid.identification_model_sets`):
+every one of them contains the true ``[A_i, B_i]`` on the same event (the row bounds
+``e_j^T W e_j <= beta_j^2``), so trying several costs no failure probability and the union
+bound is unchanged.
+
+**The final gain** (:func:`certify_final_gain`): the run's last check, from the ledger plus fresh
+rollouts, at the rest of the budget ``sum_{m >= n} delta_m = (1 - c) / (n + 1)``
+(:func:`remaining_delta`); no check may follow it.
+
+The ledger: :mod:`~lqr_meta_analysis.learning.ledger`.
 
 Not in the paper: Algorithm 3 assumes its iterates stay in the common stable set (Assumption 1);
 this is how a model-free run can know it.
@@ -72,28 +78,40 @@ from typing import Any, cast
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
-import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from .._core.linalg import spectral_radius_of
 from .._core.validation import as_gain
 from .._core.values import to_jsonable
-from ..errors import FileFormatError, NotStabilizableError, NotStabilizingError, ValidationError
-from ..lqr import evaluate, optimal_gain
-from ..sysid.experiment import COST_FIT_RTOL, _trajectories
+from ..errors import ValidationError
+from ..sysid.experiment import excited_trajectories
 from ..sysid.least_squares import (
+    COST_FIT_RTOL,
     IdentificationRecord,
     ResidualDiagnostics,
     fit_quadratic_cost,
-    identification_bound,
     identify,
-    row_bounds,
 )
 from ..systems import LQRSystem, SystemSet
 from ..tasks.protocol import SupportsTrajectories
-from ..tasks.task_set import as_task_set, run_rollouts
+from ..tasks.task_set import as_task_set
 from .config import TrainConfig
+from .cost_ratio import CostRatio as CostRatio, identified_cost_ratio as identified_cost_ratio
+from .growing_probe import (
+    PROBE_HORIZON_FACTOR as PROBE_HORIZON_FACTOR,
+    ROUND_GROWTH as ROUND_GROWTH,
+    SETTLED_TOL as SETTLED_TOL,
+    SETTLED_Z as SETTLED_Z,
+    ProbeOutcome as ProbeOutcome,
+    growing_probe as growing_probe,
+)
+from .ledger import (
+    LEDGER_FORMAT as LEDGER_FORMAT,
+    DataLedger as DataLedger,
+    TaskData as TaskData,
+    ledger_models as ledger_models,
+    task_identification,
+)
 
 __all__ = [
     "FALLBACKS",
@@ -108,28 +126,20 @@ __all__ = [
     "IterateCheck",
     "ProbeOutcome",
     "TaskData",
+    "certify_final_gain",
     "check_iterate",
     "commit",
     "growing_probe",
     "identified_cost_ratio",
     "iterate_delta",
     "ledger_models",
+    "remaining_delta",
 ]
 
 #: What a check does with a task it cannot certify from data by nature (no trajectories, or
 #: flagged nonlinear): ``"probe"`` accepts the gain when the growing probe passes (recorded "not
 #: certified"), ``"reject"`` never accepts it.
 FALLBACKS = ("probe", "reject")
-#: ``format`` of :meth:`DataLedger.to_dict`.
-LEDGER_FORMAT = "lqr-meta-data-ledger"
-#: The growing probe stops at this many times ``probe_horizon``.
-PROBE_HORIZON_FACTOR = 16
-#: The growing probe passes when ``|log r| <= log(1 + SETTLED_TOL)`` holds at ``SETTLED_Z``
-#: standard errors (``r``: ratio of the second-half mean stage costs of successive rounds).
-SETTLED_TOL = 0.25
-SETTLED_Z = 3.0
-#: A round of the growing probe is at most this many times longer than the last.
-ROUND_GROWTH = 4
 #: Up to this size ``2d + n`` of the robust LMI, the SDP search for a Lyapunov matrix
 #: (:func:`~lqr_meta_analysis.certify.ellipsoid.certify_gain_from_data`, after the Lyapunov-guided
 #: one failed) and, by default, the exact proof are run; both take seconds at (20, 10).
@@ -154,323 +164,20 @@ def iterate_delta(n: int, confidence: float) -> float:
     return (1.0 - float(confidence)) / ((int(n) + 1) * (int(n) + 2))
 
 
-# ----------------------------------------------------------------------------- the ledger
-@dataclass(frozen=True, eq=False)
-class TaskData:
-    """Sufficient statistics of one task's transitions: the triangular factor of ``[Z, Y]``.
 
-    Attributes
-    ----------
-    factor : ndarray, shape (n + d, n + d)
-        Upper triangular ``F`` with ``F^T F = [Z, Y]^T [Z, Y]`` (rows ``z_t = [x_t; u_t]``,
-        ``y_t = x_{t+1}``, ``n = d + k``), kept by QR updates: the Gram matrix
-        ``G = F_zz^T F_zz``, the estimate ``Theta_hat^T = F_zz^{-1} F_zy`` and the residual sums of
-        squares ``F_yy^T F_yy``, without the cancellation of accumulated ``sum y y^T``.
-    transitions, rollouts : int
+
+def remaining_delta(n: int, confidence: float) -> float:
+    """``sum_{m >= n} delta_m = (1 - confidence) / (n + 1)``: the failure probability left to a
+    run's last check when checks ``0, ..., n - 1`` have been made (:func:`certify_final_gain`).
+
+    Examples
+    --------
+    >>> spent = sum(iterate_delta(m, 0.95) for m in range(3))
+    >>> round(remaining_delta(3, 0.95), 12), round(spent + remaining_delta(3, 0.95), 12)
+    (0.0125, 0.05)
     """
-
-    factor: NDArray[np.float64]
-    transitions: int
-    rollouts: int
-
-    def add(self, Z: NDArray[np.float64], Y: NDArray[np.float64], rollouts: int) -> TaskData:
-        """These statistics with the rows ``[Z, Y]`` of ``rollouts`` more rollouts added."""
-        return TaskData(_qr_factor(np.vstack([self.factor, np.hstack([Z, Y])])),
-                        self.transitions + Z.shape[0], self.rollouts + rollouts)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"factor": to_jsonable(self.factor), "transitions": self.transitions,
-                "rollouts": self.rollouts}
-
-
-def _qr_factor(M: NDArray[np.float64]) -> NDArray[np.float64]:
-    R = cast("NDArray[np.float64]", np.linalg.qr(M, mode="r"))
-    n = M.shape[1]
-    return np.vstack([R, np.zeros((n - R.shape[0], n))]) if R.shape[0] < n else R
-
-
-def _square(value: Any, size: int, name: str, what: str) -> NDArray[np.float64]:
-    M = np.asarray(value, dtype=np.float64)
-    if M.shape != (size, size):
-        raise FileFormatError(
-            f"data ledger: task {name!r} has a {what} of shape {M.shape}, expected ({size}, {size})"
-        )
-    return M
-
-
-@dataclass(frozen=True, eq=False)
-class DataLedger:
-    """The data of a run's checks, per task (module docstring: every check's data, in order).
-
-    Attributes
-    ----------
-    names : tuple of str
-        The tasks, in the order of the task set.
-    d, k : int
-    data : tuple of TaskData or None
-        None for a task with no data yet (or without trajectories).
-    reference_cost : tuple of float
-        Mean stage cost of each task's check rollouts at the last *accepted* iterate (the
-        cost-jump reference; NaN before the first).
-    stage_cost : tuple of ndarray or None
-        Per task, the fitted ``H = diag(Q, R)`` of its stage cost ``z^T H z`` (None: not fitted
-        yet, or not of that form); re-fitted only when a check's rollouts leave it.
-    next_check : int
-        The smallest check index :func:`check_iterate` may use (each index once: union bound).
-    checks : int
-        Checks recorded.
-    """
-
-    names: tuple[str, ...]
-    d: int
-    k: int
-    data: tuple[TaskData | None, ...]
-    reference_cost: tuple[float, ...]
-    stage_cost: tuple[NDArray[np.float64] | None, ...]
-    next_check: int = 0
-    checks: int = 0
-
-    @classmethod
-    def empty(cls, tasks: object) -> DataLedger:
-        """A ledger without data for ``tasks`` (what :func:`~lqr_meta_analysis.tasks.as_task_set` takes)."""
-        T = as_task_set(tasks)
-        return cls(tuple(T.names), T.d, T.k, (None,) * len(T), (math.nan,) * len(T), (None,) * len(T))
-
-    @property
-    def transitions(self) -> tuple[int, ...]:
-        return tuple(0 if t is None else t.transitions for t in self.data)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able (a checkpoint entry): ``(n + d)^2`` numbers per task."""
-        return {
-            "format": LEDGER_FORMAT,
-            "version": 1,
-            "names": list(self.names),
-            "d": self.d,
-            "k": self.k,
-            "tasks": [None if t is None else t.to_dict() for t in self.data],
-            "reference_cost": to_jsonable(list(self.reference_cost)),
-            "stage_cost": [None if H is None else to_jsonable(H) for H in self.stage_cost],
-            "next_check": self.next_check,
-            "checks": self.checks,
-        }
-
-    @classmethod
-    def from_dict(cls, doc: dict[str, Any]) -> DataLedger:
-        """Inverse of :meth:`to_dict` (floats round-trip exactly through JSON).
-
-        Raises
-        ------
-        FileFormatError
-            Not a ledger, or a task's factor of the wrong shape.
-        """
-        if not isinstance(doc, dict) or doc.get("format") != LEDGER_FORMAT or doc.get("version") != 1:
-            raise FileFormatError(f"data ledger: expected format {LEDGER_FORMAT!r} version 1")
-        try:
-            d, k, names = int(doc["d"]), int(doc["k"]), tuple(str(s) for s in doc["names"])
-            data = tuple(
-                None if t is None else TaskData(_square(t["factor"], 2 * d + k, name, "factor"),
-                                                int(t["transitions"]), int(t["rollouts"]))
-                for name, t in zip(names, doc["tasks"], strict=True)
-            )
-            H = tuple(None if h is None else _square(h, d + k, name, "stage cost")
-                      for name, h in zip(names, doc["stage_cost"], strict=True))
-            ref = tuple(math.nan if c is None else float(c) for c in doc["reference_cost"])
-            return cls(names, d, k, data, ref, H, int(doc["next_check"]), int(doc["checks"]))
-        except (KeyError, TypeError, ValueError) as exc:
-            if isinstance(exc, FileFormatError):
-                raise
-            raise FileFormatError(f"data ledger: missing or malformed field ({exc})") from None
-
-
-# ----------------------------------------------------------------------------- cost diagnostics
-@dataclass(frozen=True)
-class CostRatio:
-    """``J_i(K) / J_i*`` on an identified model, with bounds over its ellipsoid.
-
-    Attributes
-    ----------
-    task : str
-    ratio : float
-        ``J_hat(K) / J_hat*`` on the identified model (noise covariance ``Psi_hat``); NaN if
-        ``K`` does not stabilize it.
-    upper : float
-        ``>= J(K) / J*`` for every ``[A, B]`` of the ellipsoid with that noise covariance
-        (``inf``: not proved; for another ``Psi`` the same factor multiplies the identified
-        model's ratio at that ``Psi``).
-    upper_any_noise : float
-        ``>= J(K) / J*`` for every ``[A, B]`` of the ellipsoid and every noise covariance.
-    lower : float
-        ``<= J(K) / J*`` for every ``[A, B]`` of the ellipsoid with ``Psi_hat`` (at least 1).
-    cost, cost_upper : float
-        ``J_hat(K)`` and its bound over the ellipsoid.
-    optimal_cost, optimal_lower : float
-        ``J_hat*`` and a lower bound of ``J*`` over the ellipsoid (at ``Psi_hat``).
-
-    ``cost_upper / cost`` and ``optimal_lower / optimal_cost`` are the factors ``s_up`` and
-    ``s_lo*`` of :func:`identified_cost_ratio`, which hold for any noise covariance.
-    """
-
-    task: str
-    ratio: float
-    upper: float = math.inf
-    upper_any_noise: float = math.inf
-    lower: float = 1.0
-    cost: float = math.nan
-    cost_upper: float = math.inf
-    optimal_cost: float = math.nan
-    optimal_lower: float = 0.0
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: to_jsonable(getattr(self, k)) for k in self.__dataclass_fields__}
-
-
-def identified_cost_ratio(
-    model: LQRSystem, model_set: Any, K: ArrayLike, *, bounds: bool = True
-) -> CostRatio:
-    r"""``J(K) / J*`` on an identified model, with bounds that hold on its whole ellipsoid.
-
-    With ``P_hat_K`` (Prop. 1 of the paper: ``J(K) = tr(P_K Psi)``) and ``P_hat*`` (DARE,
-    Section III-A) of the identified model and the factors of
-    :func:`~lqr_meta_analysis.certify.ellipsoid.robust_cost_scale`, for every ``Theta = [A, B]``
-    of the set
-
-    .. math:: P_K(\Theta) \preceq s_{up} \widehat P_K, \qquad
-              P^*(\Theta) \succeq s_{lo}^* \widehat P^*, \qquad
-              P_K(\Theta) \succeq s_{lo} \widehat P_K, \qquad
-              P^*(\Theta) \preceq P_{\widehat K^*}(\Theta) \preceq s_{up}^* \widehat P^*,
-
-    hence, for any noise covariance ``Psi``, ``J(K) / J* <= (s_up / s_lo*) tr(P_hat_K Psi) /
-    tr(P_hat* Psi)`` (``upper`` at ``Psi_hat``; ``upper_any_noise`` with the largest generalized
-    eigenvalue of ``(P_hat_K, P_hat*)``), and ``>= (s_lo / s_up*)`` times the same ratio
-    (``lower``, with ``J(K) >= J*``). The upper factor's LMI also proves that ``K`` stabilizes
-    every model of the set. ``Q`` and ``R`` are the model's (the fitted stage cost).
-
-    Parameters
-    ----------
-    model : LQRSystem
-        The identified model (``A_hat``, ``B_hat``, ``Q``, ``R``, ``Psi_hat``).
-    model_set : ModelSet
-        Its ellipsoid (:func:`~lqr_meta_analysis.certify.ellipsoid.model_set_from_identification`).
-    K : array_like, shape (k, d)
-    bounds : bool, optional
-        Run the four scale searches (else only ``ratio``, ``cost``, ``optimal_cost``).
-
-    Returns
-    -------
-    CostRatio
-    """
-    from ..certify.ellipsoid import robust_cost_scale
-
-    K = as_gain(K, model.k, model.d, system=model.name)
-    try:
-        cl = evaluate(model, K)
-        K_star, P_star = optimal_gain(model)
-    except (NotStabilizingError, NotStabilizableError):
-        return CostRatio(model.label, math.nan)
-    J_star = float(np.sum(P_star * model.Psi))
-    out = CostRatio(model.label, cl.cost / J_star, cost=cl.cost, optimal_cost=J_star)
-    if not bounds:
-        return out
-    n = model.d + model.k
-    H = scipy.linalg.block_diag(model.Q, model.R)
-    V = np.vstack([np.eye(model.d), -K])
-    s_up = robust_cost_scale(model_set, cl.P, V, H, bound="upper")
-    s_lo_star = robust_cost_scale(model_set, P_star, np.eye(n), H, bound="lower")
-    out = replace(out, cost_upper=s_up * cl.cost, optimal_lower=s_lo_star * J_star)
-    if not (math.isfinite(s_up) and s_lo_star > 0):
-        return out
-    factor = s_up / s_lo_star
-    try:
-        gen = float(scipy.linalg.eigvalsh(cl.P, P_star)[-1])
-    except np.linalg.LinAlgError:  # P_hat* singular
-        gen = math.inf
-    s_lo = robust_cost_scale(model_set, cl.P, V, H, bound="lower")
-    s_up_star = robust_cost_scale(model_set, P_star, np.vstack([np.eye(model.d), -K_star]), H, bound="upper")
-    lower = max(1.0, s_lo / s_up_star * out.ratio) if math.isfinite(s_up_star) else 1.0
-    return replace(out, upper=factor * out.ratio, upper_any_noise=factor * gen, lower=lower)
-
-
-# ----------------------------------------------------------------------------- the growing probe
-@dataclass(frozen=True)
-class ProbeOutcome:
-    """Result of :func:`growing_probe` on one task.
-
-    Attributes
-    ----------
-    passed : bool
-    rollouts : int
-        Rollouts run (all rounds).
-    horizon : int
-        Length of the last round's rollouts.
-    growth : float
-        Second-half over first-half mean stage cost in the last round (``inf`` if diverged).
-    note : str
-        Why it failed ("" if it passed).
-    """
-
-    passed: bool
-    rollouts: int
-    horizon: int
-    growth: float
-    note: str = ""
-
-
-def growing_probe(
-    task: Any, K: NDArray[np.float64], config: TrainConfig, *, rng: np.random.Generator | int | None
-) -> ProbeOutcome:
-    """A rollout probe of ``K`` whose horizon grows with its own growth estimate (module docstring).
-
-    Rounds of ``probe_rollouts`` rollouts through :func:`~lqr_meta_analysis.tasks.run_rollouts`
-    (any task), the first of ``probe_horizon`` steps. Round ``j`` fails on a diverged rollout or a
-    growth ``g_j`` (mean stage cost over the second half over the first) above
-    ``growth_factor``. From the second round on, ``r_j`` is the ratio of the second-half mean
-    costs of rounds ``j`` and ``j - 1`` (windows after the first round's transient): the probe
-    passes once ``|log r_j| + SETTLED_Z se(log r_j) <= log(1 + SETTLED_TOL)``. Else the next
-    horizon is ``log(growth_factor) / |log rho_hat|`` (an instability at that rate grows the cost
-    ``growth_factor`` times within it), kept between ``2 L`` and ``ROUND_GROWTH L``, with the
-    per-step rate ``log rho_hat = (2/3) log r_j / (L_j - L_{j-1})`` (window centers ``3 L / 4``
-    apart by ``3 (L_j - L_{j-1}) / 4``, cost ``~ rho^{2t}``; ``log g_0 / L_0`` after the first
-    round). It fails when the horizon would pass :data:`PROBE_HORIZON_FACTOR` times
-    ``probe_horizon``. Round ``j`` draws from ``rng.spawn(...)[j]``.
-
-    Not in the paper (keeps the iterates of Algorithm 3 in the stable set of Assumption 1).
-    """
-    N, L = config.probe_rollouts, config.probe_horizon
-    L_max = PROBE_HORIZON_FACTOR * L
-    streams = np.random.default_rng(rng).spawn(2 + int(math.log2(PROBE_HORIZON_FACTOR)))
-    tol = math.log1p(SETTLED_TOL)
-    total, prev = 0, None
-    for stream in streams:
-        out = run_rollouts(task, np.broadcast_to(K, (N, *K.shape)), horizon=L, rng=stream,
-                           divergence_bound=config.divergence_bound)
-        total += N
-        if out.n_diverged:
-            return ProbeOutcome(False, total, L, math.inf,
-                                f"{out.n_diverged} of {N} rollouts of {L} steps diverged")
-        half = L // 2
-        late = out.late_costs
-        first = (L * out.costs - (L - half) * late) / half
-        ml = max(float(np.mean(late)), 1e-300)
-        g = ml / max(float(np.mean(first)), 1e-300)
-        if not g <= config.growth_factor:
-            return ProbeOutcome(False, total, L, g, f"the stage cost grows {g:.3g}x within {L} steps")
-        rel_var = float(np.var(late, ddof=1)) / ml**2 / N if N > 1 else math.inf
-        if prev is None:
-            rate = abs(math.log(g)) / L
-        else:
-            L_prev, ml_prev, var_prev = prev
-            lr = math.log(ml / ml_prev)
-            if abs(lr) + SETTLED_Z * math.sqrt(rel_var + var_prev) <= tol:
-                return ProbeOutcome(True, total, L, g)
-            rate = 2.0 * abs(lr) / (3.0 * (L - L_prev))
-        if L >= L_max:
-            break
-        prev = (L, ml, rel_var)
-        need = math.ceil(math.log(config.growth_factor) / rate) if rate > 0 else L_max
-        L = min(max(2 * L, min(need, ROUND_GROWTH * L)), L_max)
-    return ProbeOutcome(False, total, L, g,
-                        f"the stage cost did not settle within {L} steps (growth {g:.3g}x)")
+    iterate_delta(n, confidence)  # validates
+    return (1.0 - float(confidence)) / (int(n) + 1)
 
 
 # ----------------------------------------------------------------------------- the check
@@ -564,7 +271,8 @@ class _Finding:
     soft: str = ""  # not certifiable from data by nature: the fallback decides
     lacking: str = ""  # the data do not (yet) certify it: not accepted, more data may help
     model: LQRSystem | None = None
-    model_set: Any = None
+    model_set: Any = None  # the isotropic set; after _certify, the set that certified
+    row_sets: list[Any] = field(default_factory=list)  # the row-wise sets (module docstring)
     record: IdentificationRecord | None = None
     stage_cost: NDArray[np.float64] | None = None
 
@@ -623,6 +331,60 @@ def check_iterate(
     TaskError
         A task raised or broke the protocol.
     """
+    delta = iterate_delta(n, config.check_confidence)
+    return _run_check(tasks, K, n, ledger, config, delta, (config.probe_rollouts, config.probe_horizon),
+                      rng=rng, fallback=fallback, cost_bounds=cost_bounds, prove=prove)
+
+
+def certify_final_gain(
+    tasks: object,
+    K: ArrayLike,
+    ledger: DataLedger,
+    config: TrainConfig,
+    *,
+    rng: np.random.Generator | int | None,
+    fallback: str = "reject",
+    cost_bounds: bool = True,
+    prove: bool | None = None,
+) -> IterateCheck:
+    """The run's last check: ``K`` from the ledger's data plus fresh excited rollouts, at the rest of
+    the confidence budget (module docstring).
+
+    The check of :func:`check_iterate` with index ``n = ledger.next_check``, failure probability
+    :func:`remaining_delta` ``(n, check_confidence) = sum_{m >= n} delta_m`` instead of
+    ``delta_n`` (so the run's checks, this one included, fail together with probability at most
+    ``1 - check_confidence``), and ``check_rollouts x check_horizon`` fresh rollouts a task. No
+    check may follow it (the budget is spent): :func:`commit` of its result is for the record.
+
+    Parameters
+    ----------
+    tasks, K, config, rng, cost_bounds, prove
+        As in :func:`check_iterate`.
+    ledger : DataLedger
+        The run's ledger after its last check (every check committed).
+    fallback : str
+        :data:`FALLBACKS`; default ``"reject"``: a final gain is certified from data or not.
+
+    Returns
+    -------
+    IterateCheck
+        ``status == "certified"``: ``K`` stabilizes every true system with probability at least
+        ``confidence = 1 - remaining_delta`` (and, with the run's earlier checks, jointly at
+        ``check_confidence``).
+    """
+    delta = remaining_delta(ledger.next_check, config.check_confidence)
+    return _run_check(tasks, K, ledger.next_check, ledger, config, delta,
+                      (config.check_rollouts, config.check_horizon), rng=rng, fallback=fallback,
+                      cost_bounds=cost_bounds, prove=prove, final=True)
+
+
+def _run_check(
+    tasks: object, K: ArrayLike, n: int, ledger: DataLedger, config: TrainConfig, delta: float,
+    size: tuple[int, int], *, rng: np.random.Generator | int | None, fallback: str, cost_bounds: bool,
+    prove: bool | None, final: bool = False,
+) -> IterateCheck:
+    """:func:`check_iterate` at failure probability ``delta`` with ``size = (rollouts, horizon)``
+    (``final``: the statement names the budget as :func:`certify_final_gain`'s)."""
     T = as_task_set(tasks)
     K = as_gain(K, T.k, T.d)
     if fallback not in FALLBACKS:
@@ -632,7 +394,6 @@ def check_iterate(
             f"data ledger: kept for tasks {list(ledger.names)} ({ledger.d}, {ledger.k}), "
             f"but checking tasks {T.names} ({T.d}, {T.k})"
         )
-    delta = iterate_delta(n, config.check_confidence)
     if n < ledger.next_check:
         raise ValidationError(
             f"check index n = {n} was used already (the ledger's next index is {ledger.next_check}): "
@@ -640,7 +401,7 @@ def check_iterate(
         )
     per_task = 1.0 - delta / len(T)
     streams = np.random.default_rng(rng).spawn(len(T))
-    found = [_examine(task, K, config, ledger, i, per_task, s)
+    found = [_examine(task, K, config, size, ledger, i, per_task, s)
              for i, (task, s) in enumerate(zip(T, streams, strict=True))]
     certifiable = [f for f in found if f.model_set is not None and not (f.hard or f.soft or f.lacking)]
     passed, how = _certify(certifiable, K, prove if prove is not None else 3 * T.d + T.k <= SMALL_LMI)
@@ -650,8 +411,10 @@ def check_iterate(
             f.lacking = (f"the data ({f.data.transitions if f.data else 0} transitions) do not certify it "
                          f"(identified closed loop rho = {rho:.4g}{'; ' + how if how else ''})")
     refuted = _refuted([f for f in found if f.model is not None and not f.soft], K)
-    status, accept, confidence, statement = _verdict(found, refuted, n, delta, per_task, how, config,
-                                                     fallback)
+    label = (f"final check {n}, delta = {delta:.3g}: the rest of the run's budget" if final
+             else f"check {n}, delta_n = {delta:.3g}")
+    status, accept, confidence, statement = _verdict(found, refuted, n, label, delta, per_task, how, config,
+                                                     size, fallback)
     ratios = tuple(
         identified_cost_ratio(f.model, f.model_set, K,
                               bounds=cost_bounds and accept and not (f.hard or f.soft or f.lacking))
@@ -686,8 +449,8 @@ def check_iterate(
 
 
 def _verdict(
-    found: list[_Finding], refuted: list[tuple[str, str]], n: int, delta: float, per_task: float,
-    how: str, cfg: TrainConfig, fallback: str,
+    found: list[_Finding], refuted: list[tuple[str, str]], n: int, label: str, delta: float,
+    per_task: float, how: str, cfg: TrainConfig, size: tuple[int, int], fallback: str,
 ) -> tuple[str, bool, float, str]:
     """``(status, accept, confidence, statement)`` of :class:`IterateCheck` from the per-task findings."""
     if refuted:
@@ -699,8 +462,8 @@ def _verdict(
     if not bad and not soft:
         least = min(f.data.transitions for f in found if f.data is not None)
         return "certified", True, 1.0 - delta, (
-            f"certified from data at confidence {1.0 - delta:.4g} (check {n}, delta_n = {delta:.3g}; "
-            f"ellipsoid LMI, {how}; {cfg.probe_rollouts} rollouts x {cfg.probe_horizon} steps per task "
+            f"certified from data at confidence {1.0 - delta:.4g} ({label}; "
+            f"ellipsoid LMI, {how}; {size[0]} rollouts x {size[1]} steps per task "
             f"this check, >= {least} transitions per task in all)"
         )
     if bad or fallback != "probe":
@@ -739,27 +502,10 @@ def commit(ledger: DataLedger, check: IterateCheck) -> DataLedger:
                    checks=ledger.checks + 1)
 
 
-def ledger_models(ledger: DataLedger) -> SystemSet | None:
-    """The least-squares models ``[A_hat_i, B_hat_i]`` of the ledger's data (identity costs and
-    noise: only ``A``, ``B`` are estimated), None unless every task has identifying data.
-
-    A function of the ledger alone, so a resumed run sees the same models.
-    """
-    models = []
-    for name, data in zip(ledger.names, ledger.data, strict=True):
-        pooled = None if data is None else _pooled_record(data, None, 0.5, ledger.d)
-        if pooled is None:
-            return None
-        Theta, d = pooled[0], ledger.d
-        A, B = Theta[:, :d], Theta[:, d:]
-        models.append(LQRSystem(A, B, np.eye(d), np.eye(ledger.k), np.eye(d), name=name))
-    return SystemSet(models)
-
-
 # ----------------------------------------------------------------------------- per task
 def _examine(
-    task: Any, K: NDArray[np.float64], cfg: TrainConfig, ledger: DataLedger, i: int, conf: float,
-    rng: np.random.Generator,
+    task: Any, K: NDArray[np.float64], cfg: TrainConfig, size: tuple[int, int], ledger: DataLedger,
+    i: int, conf: float, rng: np.random.Generator,
 ) -> _Finding:
     """One task: excited rollouts (probe tests, ledger rows, residual tests, identification), or
     the growing probe for a task without trajectories or flagged by the residual tests."""
@@ -767,8 +513,8 @@ def _examine(
     if not isinstance(task, SupportsTrajectories):
         f.soft = "returns no trajectories to identify"
         return _probe_fallback(f, task, K, cfg, rng)
-    N, L, d, k = cfg.probe_rollouts, cfg.probe_horizon, task.d, task.k
-    x, u, g = _trajectories(task, K, rollouts=N, horizon=L, input_noise=cfg.check_input_noise, rng=rng)
+    (N, L), d, k = size, task.d, task.k
+    x, u, g = excited_trajectories(task, K, rollouts=N, horizon=L, input_noise=cfg.check_input_noise, rng=rng)
     f.rollouts, f.horizon = N, L
     ref = ledger.reference_cost[i]
     _probe_tests(f, g, cfg, ref)
@@ -789,20 +535,21 @@ def _examine(
     if diag is None or diag.flagged:
         f.soft = "the residual tests could not run" if diag is None else diag.message
     f.stage_cost = _stage_cost(Z, g[ok], ledger.stage_cost[i], d)
-    pooled = _pooled_record(f.data, diag, conf, d)
-    if pooled is None:
+    ident = task_identification(f.data, d, confidence=conf, diagnostics=diag)
+    if ident is None:
         f.lacking = "the data do not identify it (too few transitions, or a direction of [x; u] not excited)"
     else:
-        from ..certify.ellipsoid import model_set_from_identification
+        from ..certify.ellipsoid import identification_model_sets
 
-        Theta, f.record = pooled
+        f.record = ident.record
+        Theta = np.hstack([ident.A, ident.B])
         H = f.stage_cost if f.stage_cost is not None else np.eye(d + k)
         Psi = cast("NDArray[np.float64]", f.record.noise_cov)
         Psi = 0.5 * (Psi + Psi.T)
         if not np.linalg.eigvalsh(Psi)[0] > 0:
             Psi, f.stage_cost = np.eye(d), None  # a noiseless task: no cost ratio
         f.model = LQRSystem(Theta[:, :d], Theta[:, d:], H[:d, :d], H[d:, d:], Psi, name=task.name)
-        f.model_set = model_set_from_identification(f.model.A, f.model.B, f.record, name=task.name)
+        f.model_set, *f.row_sets = identification_model_sets(f.model.A, f.model.B, f.record, name=task.name)
     if f.soft and not f.hard:
         _probe_fallback(f, task, K, cfg, rng)
     return f
@@ -852,35 +599,6 @@ def _diagnostics(
         return None
 
 
-def _pooled_record(
-    data: TaskData, diag: ResidualDiagnostics | None, conf: float, d: int
-) -> tuple[NDArray[np.float64], IdentificationRecord] | None:
-    """``[A_hat, B_hat]`` and the bound of :func:`~lqr_meta_analysis.sysid.identify` (unknown noise:
-    ``Psi_jj`` replaced by its chi-square upper limit, bound at ``delta / 2``) from the ledger's
-    factor; None if the data do not identify the task."""
-    F = data.factor
-    n = F.shape[0] - d
-    Fzz, Fzy, Fyy = F[:n, :n], F[:n, n:], F[n:, n:]
-    G = Fzz.T @ Fzz
-    w = np.linalg.eigvalsh(G)
-    T = data.transitions
-    if T <= n or not w[0] > 1e-12 * max(w[-1], 1e-300):
-        return None
-    RSS = Fyy.T @ Fyy
-    delta = 1.0 - conf
-    noise_diag = np.diag(RSS) / scipy.stats.chi2.ppf(delta / (2 * d), T - n)
-    eps, lam = identification_bound(G, noise_diag, delta=delta / 2)
-    if not math.isfinite(lam):
-        return None
-    metric = G @ np.linalg.solve(G + lam * np.eye(n), G)
-    record = IdentificationRecord(
-        eps=eps, confidence=conf, samples=T, noise_cov=RSS / (T - n), noise_known=False,
-        gram_min_eig=float(w[0]), diagnostics=diag, metric=0.5 * (metric + metric.T),
-        gamma=float(np.sum(row_bounds(G, noise_diag, lam, delta=delta / 2))),
-    )
-    return scipy.linalg.solve_triangular(Fzz, Fzy).T, record
-
-
 def _stage_cost(
     Z: NDArray[np.float64], g: NDArray[np.float64], H: NDArray[np.float64] | None, d: int
 ) -> NDArray[np.float64] | None:
@@ -894,40 +612,48 @@ def _stage_cost(
     if H is not None and float(np.linalg.norm(np.einsum("ti,ij,tj->t", Z, H, Z) - g)) <= COST_FIT_RTOL * norm:
         return H
     fit = fit_quadratic_cost(Z[:, :d], Z[:, d:], g)
-    scale = max(float(np.linalg.norm(fit.Q, 2)), float(np.linalg.norm(fit.R, 2)), 1e-300)
-    Q, R = 0.5 * (fit.Q + fit.Q.T), 0.5 * (fit.R + fit.R.T)
-    q_min, r_min = float(np.linalg.eigvalsh(Q)[0]), float(np.linalg.eigvalsh(R)[0])
-    if not (fit.relative_residual <= COST_FIT_RTOL and fit.cross_norm <= COST_FIT_RTOL * scale
-            and q_min >= -COST_FIT_RTOL * scale and r_min > COST_FIT_RTOL * scale):
-        return None
-    return scipy.linalg.block_diag(Q + max(0.0, -q_min) * np.eye(d), R)
+    return scipy.linalg.block_diag(*fit.matrices()) if fit.exact and fit.definite else None
 
 
 # ----------------------------------------------------------------------------- certificate
 def _certify(found: list[_Finding], K: NDArray[np.float64], prove: bool) -> tuple[list[bool], str]:
-    """Per task whether the robust LMI holds at ``K`` (a Lyapunov-guided search, then the SDP for
-    small tasks), and how it was checked (exact proof of all of them together)."""
+    """Per task whether the robust LMI holds at ``K`` over one of its sets (the isotropic one, then
+    the row-wise ones; a Lyapunov-guided search on each, then the SDP on each for small tasks),
+    and how it was checked (exact proof of all of them together). A task's ``model_set`` becomes
+    the set that certified it."""
     from ..certify.ellipsoid import certify_gain_from_data, prove_data_certificate
 
     evidence: list[tuple[NDArray[np.float64], float] | None] = []
+    rowwise = []
     for f in found:
-        ev = _lyapunov_search(f.model_set, K)
-        m = f.model_set
-        if ev is None and 3 * m.d + m.k <= SMALL_LMI:
+        sets = [f.model_set, *f.row_sets]
+        ev, chosen = None, f.model_set
+        for m in sets:
+            ev = _lyapunov_search(m, K)
+            if ev is not None:
+                chosen = m
+                break
+        for m in sets if ev is None and 3 * f.model_set.d + f.model_set.k <= SMALL_LMI else ():
             cert = certify_gain_from_data([m], K, prove=False)
             mg = cert.margins[0]
-            ev = (mg.Y, mg.mu) if cert.status == "certified" and mg.Y is not None else None
+            if cert.status == "certified" and mg.Y is not None:
+                ev, chosen = (mg.Y, mg.mu), m
+                break
+        if ev is not None and chosen is not f.model_set:
+            f.model_set = chosen
+            rowwise.append(f.name)
         evidence.append(ev)
     ok = [ev is not None for ev in evidence]
     if not found or not all(ok):
         return ok, ""
+    rows = f"; row-wise sets for {rowwise}" if rowwise else ""
     if not prove:
-        return ok, "re-checked in numpy"
+        return ok, "re-checked in numpy" + rows
     proof = prove_data_certificate([f.model_set for f in found], K, [ev[0] for ev in evidence if ev],
                                    [ev[1] for ev in evidence if ev])
     if not proof.proved:
         return [False] * len(found), f"passed the numpy re-check but not the exact proof ({proof.reason})"
-    return ok, "proved exactly"
+    return ok, "proved exactly" + rows
 
 
 def _lyapunov_search(m: Any, K: NDArray[np.float64]) -> tuple[NDArray[np.float64], float] | None:
@@ -935,7 +661,7 @@ def _lyapunov_search(m: Any, K: NDArray[np.float64]) -> tuple[NDArray[np.float64
     (:func:`~lqr_meta_analysis.certify.ellipsoid.robust_lmi_matrix`), with ``Y`` the identified
     closed loop's Lyapunov solution ``Y = A_K Y A_K^T + I`` and ``mu`` maximizing the concave
     ``lambda_min(M)`` on ``(0, lambda_min(Y) / lambda_max(C))``; None if none passes."""
-    from ..certify.ellipsoid import _recheck, robust_lmi_matrix
+    from ..certify.ellipsoid import recheck_margin, robust_lmi_matrix
 
     AK = m.A_hat - m.B_hat @ K
     if not spectral_radius_of(AK) < 1:
@@ -944,12 +670,14 @@ def _lyapunov_search(m: Any, K: NDArray[np.float64]) -> tuple[NDArray[np.float64
     Y = 0.5 * (Y + Y.T) / float(np.linalg.norm(Y, 2))
     c_max = float(np.linalg.eigvalsh(m.C)[-1])
     mu_max = float(np.linalg.eigvalsh(Y)[0]) / c_max if c_max > 0 else 1.0
-    res = scipy.optimize.minimize_scalar(
+    from scipy.optimize import minimize_scalar  # here, not at the top: ~0.3 s at start-up of every command
+
+    res = minimize_scalar(
         lambda mu: -float(np.linalg.eigvalsh(robust_lmi_matrix(m, K, Y, mu))[0]),
         bounds=(0.0, mu_max), method="bounded", options={"xatol": 1e-9 * mu_max},
     )
     mu = float(res.x)
-    return (Y, mu) if _recheck(robust_lmi_matrix(m, K, Y, mu)) > 0 else None
+    return (Y, mu) if recheck_margin(robust_lmi_matrix(m, K, Y, mu)) > 0 else None
 
 
 def _refuted(found: list[_Finding], K: NDArray[np.float64]) -> list[tuple[str, str]]:

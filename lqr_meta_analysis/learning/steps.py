@@ -1,6 +1,6 @@
 """Steps and sample sizes that know the estimator's noise (``steps = "auto"``).
 
-Four rules, each a function of measured numbers:
+Six rules, each a function of measured numbers:
 
 * **Sample size, the norm test** (Byrd, Chin, Nocedal, Wu 2012, eq. (3.9) and (3.12)):
   :func:`norm_test_sample_size` is the smallest ``D`` with
@@ -21,8 +21,14 @@ Four rules, each a function of measured numbers:
   the set stabilizing every model available (exact or identified): at least the certified
   small-gain ball ``min_i 1 / ||(zI - A_i + B_i K)^{-1} B_i||_inf``, then bisection on
   ``max_i rho``, the endpoint re-checked in numpy.
+* **A horizon that reaches the ergodic cost**: :func:`rollout_horizon`, the shortest ``l`` whose
+  transient biases the gradient of the ``l``-step rollout cost by at most a tolerance,
+  ``(1 + rho^2) / (l (1 - rho^2))`` for the slowest closed loop ``rho`` of the (identified) models
+  (``TrainConfig.horizon_tolerance``; :func:`choose_horizon` for runs with given steps).
+* **The Hessian-free budget split**: :func:`hf_sample_sizes`, ``M`` the fewest frames whose noise
+  moves an adapted gain by at most ``INNER_DISPLACEMENT r``, ``D`` the rest of the budget.
 * **All of them from a probe at K0**: :func:`choose_steps` returns a :class:`StepChoice`
-  (``r, eta, alpha, D, M`` and the trust fraction, with one line of "why" each).
+  (``r, eta, alpha, D, M``, the horizon and the trust fraction, with one line of "why" each).
 
 How :func:`choose_steps` chooses (method ``zo``/``zo2``; the exact methods only take check's
 steps on their models):
@@ -97,8 +103,15 @@ from .estimators import estimate_meta_gradient
 from .options import EstimatorOptions, _positive_float, _positive_int
 
 __all__ = [
+    "HORIZON_TOLERANCE",
+    "HFSampleSizes",
+    "HorizonChoice",
     "ProbeOptions",
     "apply_choice",
+    "choose_horizon",
+    "hf_sample_sizes",
+    "horizon_bias_bound",
+    "rollout_horizon",
     "StepChoice",
     "TrustRegion",
     "choose_steps",
@@ -338,9 +351,7 @@ def trust_step(models: Any, K: ArrayLike, G: ArrayLike, *, fraction: float) -> T
         raise ValidationError(f"fraction must be in (0, 1], got {fraction!r}")
 
     def worst(t: float) -> tuple[float, str]:
-        rho = [spectral_radius_of(s.A - s.B @ (Kg - t * Gm)) for s in S]
-        j = int(np.argmax(rho))
-        return rho[j], S[j].label
+        return _worst_rho(S, Kg - t * Gm)
 
     radius, which, certified = math.inf, S[0].label, True
     how = "ball: bounded-real LMI (Cholesky-checked)"
@@ -386,6 +397,109 @@ def trust_step(models: Any, K: ArrayLike, G: ArrayLike, *, fraction: float) -> T
         max_rho, _ = worst(step)
         how += "; the endpoint failed its re-check, so the step is the ball's"
     return TrustRegion(radius, t_star * gn, f, step, max_rho, certified, how, which)
+
+
+# ---------------------------------------------------------------------------------- the horizon
+
+#: Relative bias of the gradient of an ``l``-step rollout cost that :func:`rollout_horizon`'s
+#: horizon allows (``TrainConfig.horizon_tolerance``'s suggested value: measured on
+#: compleib-ac-transport, ``rho = 0.991``, ZO MAML reached 0.89, 0.97 and 1.00 of exact MAML's
+#: decrease at the bounds 0.28, 0.19 and 0.1; experiments/bench_zo_vs_exact.py).
+HORIZON_TOLERANCE = 0.1
+
+
+def _worst_rho(S: SystemSet, K: NDArray[np.float64]) -> tuple[float, str]:
+    """``max_i rho(A_i - B_i K)`` and the label of the model that attains it."""
+    rho = [spectral_radius_of(s.A - s.B @ K) for s in S]
+    j = int(np.argmax(rho))
+    return rho[j], S[j].label
+
+
+def horizon_bias_bound(rho: float, horizon: int) -> float:
+    """``(1 + rho^2) / (l (1 - rho^2))``: the relative gradient bias of an ``l``-step rollout cost
+    of a mode contracting at rate ``rho`` (:func:`rollout_horizon`).
+
+    Examples
+    --------
+    >>> round(horizon_bias_bound(0.9, 50), 4)  # 1.81 / (50 x 0.19)
+    0.1905
+    """
+    rho = _nonnegative(rho, "rho")
+    if not rho < 1:
+        raise ValidationError(f"rho must be in [0, 1) (a contracting closed loop), got {rho!r}")
+    return (1.0 + rho * rho) / (_positive_int(horizon, "horizon") * (1.0 - rho * rho))
+
+
+def rollout_horizon(
+    models: Any,
+    K: ArrayLike,
+    *,
+    tolerance: float = HORIZON_TOLERANCE,
+    minimum: int = 50,
+    maximum: int = 100_000,
+) -> int:
+    """The shortest horizon ``l`` in ``[minimum, maximum]`` with
+    ``(1 + rho^2) / (l (1 - rho^2)) <= tolerance``, ``rho = max_i rho(A_i - B_i K)``.
+
+    Algorithm 1's cost ``(1/l) sum_{t=1}^{l} g_t`` starts at ``x_0 ~ N(0, Sigma0)`` and its mean
+    differs from the ergodic cost by the transient ``Sigma_t - Sigma_inf = A_K^t (Sigma0 -
+    Sigma_inf) A_K^{tT}``. For one mode ``x_{t+1} = a x_t + w_t`` (``Var w = psi``, ``q`` the
+    stage weight, ``0 <= Sigma0 <= Sigma_inf``), with ``J = q psi / (1 - a^2)`` and
+    ``S_l = sum_{t=1}^{l} a^{2t} <= a^2 / (1 - a^2)``,
+
+    .. math:: J - J_\\ell = \\frac{(J - q\\Sigma_0) S_\\ell}{\\ell}, \\qquad
+              \\frac{|\\partial_a (J - J_\\ell)|}{|\\partial_a J|}
+              \\le \\frac{S_\\ell}{\\ell} + \\frac{J\\, \\partial_a S_\\ell}{\\ell\\, \\partial_a J}
+              \\le \\frac{a^2}{\\ell (1 - a^2)} + \\frac{1}{\\ell (1 - a^2)},
+
+    the bound of :func:`horizon_bias_bound` (``Sigma0 -> 0`` attains it as ``l -> inf``), taken at
+    the slowest mode of every closed loop. It bounds the bias for a fixed stage weight (``K = 0``
+    or ``R = 0``); the term of ``K^T R K`` has the smaller ratio ``S_l / l`` but can have the
+    other sign (scalar ``a = 0.9``, ``K = 0.3``, ``R = 1``: 1.03 times the bound). It is a rule
+    for the slowest mode, not a bound for a non-normal ``A_K``, whose transient can be longer,
+    and it is taken at the start gain, not at the iterates.
+
+    Parameters
+    ----------
+    models : SystemSet or iterable of LQRSystem
+        Exact or identified models.
+    K : array_like, shape (k, d)
+        A gain stabilizing every model.
+    tolerance : float
+        The relative gradient bias allowed (``> 0``; default :data:`HORIZON_TOLERANCE`).
+    minimum, maximum : int
+        Bounds on ``l`` (``1 <= minimum <= maximum``; the paper's ``l = 50`` as the floor).
+
+    Raises
+    ------
+    ValidationError
+        ``K`` not stabilizing a model, or an invalid bound or tolerance.
+
+    References
+    ----------
+    Paper: Algorithm 1 (the ``l``-step rollout cost) and the ergodic cost it estimates; the
+    rule is not in the paper (its ``l`` is fixed).
+
+    Examples
+    --------
+    >>> from lqr_meta_analysis.systems import LQRSystem
+    >>> rollout_horizon([LQRSystem([[0.9]], [[1.0]])], [[0.0]], minimum=1)  # 1.81 / (0.1 x 0.19)
+    96
+    """
+    S = as_system_set(models)
+    Kg = as_gain(K, S.k, S.d)
+    tol = _positive_float(tolerance, "tolerance")
+    lo, hi = _positive_int(minimum, "minimum"), _positive_int(maximum, "maximum")
+    if lo > hi:
+        raise ValidationError(f"minimum = {lo} is above maximum = {hi}")
+    rho, which = _worst_rho(S, Kg)
+    if not rho < 1:
+        raise ValidationError(
+            f"K does not stabilize model {which!r} (rho = {rho:.6g}): no rollout horizon reaches its "
+            "ergodic cost"
+        )
+    need = math.ceil(horizon_bias_bound(rho, 1) / tol)
+    return min(max(lo, need), hi)
 
 
 # ---------------------------------------------------------------------------------- the probe
@@ -475,9 +589,13 @@ class StepChoice:
         What the chosen estimator costs per iteration (0 exact).
     models : str
         ``"exact"``, ``"identified"`` or ``"none"``.
+    horizon : int
+        The rollout horizon ``l``: :func:`rollout_horizon` on the models at ``K0`` with
+        ``TrainConfig.horizon_tolerance`` when that is positive and there are models, else the
+        config's.
     why : dict of str
         One line per choice: ``models``, ``radius``, ``eta``, ``alpha``, ``num_meta_samples``,
-        ``num_inner_samples``, ``trust_fraction``.
+        ``num_inner_samples``, ``trust_fraction``, ``horizon``.
     """
 
     radius: float
@@ -495,6 +613,7 @@ class StepChoice:
     probe_rollouts: int
     rollouts_per_iteration: int
     models: str
+    horizon: int = 50
     why: dict[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -502,21 +621,23 @@ class StepChoice:
         return fields_jsonable(self)
 
     def apply(self, config: TrainConfig) -> TrainConfig:
-        """``config`` with ``radius, eta, num_meta_samples, num_inner_samples``, ``alpha`` the
-        noise-free ``descent_alpha`` with ``variance_step`` on, and ``trust_region`` (the trust
+        """``config`` with ``radius, eta, num_meta_samples, num_inner_samples, horizon``, ``alpha``
+        the noise-free ``descent_alpha`` with ``variance_step`` on, and ``trust_region`` (the trust
         fraction) replaced (:func:`apply_choice`)."""
         return apply_choice(config, self.to_dict())
 
 
 #: The config field each chosen value of a :class:`StepChoice` sets.
 _CHOSEN = {"radius": "radius", "eta": "eta", "descent_alpha": "alpha", "num_meta_samples": "num_meta_samples",
-           "num_inner_samples": "num_inner_samples", "trust_fraction": "trust_region"}
+           "num_inner_samples": "num_inner_samples", "trust_fraction": "trust_region", "horizon": "horizon"}
 
 
 def apply_choice(config: TrainConfig, choice: dict[str, Any]) -> TrainConfig:
     """``config`` with the values of a step choice (:meth:`StepChoice.to_dict`, e.g. read back
-    from a run folder's ``steps.json`` to resume) in their fields."""
-    return config.replace(**{field_: choice[key] for key, field_ in _CHOSEN.items()}, variance_step=True)
+    from a run folder's ``steps.json`` to resume) in their fields (a choice written before the
+    horizon was chosen keeps the config's)."""
+    chosen = {field_: choice[key] for key, field_ in _CHOSEN.items() if key in choice}
+    return config.replace(**chosen, variance_step=True)
 
 
 def rollouts_per_iteration(options: EstimatorOptions, batch: int) -> int:
@@ -697,6 +818,207 @@ def _identified(
     return ident.models, line, R * len(T)
 
 
+def _horizon_line(
+    models: SystemSet | None, K: NDArray[np.float64], l0: int, tol: float, kind: str
+) -> tuple[int, str]:
+    """The horizon (:func:`rollout_horizon` at ``tol``, ``l0`` the floor; ``l0`` at ``tol = 0`` or
+    without models) and its line of "why"."""
+    if tol == 0:
+        return l0, f"l = {l0} kept from the config (horizon_tolerance = 0)"
+    if models is None:
+        return l0, f"l = {l0} kept from the config (no models to measure the contraction at K0)"
+    l = rollout_horizon(models, K, tolerance=tol, minimum=l0)
+    rho, which = _worst_rho(models, K)
+    return l, (
+        f"l = {l}: the shortest l >= {l0} whose transient bias (1 + rho^2) / (l (1 - rho^2)) = "
+        f"{horizon_bias_bound(rho, l):.3g} <= horizon_tolerance {tol:g}, rho = {rho:.4g} the slowest "
+        f"closed loop ({which!r}) of the {kind} models at K0"
+    )
+
+
+@dataclass(frozen=True)
+class HorizonChoice:
+    """What :func:`choose_horizon` chose.
+
+    Attributes
+    ----------
+    horizon : int
+    max_rho : float
+        ``max_i rho(A_i - B_i K0)`` of the models (NaN without models).
+    models : str
+        ``"exact"``, ``"identified"`` or ``"none"``.
+    probe_rollouts : int
+        The identification's trajectories (0 with exact models).
+    why : str
+    """
+
+    horizon: int
+    max_rho: float
+    models: str
+    probe_rollouts: int
+    why: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able (NaN as None)."""
+        return fields_jsonable(self)
+
+
+def choose_horizon(
+    tasks: Any,
+    K0: ArrayLike,
+    config: TrainConfig,
+    *,
+    tolerance: float = HORIZON_TOLERANCE,
+    rng: np.random.Generator | int | None = None,
+    options: ProbeOptions | None = None,
+) -> HorizonChoice:
+    """The rollout horizon alone, as :func:`choose_steps` chooses it (for runs with given steps):
+    :func:`rollout_horizon` at ``tolerance`` (``config.horizon`` the floor) on the tasks' models
+    for an exact method, on models identified from rollouts around ``K0`` (``options``'
+    ``identify_*``, the same stream as :func:`choose_steps`' with the same ``rng``) for a
+    model-free one; ``config.horizon`` without models or at ``tolerance = 0``.
+
+    Parameters
+    ----------
+    tasks : TaskSet, SystemSet, sequence of tasks, ...
+    K0 : array_like, shape (k, d)
+    config : TrainConfig
+        The method and the floor ``horizon`` (its ``horizon_tolerance`` is not used).
+    tolerance : float
+        ``>= 0`` (default :data:`HORIZON_TOLERANCE`).
+    rng : Generator, int or None
+        The identification's stream.
+    options : ProbeOptions, optional
+
+    References
+    ----------
+    Paper: Algorithm 1 (the ``l``-step rollout cost); the rule is not in the paper.
+    """
+    probe = options if options is not None else ProbeOptions()
+    T = as_task_set(tasks)
+    K = as_gain(K0, T.k, T.d)
+    tol, spent = _nonnegative(tolerance, "tolerance"), 0
+    if tol == 0:
+        models, kind = None, "none"
+    elif config.method not in MODEL_FREE_METHODS and T.models() is not None:
+        models, kind = T.models(), "exact"
+    else:
+        rng_id, _ = np.random.default_rng(rng).spawn(2)  # choose_steps' identification stream
+        models, _, spent = _identified(T, K, config, probe, rng_id)
+        kind = "identified" if models is not None else "none"
+    horizon, why = _horizon_line(models, K, config.horizon, tol, kind)
+    rho = _worst_rho(models, K)[0] if models is not None else math.nan
+    return HorizonChoice(horizon, rho, kind, spent, why)
+
+
+@dataclass(frozen=True)
+class HFSampleSizes:
+    """What :func:`hf_sample_sizes` chose.
+
+    Attributes
+    ----------
+    num_meta_samples, num_inner_samples : int
+        ``D`` and ``M`` of the Hessian-free estimator.
+    inner_trace_variance : float
+        Per-direction ``tr Var`` of one task's gradient at ``K0`` (the probe's).
+    probe_rollouts : int
+        The probe's cost queries.
+    rollouts_per_task : int
+        :func:`~lqr_meta_analysis.learning.hessian_free.hf_rollouts_per_task` at the choice (at
+        most the configured ``D, M``'s).
+    why : str
+    """
+
+    num_meta_samples: int
+    num_inner_samples: int
+    inner_trace_variance: float
+    probe_rollouts: int
+    rollouts_per_task: int
+    why: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able (NaN as None)."""
+        return fields_jsonable(self)
+
+
+def hf_sample_sizes(
+    tasks: Any,
+    K0: ArrayLike,
+    config: TrainConfig,
+    *,
+    rng: np.random.Generator | int | None = None,
+    min_inner_frames: int = 2,
+) -> HFSampleSizes:
+    """``D`` and ``M`` of the Hessian-free estimate (method ``zo_hf``) within the configured budget.
+
+    Of the ``3 q(M) + q(D)`` queries per task
+    (:func:`~lqr_meta_analysis.learning.hessian_free.hf_rollouts_per_task`), only ``g'_i`` (``D``
+    directions) enters the estimate at full weight; ``g_i`` moves the adapted gain by ``eta`` times
+    its error and the Hessian-vector product enters times ``eta``. So ``M`` is the smallest that
+    keeps the inner noise's displacement of ``K'_i`` within ``INNER_DISPLACEMENT r`` (rms; step 3
+    of the module docstring, :func:`choose_steps`' rule),
+
+    .. math:: M \\ge \\frac{\\eta^2 v_{in}}{(0.1\\, r)^2},
+
+    rounded up to whole frames (``dk`` directions with orthogonal directions), at least
+    ``min_inner_frames`` of them (two: the variance of each part is estimated from its frames) and
+    at most the configured ``M``; ``D`` is the largest whole number of frames that keeps the
+    queries within what the configured ``D, M`` cost. ``v_in`` is one task's per-direction
+    ``tr Var`` of a gradient at ``K0``, from a probe of the estimator at ``eta = 0`` with the
+    configured options (``D tr Var / sum_i w_i^2``).
+
+    Parameters
+    ----------
+    tasks : TaskSet, SystemSet, sequence of tasks, ...
+    K0 : array_like, shape (k, d)
+    config : TrainConfig
+        Method ``zo_hf``; its estimator options, ``eta``, ``radius`` and the budget's ``D, M``.
+    rng : Generator, int or None
+        The probe's stream.
+    min_inner_frames : int
+        ``>= 1``.
+
+    Raises
+    ------
+    ValidationError
+        Another method, or a probe whose every direction diverged.
+
+    References
+    ----------
+    Paper: eq. (refinedgrad) (the terms of the estimate); the split is not in the paper.
+    """
+    from .hessian_free import estimate_meta_gradient_hf, hf_rollouts_per_task
+
+    if config.method != "zo_hf":
+        raise ValidationError(f"hf_sample_sizes splits the budget of method 'zo_hf', got {config.method!r}")
+    T = as_task_set(tasks)
+    K = as_gain(K0, T.k, T.d)
+    lo = _positive_int(min_inner_frames, "min_inner_frames")
+    opts = config.estimator_options()
+    est = estimate_meta_gradient_hf(T, K, eta=0.0, options=opts, rng=rng)
+    if est.used == 0:
+        raise ValidationError(f"every rollout of the probe at K0 diverged (r = {opts.radius:g})")
+    batch = opts.batch_size if opts.batch_size is not None else len(T)
+    w2 = float(np.sum(np.asarray(T.weights) ** 2)) if batch == len(T) else 1.0 / batch
+    v_in = opts.num_meta_samples * float(est.trace_variance) / w2
+    frame = T.k * T.d if opts.directions == "orthogonal" else 1
+    need = config.eta**2 * v_in / (INNER_DISPLACEMENT * opts.radius) ** 2 if math.isfinite(v_in) else math.inf
+    frames = max(lo, math.ceil(need / frame)) if math.isfinite(need) else math.inf
+    M = int(min(opts.num_inner_samples, frame * frames)) if math.isfinite(frames) else opts.num_inner_samples
+    cost = lambda D: hf_rollouts_per_task(replace(opts, num_meta_samples=D, num_inner_samples=M), T.k, T.d)  # noqa: E731
+    budget, D = hf_rollouts_per_task(opts, T.k, T.d), opts.num_meta_samples
+    while cost(D + frame) <= budget:
+        D += frame
+    spent = cost(D)
+    why = (
+        f"M = {M}, D = {D}: M the fewest whole frames (>= {lo}) whose inner noise (per-direction tr Var "
+        f"{v_in:.4g} per task, probed at K0, eta = 0) moves an adapted gain by at most "
+        f"{INNER_DISPLACEMENT:g} r (rms: {config.eta * math.sqrt(v_in / M) / opts.radius:.3g} r), D the rest "
+        f"of the configured budget ({spent} <= {budget} queries per task)"
+    )
+    return HFSampleSizes(D, M, v_in, int(est.rollouts), spent, why)
+
+
 def choose_steps(
     tasks: Any,
     K0: ArrayLike,
@@ -784,6 +1106,7 @@ def choose_steps(
         f"a step travels at most {probe.trust_fraction:g} x the distance from K_n along it "
         f"to the stability boundary of the {kind} models"
     )
+    horizon, why["horizon"] = _horizon_line(models, K, config.horizon, config.horizon_tolerance, kind)
     if exact:
         assert models is not None, "the exact methods have models"
         g = float(np.linalg.norm(meta_gradient(models, K, 0.0 if method == "baseline" else eta)))
@@ -794,9 +1117,9 @@ def choose_steps(
             num_meta_samples=config.num_meta_samples,
             num_inner_samples=config.num_inner_samples, trust_fraction=probe.trust_fraction, grad_norm=g,
             trace_variance=0.0, per_sample_trace_variance=0.0, inner_trace_variance=0.0, smoothness=ell,
-            probe_rollouts=0, rollouts_per_iteration=0, models=kind, why=why,
+            probe_rollouts=0, rollouts_per_iteration=0, models=kind, horizon=horizon, why=why,
         )  # fmt: skip
-    est_opts = config.replace(radius=r, eta=eta).estimator_options()
+    est_opts = config.replace(radius=r, eta=eta, horizon=horizon).estimator_options()
     coef = None
     if models is not None:
         h = max(float(np.linalg.norm(gradient(s, K))) for s in models)
@@ -890,5 +1213,5 @@ def _probe_choice(
         trust_fraction=probe.trust_fraction, grad_norm=g, trace_variance=V,
         per_sample_trace_variance=measured.per_sample, inner_trace_variance=v_in, smoothness=ell,
         probe_rollouts=spent + at_zero.rollouts + measured.rollouts, rollouts_per_iteration=cost,
-        models=kind, why=why,
+        models=kind, horizon=est_opts.horizon, why=why,
     )  # fmt: skip

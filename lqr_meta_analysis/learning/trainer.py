@@ -81,7 +81,7 @@ from .._core.values import to_jsonable
 from ..errors import NotStabilizingError, ValidationError
 from ..systems import LQRSystem, SystemSet
 from ..tasks.parallel import RolloutPool, distribute
-from ..tasks.protocol import Task
+from ..tasks.protocol import SupportsTrajectories, Task
 from ..tasks.task_set import TaskSet, as_task_set, run_rollouts, task_model
 from .authors import estimate_authors_direction
 from .config import MODEL_FREE_METHODS, TrainConfig
@@ -95,9 +95,16 @@ from .diagnostics import (
 )
 from .estimators import estimate_meta_gradient
 from .hessian_free import estimate_meta_gradient_hf
-from .iterate_check import DataLedger, IterateCheck, check_iterate, commit, ledger_models
+from .iterate_check import (
+    DataLedger,
+    IterateCheck,
+    certify_final_gain,
+    check_iterate,
+    commit,
+    ledger_models,
+)
 from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder
-from .stability import CHECK_KEY, check_final_gain
+from .stability import CHECK_KEY, StabilityRecord, check_final_gain
 from .steps import apply_choice, choose_steps, trust_step
 
 __all__ = [
@@ -301,6 +308,38 @@ def probe_stability(
             flagged.append(task.name)
     return StabilityProbe(not flagged, tuple(flagged), tuple(growth), tuple(ndiv), rollouts * len(T),
                           tuple(mean))
+
+
+def probe_adapted(
+    tasks: TaskSet, K: NDArray[np.float64], cfg: TrainConfig, rng: np.random.Generator
+) -> tuple[list[str], int]:
+    """``adapted_probe``: the tasks whose estimated adapted gain fails the stability probe, and the
+    rollouts spent.
+
+    The meta-objective ``L(K) = sum_i p_i J_i(K - eta grad J_i(K))`` (eq. (obj)) is defined only
+    where every adapted gain is stabilizing, a subset of the common stable set that shrinks as
+    ``eta`` grows. A step can stay stabilizing for every task and still leave it; the probe of
+    ``K`` alone cannot see that, and the estimator's inner rollouts there blow up (the estimate
+    of the next iteration is then noise of norm ``1e9`` and more). Each task ``i`` gets the
+    method's inner estimate ``g_hat_i`` at ``K``
+    (:func:`~lqr_meta_analysis.learning.estimators.estimate_gradient` with the run's estimator
+    options: ``num_inner_samples`` directions of radius ``radius``), then
+    :func:`probe_stability` at ``K - eta g_hat_i``; a diverged inner query flags the task too.
+    It tests the gain the estimator will roll out, noise included, not the exact adapted gain.
+    """
+    from .estimators import estimate_gradient
+
+    flagged, spent = [], 0
+    options = cfg.estimator_options()
+    for task, (r_g, r_p) in zip(tasks, (s.spawn(2) for s in rng.spawn(len(tasks))), strict=True):
+        est = estimate_gradient(task, K, options=options, rng=r_g)
+        pr = probe_stability([task], K - cfg.eta * est.gradient, rollouts=cfg.probe_rollouts,
+                             horizon=cfg.probe_horizon, growth_factor=cfg.growth_factor,
+                             divergence_bound=cfg.divergence_bound, rng=r_p)
+        spent += est.rollouts + pr.rollouts
+        if est.diverged or not pr.stable:
+            flagged.append(f"{task.name} (adapted gain)")
+    return flagged, spent
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -616,6 +655,7 @@ def _accept_step(
     check = None
     for attempt in range(cfg.max_backtracks + 1):
         cand = K - a * G
+        check_passed = False
         if by_data:
             assert ledger is not None, "iterate_check = 'data' keeps a ledger"
             check = check_iterate(tasks, cand, ledger.next_check, ledger, cfg, rng=streams[attempt],
@@ -623,6 +663,7 @@ def _accept_step(
             ledger = commit(ledger, check)
             rollouts += check.rollouts
             ok, who = check.accept, ", ".join(check.flagged)
+            check_passed = check.accept
         elif model_free:
             pr = probe(cand, streams[attempt])
             rollouts += pr.rollouts
@@ -652,11 +693,15 @@ def _accept_step(
                         return _Step(None, 0.0, attempt, rollouts, message, "no_descent", trust=trust)
                     a *= 0.5
                     continue
+        if ok and model_free and cfg.adapted_probe and cfg.eta > 0:
+            adapted, spent = probe_adapted(tasks, cand, cfg, streams[attempt])
+            rollouts += spent
+            ok, who = not adapted, ", ".join(adapted)
         if ok:
             return _Step(cand, a, attempt, rollouts, "", ledger=ledger, check=check, trust=trust)
         if cfg.on_divergence == "stop" or attempt == cfg.max_backtracks:
             how = "on_divergence='stop'" if cfg.on_divergence == "stop" else f"after {attempt} step halvings"
-            if by_data:
+            if by_data and not check_passed:
                 assert check is not None
                 reason = "diverged" if check.status == "refuted" else "not_certified"
                 message = (
@@ -920,7 +965,7 @@ def _train(
         objective = _objective_change(cfg, reference, folder.history, K0_known, at_final)
         if objective["worse_than_initial"]:
             message += "; " + _worse_message(cfg.method, objective)
-    stability = check_final_gain(T, state.K, cfg, rng=_key_rng(cfg.seed, CHECK_KEY))
+    stability = _final_stability(T, state, cfg)
     if stability.method != "exact":
         message += f"; final gain: {stability.statement}"
     result = TrainResult(
@@ -938,6 +983,30 @@ def _train(
         summary = run_summary(T, cfg, result, time.perf_counter() - t_start, command=command, inputs=inputs)
         folder.write_final(state.K, state.iteration, summary, ledger=state.ledger)
     return result
+
+
+def _final_stability(T: TaskSet, state: TrainState, cfg: TrainConfig) -> StabilityRecord:
+    """The final gain's record. With the run's data ledger (``iterate_check = "data"``,
+    ``final_check = "data"``, every task with trajectories and without a model): the ledger plus
+    ``check_rollouts x check_horizon`` fresh rollouts a task at the rest of the run's confidence
+    budget (:func:`~lqr_meta_analysis.learning.iterate_check.certify_final_gain`); else
+    :func:`~lqr_meta_analysis.learning.stability.check_final_gain`.
+
+    A finished run that is resumed for more iterations spends the budget of its checks
+    ``m >= n`` a second time (the first final check had it): the statements of the extended run
+    and of the superseded final record then hold jointly at ``1 - 2 (1 - check_confidence)``."""
+    rng = _key_rng(cfg.seed, CHECK_KEY)
+    if (state.ledger is None or cfg.final_check != "data" or T.models() is not None
+            or not all(isinstance(t, SupportsTrajectories) for t in T)):
+        return check_final_gain(T, state.K, cfg, rng=rng)
+    check = certify_final_gain(T, state.K, state.ledger, cfg, rng=rng)
+    details = {"final_check": check.to_dict()}
+    if check.status == "certified":
+        return StabilityRecord("certified", "ellipsoid_analysis", check.statement, check.confidence, details)
+    if check.status == "refuted":
+        return StabilityRecord("refuted", "small_gain", check.statement, check.confidence, details)
+    statement = f"not certified from data: {check.statement}"
+    return StabilityRecord("not_certified", "ellipsoid_analysis", statement, None, details)
 
 
 def _objective_change(

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from .least_squares import (
+    COST_FIT_RTOL as COST_FIT_RTOL,
     LAMBDA_GRID as LAMBDA_GRID,
     WARN_PVALUE as WARN_PVALUE,
     Identification as Identification,
@@ -21,15 +22,17 @@ from .least_squares import (
     ResidualDiagnostics as ResidualDiagnostics,
     fit_quadratic_cost as fit_quadratic_cost,
     identification_bound as identification_bound,
+    identification_from_statistics as identification_from_statistics,
     identify as identify,
 )
 
 if TYPE_CHECKING:
-    from .experiment import COST_FIT_RTOL, IdentifiedSet, identify_tasks
+    from .experiment import IdentifiedSet, excited_trajectories, identify_tasks
 
 __all__ = [
     "COST_FIT_RTOL",
     "IdentifiedSet",
+    "excited_trajectories",
     "identify_tasks",
     "LAMBDA_GRID",
     "WARN_PVALUE",
@@ -39,11 +42,12 @@ __all__ = [
     "ResidualDiagnostics",
     "fit_quadratic_cost",
     "identification_bound",
+    "identification_from_statistics",
     "identify",
 ]
 
 
-_EXPERIMENT = frozenset(("COST_FIT_RTOL", "IdentifiedSet", "identify_tasks"))
+_EXPERIMENT = frozenset(("IdentifiedSet", "excited_trajectories", "identify_tasks"))
 
 
 def __getattr__(name: str) -> Any:

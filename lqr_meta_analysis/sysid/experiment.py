@@ -31,13 +31,22 @@ from ..errors import ShapeError, TaskError, ValidationError
 from ..systems import LQRSystem, SystemSet
 from ..tasks.protocol import SupportsTrajectories
 from ..tasks.task_set import as_task_set
-from .least_squares import IdentificationRecord, QuadraticCostFit, fit_quadratic_cost, identify
+from .least_squares import (
+    COST_FIT_RTOL,
+    IdentificationRecord,
+    QuadraticCostFit,
+    fit_quadratic_cost,
+    identify,
+)
 
-__all__ = ["COST_FIT_RTOL", "GROWTH_WARN", "IdentifiedSet", "identify_tasks", "rollout_growth"]
-
-#: A quadratic cost fit whose relative residual exceeds this gets a warning (above rounding,
-#: e.g. of float32 observations, relative ~1e-7).
-COST_FIT_RTOL = 1e-4
+__all__ = [
+    "COST_FIT_RTOL",
+    "GROWTH_WARN",
+    "IdentifiedSet",
+    "excited_trajectories",
+    "identify_tasks",
+    "rollout_growth",
+]
 #: Relative jitter added to a singular residual covariance (a noiseless task).
 COV_JITTER = 1e-9
 #: A task whose median rollout has ``mean ||x_t||^2`` over its last quarter this many times that
@@ -77,7 +86,18 @@ class IdentifiedSet:
     config: dict[str, Any]
 
 
-def _trajectories(task: Any, K: NDArray[np.float64], *, rollouts: int, horizon: int, input_noise: float, rng):
+def excited_trajectories(
+    task: Any, K: NDArray[np.float64], *, rollouts: int, horizon: int, input_noise: float,
+    rng: np.random.Generator | int | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``x (N, L+1, d)``, ``u (N, L, k)`` and stage costs ``(N, L)`` of ``N = rollouts`` rollouts of
+    ``task`` under ``u_t = -K x_t + s e_t`` (``s = input_noise``), shapes checked.
+
+    Raises
+    ------
+    TaskError
+        A task without ``rollout_trajectories``, one that raises, or returns wrong shapes.
+    """
     if not isinstance(task, SupportsTrajectories):
         raise TaskError(
             f"task {task.name!r} ({type(task).__name__}) has no rollout_trajectories method, which "
@@ -194,7 +214,7 @@ def identify_tasks(
     fits: list[QuadraticCostFit] = []
     warnings: list[str] = []
     for task, stream in zip(T, streams, strict=True):
-        x, u, g = _trajectories(
+        x, u, g = excited_trajectories(
             task, K, rollouts=int(rollouts), horizon=int(horizon), input_noise=float(input_noise), rng=stream
         )
         growth = rollout_growth(x)
@@ -209,24 +229,20 @@ def identify_tasks(
         if ident.diagnostics.flagged:
             notes.append(ident.diagnostics.message)
         fit = fit_quadratic_cost(x[:, :-1].reshape(-1, task.d), u.reshape(-1, task.k), g.reshape(-1))
-        Q, R = fit.Q, fit.R
-        scale = max(float(np.linalg.norm(fit.Q, 2)), float(np.linalg.norm(fit.R, 2)), 1e-300)
-        q_min, r_min = float(np.linalg.eigvalsh(Q)[0]), float(np.linalg.eigvalsh(R)[0])
-        definite = q_min >= -COST_FIT_RTOL * scale and r_min > COST_FIT_RTOL * scale
-        if not definite:
+        if not fit.definite:
             notes.append(
                 f"the stage costs are not x'Qx + u'Ru with Q >= 0, R > 0 (fit residual "
                 f"{fit.relative_residual:.2g}); Q = I and R = I are used"
             )
             Q, R = np.eye(task.d), np.eye(task.k)
         else:
-            if fit.relative_residual > COST_FIT_RTOL or fit.cross_norm > COST_FIT_RTOL * scale:
+            if not fit.exact:
                 notes.append(
                     f"the stage costs fit x'Qx + u'Ru only to a relative residual of "
                     f"{fit.relative_residual:.2g} (cross term {fit.cross_norm:.2g}; e.g. clipped inputs): "
                     "the fitted Q, R are used"
                 )
-            Q = 0.5 * (Q + Q.T) + max(0.0, -q_min) * np.eye(task.d)
+            Q, R = fit.matrices()
         Psi = _spd_or_default(ident.noise_cov, np.eye(task.d), "the residual covariance (Psi)", notes)
         x0 = x[:, 0]
         S0 = np.cov(x0, rowvar=False).reshape(task.d, task.d) if x0.shape[0] > task.d else np.eye(task.d)

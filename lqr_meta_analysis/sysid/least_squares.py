@@ -65,6 +65,7 @@ from .._core.validation import as_matrix, check_definite, check_symmetric
 from ..errors import ShapeError, ValidationError
 
 __all__ = [
+    "COST_FIT_RTOL",
     "LAMBDA_GRID",
     "WARN_PVALUE",
     "Identification",
@@ -74,6 +75,7 @@ __all__ = [
     "fit_quadratic_cost",
     "identify",
     "identification_bound",
+    "identification_from_statistics",
     "row_bounds",
 ]
 
@@ -94,6 +96,10 @@ WARN_NOISE_RATIO = 1.1
 MONOMIALS_FULL_MAX = 4
 #: Lags of the Ljung-Box whiteness test (at most ``L // 4``).
 WHITENESS_LAGS = 5
+#: A quadratic stage-cost fit is exact below this relative residual (and cross term), above the
+#: rounding of e.g. float32 observations (relative ~1e-7); also the definiteness tolerance of
+#: its ``Q`` and ``R`` (:class:`QuadraticCostFit`).
+COST_FIT_RTOL = 1e-4
 
 
 @dataclass(frozen=True)
@@ -165,6 +171,12 @@ class IdentificationRecord:
         :mod:`lqr_meta_analysis.certify.ellipsoid`). None if not recorded.
     gamma : float
         ``sum_j beta_j^2`` (NaN if not recorded).
+    row_gamma : ndarray, shape (d,), or None
+        The ``beta_j^2`` themselves: ``e_j^T W e_j <= beta_j^2`` for every row ``j`` of ``E`` on the
+        same event (:func:`row_bounds`), from which
+        :func:`~lqr_meta_analysis.certify.ellipsoid.model_set_from_identification` builds the
+        row-wise ellipsoids ``E W E^T <= diag(beta_j^2 / p_j)``. None if not recorded (systems
+        files store ``gamma`` only).
     """
 
     eps: float
@@ -176,6 +188,7 @@ class IdentificationRecord:
     diagnostics: ResidualDiagnostics | None = None
     metric: NDArray[np.float64] | None = None
     gamma: float = math.nan
+    row_gamma: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -422,8 +435,6 @@ def identify(
     >>> bool(np.linalg.norm(np.hstack([ident.A - A, ident.B - B]), 2) <= ident.eps < 0.05)
     True
     """
-    import scipy.stats
-
     who = f"system {name!r}: " if name is not None else ""
     if not (isinstance(confidence, int | float) and 0 < confidence < 1):
         raise ValidationError(f"{who}confidence must be in (0, 1), got {confidence!r}")
@@ -434,9 +445,25 @@ def identify(
     Z = np.concatenate([X[:, :-1], U], axis=2).reshape(N * L, n)
     Y = X[:, 1:].reshape(N * L, d)
     T = N * L
+    G = Z.T @ Z
+    _check_excitation(G, T, n, who)
+    Theta = np.linalg.solve(G, Z.T @ Y).T  # (d, n)
+    Res = Y - Z @ Theta.T
+    Psi = None
+    if noise_cov is not None:
+        Psi = as_matrix(noise_cov, "noise_cov", system=name, shape=(d, d))
+        check_symmetric(Psi, "noise_cov", system=name)
+        check_definite(Psi, "noise_cov", system=name, strict=False)
+    diag = _diagnostics(Z, Res, N, L, d, Psi)
+    return identification_from_statistics(
+        Theta, G, Res.T @ Res, T, confidence=confidence, noise_cov=Psi, diagnostics=diag, name=name
+    )
+
+
+def _check_excitation(G: NDArray[np.float64], T: int, n: int, who: str) -> NDArray[np.float64]:
+    """The eigenvalues of ``G``; ValidationError if ``T <= n`` or ``G`` is singular."""
     if T <= n:
         raise ValidationError(f"{who}{T} transitions for {n} unknowns per row; need more than d + k = {n}")
-    G = Z.T @ Z
     w = np.linalg.eigvalsh(G)
     if not w[0] > 1e-12 * max(w[-1], 1e-300):
         raise ValidationError(
@@ -444,42 +471,90 @@ def identify(
             f"lambda_min = {w[0]:.3g}, lambda_max = {w[-1]:.3g}); add input noise, or, if the rollouts "
             "grow, shorten them or excite with a stabilizing gain"
         )
-    Theta_T = np.linalg.solve(G, Z.T @ Y)  # (n, d)
-    Res = Y - Z @ Theta_T
-    rss = np.sum(Res**2, axis=0)
+    return cast("NDArray[np.float64]", w)
+
+
+def identification_from_statistics(
+    Theta: ArrayLike,
+    G: ArrayLike,
+    residual_ss: ArrayLike,
+    samples: int,
+    *,
+    confidence: float,
+    noise_cov: ArrayLike | None = None,
+    diagnostics: ResidualDiagnostics | None = None,
+    name: str | None = None,
+) -> Identification:
+    """The bound of :func:`identify` from the least-squares sufficient statistics.
+
+    What :func:`identify` computes after the fit, for data kept as statistics (e.g. a running
+    QR factor of ``[Z, Y]``): the noise bound (a given ``Psi``, or the chi-square upper limits of
+    ``Psi_jj`` with the bound at ``delta / 2``; module docstring), ``eps``, the metric ``W`` and
+    the row bounds ``beta_j^2``.
+
+    Parameters
+    ----------
+    Theta : array_like, shape (d, n)
+        The least-squares ``[A_hat, B_hat]``.
+    G : array_like, shape (n, n)
+        ``sum_t z_t z_t^T``.
+    residual_ss : array_like, shape (d, d)
+        ``sum_t r_t r_t^T`` of the residuals ``r_t = x_{t+1} - Theta_hat z_t``.
+    samples : int
+        Transitions ``T``.
+    confidence : float
+        ``1 - delta`` in (0, 1).
+    noise_cov : array_like, shape (d, d), optional
+        A known ``Psi`` (validated by the caller).
+    diagnostics : ResidualDiagnostics, optional
+        Stored in the record.
+    name : str, optional
+        Named in error messages.
+
+    Raises
+    ------
+    ValidationError
+        ``T <= n``, a singular ``G`` or a bad ``confidence``.
+    """
+    import scipy.stats
+
+    who = f"system {name!r}: " if name is not None else ""
+    if not (isinstance(confidence, int | float) and 0 < confidence < 1):
+        raise ValidationError(f"{who}confidence must be in (0, 1), got {confidence!r}")
+    Th = np.asarray(Theta, dtype=np.float64)
+    Gm = np.asarray(G, dtype=np.float64)
+    RSS = np.asarray(residual_ss, dtype=np.float64)
+    d, n = Th.shape
+    T = int(samples)
+    w = _check_excitation(Gm, T, n, who)
     delta = 1.0 - confidence
-    Psi = None
     if noise_cov is not None:
-        Psi = as_matrix(noise_cov, "noise_cov", system=name, shape=(d, d))
-        check_symmetric(Psi, "noise_cov", system=name)
-        check_definite(Psi, "noise_cov", system=name, strict=False)
-        noise_diag = np.diag(Psi).copy()
+        noise_diag = np.diag(np.asarray(noise_cov, dtype=np.float64)).copy()
         bound_delta = delta
     else:
-        dof = T - n
-        noise_diag = rss / scipy.stats.chi2.ppf(delta / (2 * d), dof)
+        noise_diag = np.diag(RSS) / scipy.stats.chi2.ppf(delta / (2 * d), T - n)
         bound_delta = delta / 2
-    eps, lam = identification_bound(G, noise_diag, delta=bound_delta)
-    diag = _diagnostics(Z, Res, N, L, d, Psi)
-    Theta = Theta_T.T
-    metric, gamma = None, math.nan
+    eps, lam = identification_bound(Gm, noise_diag, delta=bound_delta)
+    metric, gamma, rows = None, math.nan, None
     if math.isfinite(lam):
-        metric = G @ np.linalg.solve(G + lam * np.eye(n), G)
+        metric = Gm @ np.linalg.solve(Gm + lam * np.eye(n), Gm)
         metric = 0.5 * (metric + metric.T)
-        gamma = float(np.sum(row_bounds(G, noise_diag, lam, delta=bound_delta)))
+        rows = row_bounds(Gm, noise_diag, lam, delta=bound_delta)
+        gamma = float(np.sum(rows))
     record = IdentificationRecord(
         eps=eps,
         confidence=float(confidence),
         samples=T,
-        noise_cov=Res.T @ Res / (T - n),
-        noise_known=Psi is not None,
+        noise_cov=RSS / (T - n),
+        noise_known=noise_cov is not None,
         gram_min_eig=float(w[0]),
-        diagnostics=diag,
+        diagnostics=diagnostics,
         metric=metric,
         gamma=gamma,
+        row_gamma=rows,
     )
-    A, B = Theta[:, :d].copy(), Theta[:, d:].copy()
-    return Identification(A=A, B=B, record=record, noise_bound=noise_diag, lam=lam)
+    return Identification(A=Th[:, :d].copy(), B=Th[:, d:].copy(), record=record, noise_bound=noise_diag,
+                          lam=lam)
 
 
 @dataclass(frozen=True, eq=False)
@@ -500,6 +575,30 @@ class QuadraticCostFit:
     R: NDArray[np.float64]
     relative_residual: float
     cross_norm: float
+
+    @property
+    def scale(self) -> float:
+        """``max(||Q||_2, ||R||_2)``: the unit of the tolerances below."""
+        return max(float(np.linalg.norm(self.Q, 2)), float(np.linalg.norm(self.R, 2)), 1e-300)
+
+    @property
+    def definite(self) -> bool:
+        """``Q >= 0`` and ``R > 0`` to :data:`COST_FIT_RTOL` (relative to :attr:`scale`)."""
+        q_min = float(np.linalg.eigvalsh(0.5 * (self.Q + self.Q.T))[0])
+        r_min = float(np.linalg.eigvalsh(0.5 * (self.R + self.R.T))[0])
+        return q_min >= -COST_FIT_RTOL * self.scale and r_min > COST_FIT_RTOL * self.scale
+
+    @property
+    def exact(self) -> bool:
+        """The costs are ``x^T Q x + u^T R u`` to :data:`COST_FIT_RTOL` (residual and cross term)."""
+        return self.relative_residual <= COST_FIT_RTOL and self.cross_norm <= COST_FIT_RTOL * self.scale
+
+    def matrices(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Symmetric ``Q``, ``R`` with ``Q``'s negative rounding (``>= -COST_FIT_RTOL scale`` when
+        :attr:`definite`) shifted to ``Q >= 0``."""
+        Q, R = 0.5 * (self.Q + self.Q.T), 0.5 * (self.R + self.R.T)
+        q_min = float(np.linalg.eigvalsh(Q)[0])
+        return Q + max(0.0, -q_min) * np.eye(Q.shape[0]), R
 
 
 def fit_quadratic_cost(x: ArrayLike, u: ArrayLike, g: ArrayLike) -> QuadraticCostFit:

@@ -42,9 +42,9 @@ its ``remote_traceback``); a :class:`~lqr_meta_analysis.errors.ValidationError` 
 own checks is raised again with its class and message. All chunks of a call finish (or are
 cancelled) before it returns or raises, so nothing is left running. A pool is shut down by
 :meth:`RolloutPool.close` (or leaving its ``with`` block), at interpreter exit, and, on a
-``KeyboardInterrupt`` during a call, a process pool's workers are terminated at once (a later
-call starts new ones) and a Dask cluster's chunks are cancelled. This layer prints nothing:
-progress is the trainer's business.
+``KeyboardInterrupt`` during a call, a process pool's workers are terminated at once and
+reaped before the interrupt propagates (a later call starts new ones), and a Dask cluster's
+chunks are cancelled. This layer prints nothing: progress is the trainer's business.
 """
 
 from __future__ import annotations
@@ -93,6 +93,9 @@ __all__ = [
 #: Default number of gains per chunk (rounded up to a multiple of a task's ``num_envs``, the
 #: batch of a vector environment, so that no chunk pads a batch).
 DEFAULT_CHUNK = 50
+#: Seconds a terminating process pool waits for its manager thread and for each worker to exit
+#: (SIGTERM ends a worker within milliseconds; the margin is for a loaded machine).
+_STOP_TIMEOUT = 10.0
 
 
 class ChunkError(TaskError):
@@ -258,18 +261,32 @@ class _Resources:
         self.scattered: dict[str, Any] = {}
 
     def stop_executor(self, *, terminate: bool = False) -> None:
+        """Shut the process pool down; with ``terminate``, stop busy workers at once and wait
+        (at most ``_STOP_TIMEOUT`` s per wait) until every worker has been reaped.
+
+        The executor's manager thread reaps the workers too (``os.waitpid`` in its own
+        ``Process.join``): a worker it has reaped but whose exit code it has not yet stored
+        reads as alive in this thread (our ``waitpid`` fails, ``is_alive()`` is True). So the
+        manager thread is joined first; it ends after it has joined every worker.
+        """
         ex, self.executor = self.executor, None
         if ex is None:
             return
-        procs = list((getattr(ex, "_processes", None) or {}).values()) if terminate else []
-        if terminate and hasattr(ex, "terminate_workers"):  # Python >= 3.14
-            ex.terminate_workers()
+        if not terminate:
+            ex.shutdown(wait=True, cancel_futures=True)
             return
-        ex.shutdown(wait=not terminate, cancel_futures=True)
-        for p in procs:  # before 3.14 there is no public way to stop busy workers
-            p.terminate()
+        procs = list((getattr(ex, "_processes", None) or {}).values())
+        manager = getattr(ex, "_executor_manager_thread", None)
+        if hasattr(ex, "terminate_workers"):  # Python >= 3.14
+            ex.terminate_workers()
+        else:  # before 3.14 there is no public way to stop busy workers
+            ex.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                p.terminate()
+        if manager is not None:
+            manager.join(timeout=_STOP_TIMEOUT)
         for p in procs:
-            p.join(timeout=10)
+            p.join(timeout=_STOP_TIMEOUT)
 
     def close(self) -> None:
         self.stop_executor()
@@ -450,6 +467,12 @@ def _chunk_size(chunk: int | None, task: Task) -> int:
     return int(chunk)
 
 
+def _gain_groups(N: int, chunk: int) -> list[NDArray[np.intp]]:
+    """Indices of the gains ``K[c * chunk : (c + 1) * chunk]`` of each chunk ``c`` (one empty
+    chunk when ``N = 0``)."""
+    return [np.arange(lo, min(lo + chunk, N)) for lo in range(0, max(N, 1), chunk)]
+
+
 def _path_groups(paths: NDArray[np.int64], chunk: int) -> list[NDArray[np.intp]]:
     """Indices of consecutive groups of whole paths (increasing path order), each of at most
     ``chunk`` gains (a single path of more gains is a group of its own)."""
@@ -597,7 +620,7 @@ class ChunkedTask:
         l = check_horizon(horizon)
         N = Kn.shape[0]
         if paths is None:
-            groups = [np.arange(lo, min(lo + self.chunk, N)) for lo in range(0, max(N, 1), self.chunk)]
+            groups = _gain_groups(N, self.chunk)
         else:
             paths = np.asarray(paths)
             if paths.shape != (N,) or not np.issubdtype(paths.dtype, np.integer) or (N and paths.min() < 0):
@@ -668,8 +691,7 @@ class ChunkedTask:
         input_noise: float = 0.0,
     ) -> Trajectories:
         Kn = check_gains(K, self.k, self.d, name=self.name)
-        N = Kn.shape[0]
-        groups = [np.arange(lo, min(lo + self.chunk, N)) for lo in range(0, max(N, 1), self.chunk)]
+        groups = _gain_groups(Kn.shape[0], self.chunk)
         kw = {"horizon": check_horizon(horizon), "input_noise": float(input_noise)}
         parts = self._run("rollout_trajectories", Kn, groups, rng, kw)
         for c, (g, r) in enumerate(zip(groups, parts, strict=True)):
