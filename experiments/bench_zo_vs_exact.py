@@ -305,6 +305,10 @@ def budget_table(rows: list[dict[str, Any]], methods: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
+#: Bars below this fraction are drawn at it, with their value written under them.
+FLOOR = -0.5
+
+
 def plot(rows: list[dict[str, Any]], methods: Sequence[str]) -> Any:
     import matplotlib.pyplot as plt
 
@@ -313,7 +317,8 @@ def plot(rows: list[dict[str, Any]], methods: Sequence[str]) -> Any:
     width = 0.8 / max(len(methods), 1)
     for j, m in enumerate(methods):
         xs = [i + (j - (len(methods) - 1) / 2) * width for i in range(len(done))]
-        ys = [max((r.get(m) or {}).get("fraction", math.nan), -0.5) for r in done]
+        fractions = [(r.get(m) or {}).get("fraction", math.nan) for r in done]
+        ys = [max(f, FLOOR) for f in fractions]
         ax.bar(
             xs,
             ys,
@@ -321,6 +326,10 @@ def plot(rows: list[dict[str, Any]], methods: Sequence[str]) -> Any:
             label=m,
             **{k: v for k, v in C.style(j, markers=False).items() if k == "color"},
         )
+        for x, f in zip(xs, fractions, strict=True):  # a clipped bar shows its value
+            if f < FLOOR:
+                ax.annotate(f"{f:.2g}", (x, FLOOR), xytext=(0, 2), textcoords="offset points",
+                            ha="center", va="bottom", fontsize=6, color="white")
     ax.axhline(0.9, color="k", lw=0.8, ls="--")
     ax.set_xticks(range(len(done)))
     ax.set_xticklabels([r["set"] for r in done], rotation=45, ha="right", fontsize=8)

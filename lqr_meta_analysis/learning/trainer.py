@@ -36,7 +36,9 @@ Reliability: before accepting ``K_{n+1}`` the ZO methods run a *model-free* stab
 or (``cost_jump_factor``) whose mean probe cost jumps against the current iterate's, as a
 nonlinear task's bounded cost does when its loop fails. If it flags a task, ``on_divergence="backtrack"``
 halves the step (up to ``max_backtracks`` times, then stops) and ``"stop"`` stops at once; the
-reason is in :attr:`TrainResult.stop_reason` / ``message``. The exact methods check
+reason is in :attr:`TrainResult.stop_reason` / ``message``. With ``adapted_probe`` (and
+``eta > 0``) a candidate must also keep every task's estimated adapted gain stabilizing
+(:func:`probe_adapted`): ``L`` is defined only there. The exact methods check
 ``rho(A_i - B_i K) < 1`` (they are model-based anyway).
 
 Descent (exact methods): a stabilizing candidate ``K_+ = K_n - a G`` is accepted only with
