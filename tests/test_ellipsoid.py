@@ -150,6 +150,17 @@ def test_raw_data_form_decides_both_ways():
     assert outcomes == {"certified", "inconclusive"}
 
 
+def _identify_excited(rng, Psi, N=4, L=25):
+    """``identify`` at confidence 0.9 (known noise ``Psi``) from ``N`` rollouts of ``L`` steps of
+    ``(A2, B2)`` under ``u = -K0 x + e``, ``e ~ N(0, 1)``."""
+    x = np.zeros((N, L + 1, 2))
+    u = np.zeros((N, L, 1))
+    for t in range(L):
+        u[:, t] = -x[:, t] @ K0.T + rng.standard_normal((N, 1))
+        x[:, t + 1] = x[:, t] @ A2.T + u[:, t] @ B2.T + rng.multivariate_normal(np.zeros(2), Psi, N)
+    return identify(x, u, confidence=0.9, noise_cov=Psi)
+
+
 def test_identification_ellipsoid_covers_the_true_system():
     """The identification ellipsoid holds with probability >= 1 - delta: over 120 independent
     data sets at delta = 0.1 the true [A, B] is outside at most 25 times (binomial(120, 0.1)
@@ -158,13 +169,7 @@ def test_identification_ellipsoid_covers_the_true_system():
     Psi = 0.04 * np.eye(2)
     misses = 0
     for _ in range(120):
-        N, L = 4, 25
-        x = np.zeros((N, L + 1, 2))
-        u = np.zeros((N, L, 1))
-        for t in range(L):
-            u[:, t] = -x[:, t] @ K0.T + rng.standard_normal((N, 1))
-            x[:, t + 1] = x[:, t] @ A2.T + u[:, t] @ B2.T + rng.multivariate_normal(np.zeros(2), Psi, N)
-        ident = identify(x, u, confidence=0.9, noise_cov=Psi)
+        ident = _identify_excited(rng, Psi)
         m = model_set_from_identification(ident.A, ident.B, ident.record, name="S")
         misses += not m.contains(A2, B2)
         # the ellipsoid is never larger than the ball the small-gain test uses
@@ -296,13 +301,7 @@ def test_row_wise_sets_cover_the_true_system():
     Psi = np.diag([0.04, 4e-6])
     misses = 0
     for _ in range(100):
-        N, L = 4, 25
-        x = np.zeros((N, L + 1, 2))
-        u = np.zeros((N, L, 1))
-        for t in range(L):
-            u[:, t] = -x[:, t] @ K0.T + rng.standard_normal((N, 1))
-            x[:, t + 1] = x[:, t] @ A2.T + u[:, t] @ B2.T + rng.multivariate_normal(np.zeros(2), Psi, N)
-        ident = identify(x, u, confidence=0.9, noise_cov=Psi)
+        ident = _identify_excited(rng, Psi)
         rec, Th = ident.record, np.hstack([ident.A, ident.B])
         E = Th - np.hstack([A2, B2])
         on_event = bool(np.all(np.einsum("ji,ik,jk->j", E, rec.metric, E) <= rec.row_gamma))

@@ -46,6 +46,17 @@ def frac_det(M: FMatrix) -> Fraction:
     return det
 
 
+def _eliminate(A: list[list[Fraction]], r: int, c: int) -> None:
+    """Gauss-Jordan step in place: scale row ``r`` so ``A[r][c] = 1``, then clear column ``c``
+    from every other row."""
+    inv = 1 / A[r][c]
+    A[r] = [x * inv for x in A[r]]
+    for i in range(len(A)):
+        if i != r and A[i][c] != 0:
+            f = A[i][c]
+            A[i] = [x - f * y for x, y in zip(A[i], A[r], strict=True)]
+
+
 def _rref(M: Sequence[Sequence[Fraction]], ncols: int) -> tuple[list[list[Fraction]], list[int]]:
     """Reduced row echelon form of ``M`` (``ncols`` columns) and its pivot columns, exactly."""
     A = [list(r) for r in M]
@@ -58,12 +69,7 @@ def _rref(M: Sequence[Sequence[Fraction]], ncols: int) -> tuple[list[list[Fracti
         if p is None:
             continue
         A[r], A[p] = A[p], A[r]
-        inv = 1 / A[r][c]
-        A[r] = [x * inv for x in A[r]]
-        for i in range(len(A)):
-            if i != r and A[i][c] != 0:
-                f = A[i][c]
-                A[i] = [x - f * y for x, y in zip(A[i], A[r], strict=True)]
+        _eliminate(A, r, c)
         pivots.append(c)
         r += 1
     return A, pivots
@@ -117,12 +123,7 @@ def affine_det_coefficients(M0: FMatrix, b: list[Fraction], sign: int) -> tuple[
 
 def _pivot(T: FMatrix, basis: list[int], r: int, c: int) -> None:
     """Pivot the tableau ``T`` (rows ``[coefficients | rhs]``, last row the reduced costs) on ``(r, c)``."""
-    inv = 1 / T[r][c]
-    T[r] = [x * inv for x in T[r]]
-    for i in range(len(T)):
-        if i != r and T[i][c] != 0:
-            f = T[i][c]
-            T[i] = [x - f * y for x, y in zip(T[i], T[r], strict=True)]
+    _eliminate(T, r, c)
     basis[r] = c
 
 

@@ -95,7 +95,7 @@ from .diagnostics import (
     exact_diagnostics,
     exact_reference,
 )
-from .estimators import estimate_meta_gradient
+from .estimators import estimate_gradient, estimate_meta_gradient
 from .hessian_free import estimate_meta_gradient_hf
 from .iterate_check import (
     DataLedger,
@@ -329,8 +329,6 @@ def probe_adapted(
     :func:`probe_stability` at ``K - eta g_hat_i``; a diverged inner query flags the task too.
     It tests the gain the estimator will roll out, noise included, not the exact adapted gain.
     """
-    from .estimators import estimate_gradient
-
     flagged, spent = [], 0
     options = cfg.estimator_options()
     for task, (r_g, r_p) in zip(tasks, (s.spawn(2) for s in rng.spawn(len(tasks))), strict=True):
