@@ -18,7 +18,9 @@ sees a model) from the family's ``K0``:
     ``steps = "auto"``, ``iterate_check = "data"`` with ``iterate_fallback = "reject"`` (the
     issue's route: every accepted iterate certified from data) with the family's check
     knobs (:data:`KNOBS`: ``check_input_noise``, ``probe_rollouts``, ``probe_horizon``; chosen
-    on seed 0 only);
+    on seed 0 only); with the data check the trainer also takes a step only with sufficient
+    decrease of ``L`` on the models identified from the run's data (a zero step otherwise;
+    :func:`lqr_meta_analysis.learning.cost_ratio.identified_descent`);
 ``paper-probe``
     ``steps = "paper"``, ``iterate_check = "probe"``: the paper's ``alpha, eta, r, D, M`` and
     the rollout probe (for comparison).
@@ -26,14 +28,16 @@ sees a model) from the family's ``K0``:
 Per iteration: the mean ``J_i(K_n) / J_i*`` on the exact linearizations (``lqr.cost`` /
 ``lqr.optimal_cost``; ``K_n`` read back from the run folder's checkpoint, written every
 iteration), the certificate status of the accepted ``K_{n+1}``, the step, the backtracks, the
-rollouts and the wall time. At the end: the stop reason, the final stability record, and the
+trainer's ``L_hat`` on the identified models at ``K_n`` and ``K_{n+1}``, ``D_n``, the rollouts
+and the wall time. At the end: the stop reason, the final stability record, and the
 exact check of the final gain on every linearization, training and held-out
 (``rho(A_i - B_i K)``). Reference in the same run: the best certified common gain for cost on
 the linearizations (:func:`lqr_meta_analysis.certify.start_gain.recommend_start`: its mean ratio
 is what a model-based method could reach) and the fraction of the way from ``K0`` to it.
 
-Run: ``python experiments/bench_blackbox_auto.py [--quick] [--seed 0] [--out paper_figs]``
-(seeds ``seed`` and ``seed + 1``; ``--quick``: the magnetic bearings, one seed, 2 iterations).
+Run: ``python experiments/bench_blackbox_auto.py [--quick] [--seed 0] [--seeds 2] [--routes ...]
+[--families ...] [--out paper_figs]`` (seeds ``seed .. seed + seeds - 1``; ``--quick``: the
+magnetic bearings, one seed, 2 iterations).
 Writes ``<out>/bench_blackbox_auto.json`` and ``.png``.
 """
 
@@ -146,6 +150,9 @@ def one_run(family: str, route: str, seed: int, cfg: dict[str, Any], best: float
             rows.append({"iteration": n, "mean_ratio": mean_ratio(S, K),
                          "certificate": row.get("certificate"), "step_size": row["step_size"],
                          "variance_scale": row.get("variance_scale"), "backtracks": row["backtracks"],
+                         "identified_objective": row.get("identified_objective"),
+                         "identified_objective_next": row.get("identified_objective_next"),
+                         "meta_samples": row.get("meta_samples"),
                          "rollouts": row["rollouts"], "seconds": row["seconds"]})
 
         t0 = time.perf_counter()
@@ -218,7 +225,15 @@ def plot(runs: list[dict[str, Any]], refs: dict[str, dict[str, Any]], target: fl
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args, timer, cfg = C.start(__doc__, argv, __file__, FULL, QUICK)
+    p = C.parser(__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=None, help="seeds from --seed on (default 2; --quick 1)")
+    p.add_argument("--routes", nargs="+", choices=FULL["routes"], help="only these routes (default: both)")
+    p.add_argument("--families", nargs="+", choices=FULL["families"], help="only these (default: both)")
+    args = C.parse(p, argv, __file__)
+    timer, cfg = C.Timer(), dict(QUICK if args.quick else FULL)
+    for key in ("seeds", "routes", "families"):
+        if getattr(args, key):
+            cfg[key] = getattr(args, key)
     seeds = [int(args.seed) + j for j in range(cfg["seeds"])]
     refs = {fam: reference(_family(fam).linearized()) for fam in cfg["families"]}
     runs = []

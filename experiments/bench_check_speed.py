@@ -20,12 +20,16 @@ Every measurement runs the code tree given by ``--tree`` (default: this worktree
 measurements on it in the same run, target by target (each target on both trees before the
 next), so that before/after ratios share the machine and its load. ``--targets`` runs only some
 of them (e.g. ``--targets paper-20x10 --skip-scaling`` for a short run).
-BLAS is limited to one thread in every child (as ``lqr-meta`` does). Writes
+BLAS is limited to one thread in every child (as ``lqr-meta`` does). The children read the
+package's bytecode from a temporary ``PYTHONPYCACHEPREFIX`` compiled before the first timed run
+(as an installed package does; under ``PYTHONDONTWRITEBYTECODE`` each start would compile it,
+about 0.2 s of CPU: ``--no-bytecode-cache`` measures that). Writes
 ``<out>/bench_check_speed.json`` with every time, the load average (``/proc/loadavg``) before and
 after, and the provenance. Usage::
 
     python experiments/bench_check_speed.py [--repeats 5] [--baseline /tmp/base] [--out DIR]
         [--dims 5,10,20,50,100] [--baseline-max-d 50] [--skip-scaling] [--targets paper-20x10,...]
+        [--no-bytecode-cache]
 """
 
 from __future__ import annotations
@@ -120,8 +124,24 @@ def _loadavg() -> str:
         return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
+#: Where the children keep their bytecode (``PYTHONPYCACHEPREFIX``), or None: every child compiles
+#: the package from source, as under ``PYTHONDONTWRITEBYTECODE`` (``--no-bytecode-cache``).
+_PYCACHE: list[str | None] = [None]
+
+
 def _env(tree: Path) -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    if _PYCACHE[0] is not None:  # as an installed package runs: bytecode compiled once, then read
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = _PYCACHE[0]
+    return env
+
+
+def _compile(tree: Path, cwd: str) -> None:
+    """Compile the tree's package into the bytecode cache (untimed), so that no timed child
+    compiles it."""
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(tree / "lqr_meta_analysis")], cwd=cwd,
+                   env=_env(tree), check=True, capture_output=True)
 
 
 #: CPU seconds (user + sys) of every child, by the wall time it was started at (see _timed).
@@ -271,6 +291,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--targets", default=",".join(TARGETS),
                    help=f"comma-separated targets to run (default: all of {', '.join(TARGETS)})")
     p.add_argument("--out", type=Path, default=REPO / "paper_figs")
+    p.add_argument("--no-bytecode-cache", action="store_true",
+                   help="children compile the package at every start (as under PYTHONDONTWRITEBYTECODE); "
+                        "default: compiled once into a temporary PYTHONPYCACHEPREFIX, as installed")
     args = p.parse_args(argv)
     dims = [int(x) for x in args.dims.split(",")]
     names = [x for x in args.targets.split(",") if x]
@@ -283,10 +306,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"load average before: {load_before}")
     result: dict[str, Any] = {"format": "lqr-meta/bench-check-speed", "version": 1,
                               "config": {"repeats": args.repeats, "seed": args.seed, "dims": dims,
-                                         "targets": names,
+                                         "targets": names, "bytecode_cache": not args.no_bytecode_cache,
                                          "trees": {k: str(v) for k, v in trees.items()}},
                               "load_average_before": load_before, "targets": {}, "scaling": {}}
     with tempfile.TemporaryDirectory() as tmp:
+        if not args.no_bytecode_cache:
+            _PYCACHE[0] = str(Path(tmp) / "pycache")
+            for tree in trees.values():
+                _compile(tree, tmp)
         for name in names:  # each target on every tree before the next, so they share the load
             for label, tree in trees.items():
                 print(f"[{label}] {tree}: {name}", flush=True)

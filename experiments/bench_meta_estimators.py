@@ -62,6 +62,15 @@ for all (about 0.14 s of the 0.2 s; the paper's estimator adds 0.26 s of noise g
 direction sampling), so at equal rollouts the speed-up is bounded by about 2.5 on one core. At
 (2, 2) and (3, 2): HF stationary 0.17 / 0.08 / 0.14, HF 0.11 / 0.12 / 0.13.
 
+Measured after the stationary part queries its directions grouped by gain (its ``D``
+directions take ``2 dk`` distinct gains; the kernel sets a gain up once for consecutive
+rollouts) and the kernel sums four columns per pass (same numbers for every seed: the
+committed ``paper_figs/bench_meta_estimators.json`` rows reproduce bit for bit), ``--focus``
+(seed 0, one thread, load 8.3-8.8 on 2 cores, 2.5 min), paper-20x10 / gen-0 / gen-1 / gen-2:
+CPU time per estimate paper 0.36-0.38 s, HF stationary 0.14-0.15 s (2.6 / 2.4 / 2.7 / 2.7
+times faster; wall time 3.2 / 2.5 / 3.3 / 2.6 times), HF 0.15-0.17 s; median relative error
+of HF stationary 0.13 / 0.20 / 0.14 / 0.11 (``--focus`` draws other seeds than the full run).
+
 Run: ``OPENBLAS_NUM_THREADS=1 python experiments/bench_meta_estimators.py [--quick | --focus]
 [--seed 0] [--out paper_figs]``. Writes ``<out>/bench_meta_estimators.{json,png}`` (``--focus``:
 ``bench_meta_estimators_20x10``).

@@ -31,6 +31,12 @@ own iteration, streams ``iteration_rng(seed, n)``):
     :func:`~lqr_meta_analysis.learning.steps.hf_sample_sizes` (``M`` the fewest frames whose
     noise moves an adapted gain by <= 0.1 r, ``D`` the rest; a probe at ``K0``); the
     identification's and the probe's rollouts are counted;
+``zo_hf-vln``
+    ``zo_hf-vl`` with the sample size grown during training by the norm test (``adaptive_samples``:
+    Byrd, Chin, Nocedal, Wu 2012, eq. (3.9), (3.12), ``theta = 0.5``, the trainer's default):
+    after each iteration ``D_{n+1} = max(D_n, v_n / (theta^2 ||g_hat_n||^2))`` in whole frames,
+    ``v_n`` the estimate's own per-sample variance, capped at 10 times the split's ``D``; the
+    rollouts at each ``D_n`` are counted;
 ``zo-paper``
     the paper's Algorithm 2 (one-point, ``D = M = 100``) at check's steps.
 
@@ -69,6 +75,8 @@ METHODS: dict[str, dict[str, Any]] = {
     "zo_hf-v": {"method": "zo_hf", "directions": "orthogonal", "common_noise": 1000, "variance_step": True},
     "zo_hf-vl": {"method": "zo_hf", "directions": "orthogonal", "common_noise": 1000, "variance_step": True,
                  "horizon_tolerance": 0.1, "split_budget": True},  # these two: not TrainConfig fields here
+    "zo_hf-vln": {"method": "zo_hf", "directions": "orthogonal", "common_noise": 1000, "variance_step": True,
+                  "adaptive_samples": True, "horizon_tolerance": 0.1, "split_budget": True},
     "zo-paper": {"method": "zo", "num_meta_samples": 100, "num_inner_samples": 100},
 }
 FULL: dict[str, Any] = {
@@ -142,18 +150,21 @@ def run(
         steps = {"horizon": steps, "sample_sizes": sizes.to_dict(), "probe_rollouts": spent}
     state = TrainState(K=np.asarray(K0, dtype=float))
     L, rollouts, unstable = [_L(S, state.K, eta_check)], [steps["probe_rollouts"] if steps else 0], False
+    sizes = []  # D_n of each estimate
     for n in range(iterations):
         state, row = meta_step(
             T, state, cfg.replace(record_exact=False), iteration_rng(cfg.seed, n), reference=reference
         )
         L.append(_L(S, state.K, eta_check))
         rollouts.append(rollouts[-1] + int(row["rollouts"]))
+        sizes.append(row.get("meta_samples", cfg.num_meta_samples))
         unstable |= any(max(abs(np.linalg.eigvals(s.A - s.B @ state.K))) >= 1 for s in S)
         if state.stop_reason is not None:
             break
     return {
         "L": L,
         "cumulative_rollouts": rollouts,
+        "meta_samples": sizes,
         "stop_reason": state.stop_reason,
         "message": state.message,
         "ended_unstable": bool(unstable),
@@ -234,7 +245,7 @@ def one_set(label: str, S: Any, cfg: dict[str, Any], origin: dict[str, Any]) -> 
             continue
         if name == "zo_hf":  # four orthogonal frames per gradient estimate
             fields = fields | {"num_meta_samples": 4 * S.d * S.k, "num_inner_samples": 4 * S.d * S.k}
-        if name in ("zo_hf-v", "zo_hf-vl"):  # eight frames (batch-means variance: 7 degrees of freedom)
+        if name.startswith("zo_hf-v"):  # eight frames (batch-means variance: 7 degrees of freedom)
             n = 8 * S.d * S.k
             fields = fields | {"num_meta_samples": n, "num_inner_samples": n, "hvp_step": rec.r / 4}
         out = run(S, K0, base.replace(**fields), rec.eta, cfg["iterations"], **rules)

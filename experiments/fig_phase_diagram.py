@@ -17,7 +17,8 @@ trivially certified by ``K = 0`` (no phase diagram). Here the nominal ``A0`` is 
 ``rho(A0) = rho_open`` (default 1.5: open-loop unstable, the same at every ``d``) and the variants
 ``A_i = A0 + N(0, s)`` entrywise (``B_i`` likewise) are kept as drawn.
 
-Run: ``python experiments/fig_phase_diagram.py [--quick] [--seed 0] [--out paper_figs]``.
+Run: ``python experiments/fig_phase_diagram.py [--quick] [--seed 0] [--out paper_figs]``; a part of
+the grid with ``--dims '6,3'``, ``--spreads 1`` and ``--n-sets 10``.
 """
 
 from __future__ import annotations
@@ -94,7 +95,21 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     from lqr_meta_analysis.sweep import run_sweep
 
-    args, timer, cfg = C.start(__doc__, argv, __file__, FULL, QUICK)
+    p = C.parser(__doc__.splitlines()[0])
+    p.add_argument("--dims", default=None, metavar="D,K[;D,K...]",
+                   help="rows (d, k) to run, e.g. '6,3' or '5,2;6,3' (default: all of the configuration)")
+    p.add_argument("--spreads", default=None, metavar="S[,S...]",
+                   help="spreads to run, e.g. '1' (default: all of the configuration)")
+    p.add_argument("--n-sets", type=int, default=None, help="sets per cell (default: the configuration's)")
+    args = C.parse(p, argv, __file__)
+    timer = C.Timer()
+    cfg = dict(QUICK if args.quick else FULL)
+    if args.dims:
+        cfg["dims"] = [[int(x) for x in row.split(",")] for row in args.dims.split(";")]
+    if args.spreads:
+        cfg["spreads"] = [float(x) for x in args.spreads.split(",")]
+    if args.n_sets:
+        cfg["n_sets"] = args.n_sets
     configs = [
         {
             "d": d,

@@ -16,6 +16,7 @@ meaningless solution of a Lyapunov equation with an unstable ``A_K``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,7 @@ from .systems import LQRSystem
 __all__ = [
     "ClosedLoop",
     "evaluate",
+    "evaluate_clearly_stable",
     "spectral_radius",
     "is_stabilizing",
     "lyapunov",
@@ -113,15 +115,66 @@ def evaluate(system: LQRSystem, K: ArrayLike, *, what: str = "gain K") -> Closed
         If ``rho(A - B K) >= 1``.
     """
     K = _gain(system, K)
-    A, B, R = system.A, system.B, system.R
-    A_K = A - B @ K
+    A_K = system.A - system.B @ K
     rho = _require_stable(system, A_K, what)
-    lyap = SteinSolver(A_K)
+    return _closed_loop(system, K, A_K, rho, SteinSolver(A_K))
+
+
+def _closed_loop(
+    system: LQRSystem, K: NDArray[np.float64], A_K: NDArray[np.float64], rho: float, lyap: SteinSolver
+) -> ClosedLoop:
+    """The :class:`ClosedLoop` at a stabilizing ``K`` from ``A_K``, ``rho`` and its Stein solver."""
+    B, R = system.B, system.R
     P = lyap.solve(system.Q + K.T @ R @ K, transpose=True)
     Sigma = lyap.solve(system.Psi)
     E = R @ K - B.T @ P @ A_K  # = (R + B^T P B) K - B^T P A
     J = float(np.sum(P * system.Psi))
     return ClosedLoop(system, K, A_K, rho, P, Sigma, E, lyap, J, 2.0 * E @ Sigma)
+
+
+#: :func:`evaluate_clearly_stable` accepts the spectral radius from the Schur form of the Cayley
+#: transform when it is below ``1 - SCHUR_RHO_MARGIN`` (far beyond the rounding of either
+#: eigenvalue computation); closer to 1 it defers to :func:`evaluate`.
+SCHUR_RHO_MARGIN = 1e-6
+
+
+def _schur_rho(lyap: SteinSolver) -> float:
+    """``max |lambda(F)|`` from the real Schur form ``T`` of ``M = (F - I)(F + I)^{-1}`` kept by the
+    Stein solver: ``lambda = (1 + mu) / (1 - mu)`` for the eigenvalues ``mu = a + i y`` of ``T``
+    (its diagonal ``a``, with ``y^2 = -b c`` in the standardized 2 x 2 blocks ``[[a, b], [c, a]]``),
+    so ``|lambda|^2 = ((1 + a)^2 + y^2) / ((1 - a)^2 + y^2)``."""
+    T = lyap.T
+    a = np.diag(T)
+    y2 = np.zeros_like(a)
+    j = np.flatnonzero(np.diag(T, -1))  # a 2 x 2 block at rows j, j + 1
+    y2[j] = y2[j + 1] = -(T[j, j + 1] * T[j + 1, j])
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        lam2 = float(np.max(((1.0 + a) ** 2 + y2) / ((1.0 - a) ** 2 + y2)))
+    return math.sqrt(lam2) if math.isfinite(lam2) else math.inf
+
+
+def evaluate_clearly_stable(system: LQRSystem, K: ArrayLike, *, what: str = "gain K") -> ClosedLoop:
+    """:func:`evaluate` without its eigenvalue computation where ``K`` is clearly stabilizing.
+
+    The Stein solver's Schur form gives ``rho(A - B K)`` (:func:`_schur_rho`); when it is below
+    ``1 - SCHUR_RHO_MARGIN`` every other field is :func:`evaluate`'s to the bit (the same
+    computations) and ``rho`` agrees with it up to eigenvalue rounding; otherwise (or if the
+    Cayley transform fails) this is :func:`evaluate` itself, with its ``NotStabilizingError``.
+    For loops that only need ``rho < 1`` (line searches, descent paths); saves one
+    eigenvalue computation (about a fifth of :func:`evaluate`) per gain.
+
+    Paper: the quantities of Prop. 1 (Section III-A), as :func:`evaluate`.
+    """
+    Kg = _gain(system, K)
+    A_K = system.A - system.B @ Kg
+    try:
+        lyap = SteinSolver(A_K)
+    except (np.linalg.LinAlgError, ValueError):  # F + I singular, or not finite
+        return evaluate(system, Kg, what=what)
+    rho = _schur_rho(lyap)
+    if not rho < 1.0 - SCHUR_RHO_MARGIN:
+        return evaluate(system, Kg, what=what)
+    return _closed_loop(system, Kg, A_K, rho, lyap)
 
 
 def spectral_radius(system: LQRSystem, K: ArrayLike) -> float:

@@ -1,10 +1,12 @@
-"""Shared by the certificate tests: verify a tampered copy of a certificate through the CLI."""
+"""Shared by the certificate tests: verify a tampered copy of a certificate through the CLI; rehash
+the systems of a certificate whose data was changed on purpose."""
 
 from __future__ import annotations
 
 import copy
 import json
 
+from lqr_meta_analysis.certify import standalone as certcheck
 from lqr_meta_analysis.cli import main
 
 
@@ -20,3 +22,12 @@ def verify_tampered(doc: dict, tamper, tmp_path, capsys) -> str:
     out = capsys.readouterr().out
     assert len(out.strip().splitlines()) == 1, out
     return out
+
+
+def rehash(doc: dict) -> None:
+    """Recompute ``doc["systems"]["sha256"]`` from its (changed) systems, so that a tamper test
+    reaches the rule under test instead of the hash check."""
+    b = doc["systems"]
+    d, k = b["d"], b["k"]
+    data = [(certcheck.matrix(s["A"], d, d, ""), certcheck.matrix(s["B"], d, k, "")) for s in b["items"]]
+    b["sha256"] = certcheck.systems_sha256(d, k, data)

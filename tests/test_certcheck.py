@@ -360,6 +360,7 @@ def test_checker_imports_only_the_standard_library():
             assert node.level == 0, "relative import in the checker"
             names.add(str(node.module).split(".")[0])
     assert names - {"flint"} <= set(sys.stdlib_module_names) | {"__future__"}, names
-    # a trusted base small enough to audit: five rules (stabilizer, robust stabilizer from data,
-    # Motzkin rows, uncontrollable mode, Positivstellensatz identity) and their exact arithmetic
-    assert len(Path(certcheck.__file__).read_text().splitlines()) < 860
+    # a trusted base small enough to audit: six rules (stabilizer, robust stabilizer from data,
+    # Motzkin rows, uncontrollable mode, Positivstellensatz identity in the minors of K, Shor
+    # identity of the Schur-Cohn conditions) and their exact arithmetic
+    assert len(Path(certcheck.__file__).read_text().splitlines()) < 1100

@@ -9,7 +9,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from _cert_helpers import verify_tampered
+from _cert_helpers import rehash, verify_tampered
 
 from lqr_meta_analysis.certify import standalone as certcheck
 from lqr_meta_analysis.certify._coeff import closed_loop_coefficients
@@ -71,13 +71,6 @@ def test_lifted_refutation_is_proved_and_verifies(lifted, tmp_path, capsys):
     assert capsys.readouterr().out.startswith(f"PROVED: no K stabilizes all {doc['systems']['n']} systems")
 
 
-def _rehash(doc):
-    b = doc["systems"]
-    data = [(certcheck.matrix(s["A"], b["d"], b["d"], ""), certcheck.matrix(s["B"], b["d"], b["k"], ""))
-            for s in b["items"]]
-    b["sha256"] = certcheck.systems_sha256(b["d"], b["k"], data)
-
-
 def _negate(doc):
     r = doc["refutation"]["rows"][1]
     r["multiplier"] = str(-Fraction(r["multiplier"]))
@@ -87,7 +80,7 @@ def _change_A(doc):
     i = doc["refutation"]["rows"][0]["system"]
     A = doc["systems"]["items"][i]["A"]
     A[0][1] = (float.fromhex(A[0][1]) + 0.125).hex()
-    _rehash(doc)
+    rehash(doc)
 
 
 def _drop(doc):
@@ -95,7 +88,7 @@ def _drop(doc):
     i = doc["refutation"]["rows"][0]["system"]
     del doc["systems"]["items"][i]
     doc["systems"]["n"] -= 1
-    _rehash(doc)
+    rehash(doc)
     ref = doc["refutation"]
     ref["rows"] = [{**r, "system": r["system"] - (r["system"] > i)} for r in ref["rows"] if r["system"] != i]
 

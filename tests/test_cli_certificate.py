@@ -7,36 +7,23 @@ import json
 from fractions import Fraction
 
 import pytest
+from _cert_helpers import rehash
 
 from lqr_meta_analysis import examples
-from lqr_meta_analysis.certify import standalone as certcheck
 from lqr_meta_analysis.cli import main
 
 #: Documented exit status of ``check`` per bundled example (0 certified, 1 refuted).
 CHECK_EXIT = {"paper-1x1": 0, "paper-2x2": 0, "paper-scalar-empty": 1, "boeing747": 0, "boeing747-family": 0,
-              "paper-20x10": 0, "compleib-wec": 0, "compleib-ac-transport": 0}
-#: Bundled examples whose verdict is proved by the package's own exact re-check but has no rule in
-#: the standalone checker (no certificate file): the scaled Shor identity (``shor_sdp``, issue 20).
-PACKAGE_PROVED = {"compleib-ac-transport3": 1}
+              "paper-20x10": 0, "compleib-wec": 0, "compleib-ac-transport": 0, "compleib-ac-transport3": 1}
 SLOW = {"paper-20x10", "compleib-wec"}
 
 
 def test_every_bundled_example_has_a_documented_check_outcome():
-    assert set(CHECK_EXIT) | set(PACKAGE_PROVED) == set(examples.names())
-
-
-@pytest.mark.parametrize("name", sorted(PACKAGE_PROVED))
-def test_check_proves_in_the_package_and_writes_no_certificate(name, tmp_path, capsys):
-    cert, out = tmp_path / "c.json", tmp_path / "check.json"
-    code = main(["check", name, "--quick", "--certificate", str(cert), "--json", str(out)])
-    assert code == PACKAGE_PROVED[name]
-    data = json.loads(out.read_text())
-    assert data["proof"]["verdict"] == "proved" and not cert.exists()
-    assert "no certificate written" in capsys.readouterr().err
+    assert set(CHECK_EXIT) == set(examples.names())
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n
-                                  for n in examples.names() if n in CHECK_EXIT])
+                                  for n in examples.names()])
 def test_check_certificate_then_verify(name, tmp_path, capsys):
     cert, out = tmp_path / "c.json", tmp_path / "check.json"
     code = main(["check", name, "--quick", "--certificate", str(cert), "--json", str(out)])
@@ -59,13 +46,6 @@ def written(tmp_path_factory):
     return d
 
 
-def _rehash(doc):
-    b = doc["systems"]
-    data = [(certcheck.matrix(s["A"], b["d"], b["d"], ""), certcheck.matrix(s["B"], b["d"], b["k"], ""))
-            for s in b["items"]]
-    b["sha256"] = certcheck.systems_sha256(b["d"], b["k"], data)
-
-
 def _p_entry(doc):
     P = doc["stabilizer"]["P"][2]
     P[1][1] = str(Fraction(P[1][1]) / 1000)
@@ -81,13 +61,13 @@ def _data(doc):
 
 def _data_rehashed(doc):
     doc["systems"]["items"][1]["A"][0][0] = (1.5).hex()
-    _rehash(doc)
+    rehash(doc)
 
 
 def _drop(doc):
     del doc["systems"]["items"][0]
     del doc["stabilizer"]["P"][0]
-    _rehash(doc)
+    rehash(doc)
 
 
 def _negate(doc):

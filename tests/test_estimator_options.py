@@ -42,6 +42,8 @@ K0 = np.zeros((2, 2))
         ("paired_inner", "yes", "paired_inner must be True or False"),
         ("paired_inner", True, "paired_inner=True pairs the inner directions"),  # variant one_point
         ("hvp_step", -1.0, "hvp_step must be a finite number > 0"),
+        ("stationary", 1, "stationary must be True or False"),
+        ("stationary", True, "stationary=True needs variant='baseline_subtracted'"),  # one_point, iid
     ],
 )
 def test_an_invalid_option_names_the_field_and_what_it_accepts(
@@ -158,12 +160,17 @@ def test_train_config_maps_every_estimator_field() -> None:
         "clip": 2.5,
         "paired_inner": False,  # zo2 only (a test below)
         "hvp_step": 0.01,
+        "stationary": False,  # zo_hf only (below)
     }
     assert set(expected) == {f.name for f in dataclasses.fields(EstimatorOptions)}  # none forgotten
     assert dataclasses.asdict(cfg.estimator_options()) == expected
     assert TrainConfig(clip=0.0).estimator_options().clip is None  # 0 disables clipping
     assert TrainConfig(method="zo2", paired_inner=True).estimator_options().paired_inner
     assert TrainConfig().estimator_options().hvp_step is None  # 0: the radius
+    hf = TrainConfig(method="zo_hf", directions="orthogonal", common_noise=3, stationary=True)
+    assert hf.estimator_options().stationary
+    with pytest.raises(ValidationError, match="stationary = true .* 'zo_hf' with directions = 'orthogonal'"):
+        TrainConfig(method="zo_hf", common_noise=3, stationary=True)  # iid directions
     assert TrainConfig().estimator_options() == EstimatorOptions()  # the same defaults
 
 

@@ -19,6 +19,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from _cert_helpers import rehash
 
 from lqr_meta_analysis import LQRSystem, SystemSet
 from lqr_meta_analysis.certify import certify_common_stabilizer, standalone as certcheck
@@ -50,13 +51,6 @@ def _verdict(doc: dict) -> str:
         return "proved: " + certcheck.check_certificate(copy.deepcopy(doc))
     except certcheck.NotProved as exc:
         return f"not proved: {exc}"
-
-
-def _rehash(doc: dict) -> None:
-    b = doc["systems"]
-    d, k = b["d"], b["k"]
-    b["sha256"] = certcheck.systems_sha256(d, k, [(certcheck.matrix(s["A"], d, d, ""), certcheck.matrix(
-        s["B"], d, k, "")) for s in b["items"]])
 
 
 @pytest.fixture(scope="module")
@@ -185,7 +179,7 @@ def test_certificate_verifies_and_tampering_fails(thin_cert, tmp_path, capsys):
 
     def system(t):  # S1's a_0 = -2 + w/2: its stabilizing set starts at k1 = 1 - w/2, the witness
         t["systems"]["items"][1]["A"][1][0] = (2.0 - W / 2).hex()
-        _rehash(t)
+        rehash(t)
 
     assert tampered(digit).startswith("not proved: system 0 ('S0'): every root")
     assert tampered(k2).startswith("not proved: system 1 ('S1'): every root")

@@ -270,8 +270,9 @@ def test_choose_steps_is_deterministic_json_and_applies(paper2x2, zo2_choice):
     cfg = zo2_choice.apply(TrainConfig(method="zo2", seed=3))
     ch = zo2_choice
     assert (cfg.alpha, cfg.eta, cfg.radius, cfg.num_meta_samples, cfg.num_inner_samples, cfg.trust_region,
-            cfg.variance_step, cfg.seed) == (ch.descent_alpha, ch.eta, ch.radius, ch.num_meta_samples,
-                                             ch.num_inner_samples, ch.trust_fraction, True, 3)
+            cfg.variance_step, cfg.adaptive_samples, cfg.seed) == (
+        ch.descent_alpha, ch.eta, ch.radius, ch.num_meta_samples, ch.num_inner_samples, ch.trust_fraction,
+        True, True, 3)
     # the step at K0 is the variance-aware one: the descent step shrunk by 1 + tr Var / ||g||^2
     V, g = ch.trace_variance, ch.grad_norm
     assert ch.alpha == pytest.approx(min(ch.descent_alpha, ch.descent_alpha / (1 + V / g**2)), rel=1e-12)

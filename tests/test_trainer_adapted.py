@@ -35,7 +35,21 @@ def test_the_closed_form_case():
 def test_probe_adapted_flags_exactly_the_unstable_adapted_gain(K, flagged):
     names, spent = probe_adapted(T, np.array([[K]]), CFG, np.random.default_rng(1))
     assert (names == ["scalar (adapted gain)"]) is flagged and (names == []) is not flagged
-    assert spent == (CFG.num_inner_samples + 1) + CFG.probe_rollouts  # baseline: M + 1 queries
+    assert spent == (4 * CFG.num_inner_samples + 1) + CFG.probe_rollouts  # baseline, 4 M directions: 4 M + 1
+
+
+#: The rollout oracle with common noise (M = 2, r = 0.05) at K = 0.09, whose exact adapted gain
+#: 1.42 is stabilizing (rho 0.52): one inner estimate of the method refuses it on 11 of these 40
+#: streams, the 4x-lower-variance estimate of the probe on 4 (probed once to fix the streams).
+NOISY = CFG.replace(oracle="rollout", radius=0.05, directions="orthogonal", common_noise=1000, horizon=50)
+
+
+def test_the_low_variance_inner_estimate_refuses_a_defined_L_less_often():
+    K = np.array([[0.09]])
+    assert is_stabilizing(S[0], adapted_gain(S[0], K, NOISY.eta))
+    refused = {f: sum(bool(probe_adapted(T, K, NOISY, np.random.default_rng(s), inner_factor=f)[0])
+                      for s in range(40)) for f in (1, 4)}
+    assert refused[1] >= 8 and 2 * refused[4] <= refused[1]
 
 
 @pytest.mark.parametrize("adapted, expected", [(False, 0.05), (True, 0.125)])

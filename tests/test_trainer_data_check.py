@@ -3,6 +3,7 @@ step, the trust region, ``steps = "auto"`` in a run folder."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -47,7 +48,9 @@ def test_a_slow_instability_passes_the_probe_and_the_data_check_rejects_it() -> 
     assert abs(1.2 - by_probe.K[0, 0]) > 1  # the probe let a destabilizing gain through
 
     data_cfg = cfg.replace(iterate_check="data")
-    ledger = _ledger(T, data_cfg)
+    # G ascends J, so the descent test on the ledger's models would refuse the step before any check
+    # (test_blackbox_descent.py); without a fitted stage cost it does not run: the data check alone
+    ledger = dataclasses.replace(_ledger(T, data_cfg), stage_cost=(None,))
     step = _accept_step(T, K0, G, data_cfg, np.random.default_rng(5), None, 0, ledger=ledger)
     assert step.K is not None and step.backtracks >= 1
     assert abs(1.2 - step.K[0, 0]) < 1  # what was accepted is stabilizing
@@ -129,7 +132,7 @@ def test_iterate_fallback_reaches_the_data_check(monkeypatch) -> None:
     T = as_task_set([PLANT])
     cfg = TrainConfig(method="zo", alpha=0.1, iterate_check="data", iterate_fallback="reject",
                       max_backtracks=0, probe_horizon=50, check_input_noise=0.3)
-    trainer._accept_step(T, K0, G, cfg, np.random.default_rng(5), None, 0, ledger=_ledger(T, cfg))
-    assert seen == ["reject"]
+    trainer._accept_step(T, K0, -G, cfg, np.random.default_rng(5), None, 0, ledger=_ledger(T, cfg))
+    assert seen == ["reject"]  # (-G descends J: the descent test lets the step reach the check)
     with pytest.raises(Exception, match="iterate_fallback"):
         TrainConfig(iterate_fallback="maybe")

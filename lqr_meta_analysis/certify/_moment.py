@@ -1,11 +1,15 @@
-"""Moment relaxation (Lasserre; Henrion & Lasserre) of the common-stabilizer problem for k <= 2.
+"""Moment relaxation (Lasserre; Henrion & Lasserre) of the common-stabilizer problem for k <= 3.
 
 **Coordinates.** For ``k = 1`` the closed-loop coefficients are affine in ``z = vec(K)``. For
 ``k = 2`` every coefficient of ``det(zI - A_i + B_i K)`` is an affine function
 of ``z = (vec(K), mu)`` (:mod:`._coeff`; by Cauchy-Binet the determinant is linear in the minors of
 ``K``), where ``vec(K) = K.ravel()`` (row-major) and ``mu_{ab} = K[0, a] K[1, b] - K[0, b] K[1, a]``,
 ``a < b``, are the ``2 x 2`` minors: the Pluecker coordinates of ``[I_2 | K]``, which satisfy the
-quadratic three-term Pluecker relations ``p_ij p_kl - p_ik p_jl + p_il p_jk = 0``.
+quadratic three-term Pluecker relations ``p_ij p_kl - p_ik p_jl + p_il p_jk = 0``. For ``k = 3``,
+``z = (vec(K), the 2x2 minors of every row pair, the 3x3 minors)`` (:func:`minors`; ``nz = 83`` at
+``d = 6``): the coefficients are again affine in ``z`` (Cauchy-Binet), and the relations are a basis
+of all quadratic Pluecker relations of ``[I_3 | K]`` (:func:`_grassmann_relations`; they include
+every Laplace expansion of a minor along a row).
 
 **The polynomial problem.** A common stabilizer satisfies, for every system ``i``:
 
@@ -46,6 +50,18 @@ maximizes ``lambda_min(Z_0)``, and are re-checked without the solver by :func:`c
   of ``Z_0`` is ``> 0`` (``Z_0`` positive definite), in the manner of Peyrl & Parrilo, "Computing
   sum of squares decompositions with rational coefficients", Theor. Comput. Sci. 409 (2008).
 
+**A singular Gram matrix.** Every constraint but the Pluecker relations depends on ``z`` only
+through the ``n d`` closed-loop coefficients. Where those do not span ``z`` (two systems at
+``(d, k) = (3, 3)``: ``6 < 19``; five at ``(6, 3)``: ``30 < 83``), a PSD direction of ``Y`` in their
+common kernel that the relations allow is a recession direction of the relaxation, so every
+certificate's ``Z_0`` is singular on it and the exact check (pivots ``> 0``) fails: such a set ends
+"inconclusive", never "refuted" (measured: ``(A, B), (A - 2.5 I, B)`` at ``(3, 3)``, which has no
+common stabilizer, gives ``t* = -0.25`` but ``lambda_min(Z_0) ~ -1e-10``, also with one or two more
+systems; with three more (``n d = 15 < 19``, the relations then exclude such directions)
+``lambda_min(Z_0) = 9e-6`` and the exact check passes; tests/test_moment_k3.py). At ``(6, 3)`` with
+five systems the relaxation is moreover feasible (``t* ~ +1e-5`` on the sets tried): no quadratic
+Pluecker relation lies in the span of the coefficients, so order 2 does not couple the systems.
+
 A feasible relaxation (``t* >= 0``) proves nothing; when ``Y`` is numerically rank one its first
 row gives a candidate ``K`` that the caller re-checks with
 :func:`~.verify.verify_common_stabilizer`.
@@ -56,6 +72,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from fractions import Fraction
+from functools import lru_cache
 from itertools import combinations, combinations_with_replacement
 from math import lcm
 from typing import Any
@@ -115,13 +132,20 @@ class ZConstraint:
         return len(self.entries)
 
 
-def z_coordinates(d: int, k: int = 2) -> tuple[int, list[tuple[int, int]]]:
-    """``(nz, pairs)``: ``z = (vec(K), mu_{ab} for (a, b) in pairs)``, ``nz = 2 d + C(d, 2)`` for
-    ``k = 2``; ``z = vec(K)`` (``nz = d``, no pairs) for ``k = 1``."""
-    if k == 1:
-        return d, []
-    pairs = list(combinations(range(d), 2))
-    return 2 * d + len(pairs), pairs
+def minors(d: int, k: int) -> list[tuple[tuple[int, ...], tuple[int, ...]]]:
+    """``(rows, cols)`` of every ``m x m`` minor of a ``k x d`` gain, ``2 <= m <= k``: by size, then
+    rows, then columns (lexicographic); the order of the minors in ``z``."""
+    return [(rows, cols) for m in range(2, k + 1) for rows in combinations(range(k), m)
+            for cols in combinations(range(d), m)]
+
+
+def z_coordinates(d: int, k: int = 2) -> tuple[int, list]:
+    """``(nz, minors)``: ``z = (vec(K), the minors of K)`` (:func:`minors`), ``nz = k d + #minors``:
+    ``nz = d`` for ``k = 1``, ``2 d + C(d, 2)`` for ``k = 2``, ``3 d + 3 C(d, 2) + C(d, 3)`` for
+    ``k = 3``. For ``k <= 2`` the list holds the column pairs ``(a, b)`` of the minors (one row
+    pair); for ``k >= 3`` their ``(rows, cols)``."""
+    mins = minors(d, k)
+    return k * d + len(mins), [cols for _, cols in mins] if k <= 2 else mins
 
 
 def _unit(nz: int, *idx: int) -> tuple[int, ...]:
@@ -131,38 +155,50 @@ def _unit(nz: int, *idx: int) -> tuple[int, ...]:
     return tuple(e)
 
 
+def _parity(seq: list[int]) -> int:
+    """Sign of the permutation sorting ``seq`` (distinct entries)."""
+    inv = sum(1 for i in range(len(seq)) for j in range(i + 1, len(seq)) if seq[i] > seq[j])
+    return -1 if inv % 2 else 1
+
+
 def to_z(p: Polynomial, d: int, k: int = 2) -> XPoly:
-    """A polynomial in ``vec(K)`` (``k <= 2``, multi-affine, alternating in the columns) as an
-    affine polynomial in ``z``.
+    """A polynomial in ``vec(K)`` (multi-affine in the rows, alternating in the columns) as an affine
+    polynomial in ``z`` (Cauchy-Binet: ``p = sum alpha_{RC} det K[R, C]``).
 
     Raises
     ------
     ValueError
-        If the coefficients of ``K[0,a] K[1,b]`` and ``K[0,b] K[1,a]`` are not opposite (they are
-        for every closed-loop characteristic coefficient).
+        If a monomial repeats a row or a column, or the coefficients of two monomials that differ by
+        a permutation of their columns do not differ by its sign (they do for every closed-loop
+        characteristic coefficient).
     """
-    nz, pairs = z_coordinates(d, k)
+    nz, _ = z_coordinates(d, k)
+    index = {rc: k * d + n for n, rc in enumerate(minors(d, k))}
     out: XPoly = {}
     for mono, v in p.items():
         if len(mono) <= 1:
             e = _unit(nz, *mono)
             out[e] = out.get(e, Fraction(0)) + v
             continue
-        u, w = mono  # u in row 0, w in row 1
-        a, b = u, w - d
-        if a == b:
-            raise ValueError("coefficient of K[0, a] K[1, a] is nonzero")
-        if a < b:
-            partner = p.get((b, d + a), Fraction(0))
-            if partner != -v:
-                raise ValueError(f"coefficients of K[0,{a}] K[1,{b}] and K[0,{b}] K[1,{a}] are not opposite")
-            e = _unit(nz, 2 * d + pairs.index((a, b)))
+        rows, cols = tuple(x // d for x in mono), [x % d for x in mono]
+        if len(set(rows)) < len(rows) or len(set(cols)) < len(cols):
+            raise ValueError(f"coefficient of the monomial {mono} (a repeated row or column) is nonzero")
+        base = tuple(sorted(r * d + c for r, c in zip(rows, sorted(cols), strict=True)))
+        if p.get(base, Fraction(0)) != _parity(cols) * v:
+            raise ValueError(f"coefficients of the monomials {mono} and {base} are not alternating")
+        if base == mono:
+            e = _unit(nz, index[rows, tuple(cols)])
             out[e] = out.get(e, Fraction(0)) + v
     return {e: v for e, v in out.items() if v}
 
 
-def pluecker_relations(d: int) -> list[ZConstraint]:
-    """The three-term Pluecker relations of ``[I_2 | K]`` as quadratic polynomials in ``z``."""
+def pluecker_relations(d: int, k: int = 2) -> list[ZConstraint]:
+    """Quadratic relations among the Pluecker coordinates of ``[I_k | K]`` as polynomials in ``z``.
+
+    ``k = 2``: the three-term relations ``p_ij p_kl - p_ik p_jl + p_il p_jk = 0`` (a basis of the
+    quadratic ones). ``k >= 3``: :func:`_grassmann_relations`."""
+    if k >= 3:
+        return _grassmann_relations(d, k)
     nz, pairs = z_coordinates(d)
 
     def p(i: int, j: int) -> XPoly:  # Pluecker coordinate (columns i < j of [I_2 | K])
@@ -183,11 +219,136 @@ def pluecker_relations(d: int) -> list[ZConstraint]:
     return out
 
 
+#: Prime of the rank test of :func:`_grassmann_relations` (independent mod p implies over Q).
+_PRIME = 2**61 - 1
+
+
+def _grassmann_relations(d: int, k: int) -> list[ZConstraint]:
+    """A basis (linearly independent over Q) of the quadratic Pluecker relations of ``[I_k | K]``.
+
+    For column sets of ``[I_k | K]`` (``n = k + d`` columns), ``p_S = det [I_k | K]_S``; with
+    ``c_1 < ... < c_m`` the identity columns of ``S`` and ``R`` the other rows,
+    ``p_S = (-1)^{sum_i (c_i - i)} det K[R, S_K]`` (move rows ``c_i`` to the top), a coordinate of
+    ``z`` or 1. The relations ``sum_l (-1)^l p_{I + j_l} p_{J - j_l} = 0`` for every ``(k-1)``-set
+    ``I`` and ``(k+1)``-set ``J`` span the quadratic part of the Grassmannian's ideal, which
+    (``p_{0..k-1} = 1`` is not a zero divisor) holds every polynomial of degree ``<= 2`` in ``z``
+    vanishing at all ``K``: among them each Laplace expansion of a minor along a row. They are kept
+    greedily when independent modulo :data:`_PRIME` (then independent over Q)."""
+    nz, _ = z_coordinates(d, k)
+    index = {rc: k * d + n for n, rc in enumerate(minors(d, k))}
+
+    def coord(S: tuple[int, ...]) -> tuple[int, int]:  # p_S = sign * (1, z)[slot]
+        ident = [c for c in S if c < k]
+        cols = tuple(c - k for c in S if c >= k)
+        rows = tuple(r for r in range(k) if r not in ident)
+        sign = -1 if sum(c - i for i, c in enumerate(ident)) % 2 else 1
+        if not rows:
+            return sign, 0
+        if len(rows) == 1:
+            return sign, 1 + rows[0] * d + cols[0]
+        return sign, 1 + index[rows, cols]
+
+    def p(seq: list[int]) -> tuple[int, int] | None:  # p of an ordered column list (alternating)
+        if len(set(seq)) < len(seq):
+            return None
+        s, slot = coord(tuple(sorted(seq)))
+        return s * _parity(seq), slot
+
+    out: list[ZConstraint] = []
+    pivots: dict[tuple[int, int], dict[tuple[int, int], int]] = {}
+    n = k + d
+    for I in combinations(range(n), k - 1):
+        for J in combinations(range(n), k + 1):
+            rel: dict[tuple[int, int], int] = {}
+            for l, j in enumerate(J):
+                a, b = p([*I, j]), p([x for x in J if x != j])
+                if a is None or b is None:
+                    continue
+                key = (min(a[1], b[1]), max(a[1], b[1]))
+                rel[key] = rel.get(key, 0) + (-1) ** l * a[0] * b[0]
+            rel = {e: v for e, v in rel.items() if v}
+            if not rel:
+                continue
+            red = {e: v % _PRIME for e, v in rel.items()}
+            while red:
+                lead = max(red)
+                if lead not in pivots:
+                    inv = pow(red[lead], -1, _PRIME)
+                    pivots[lead] = {e: v * inv % _PRIME for e, v in red.items()}
+                    break
+                f = red[lead]
+                for e, v in pivots[lead].items():
+                    red[e] = (red.get(e, 0) - f * v) % _PRIME
+                red = {e: v for e, v in red.items() if v}
+            if not red:
+                continue
+            poly: XPoly = {_exponent(nz, *slot): Fraction(v) for slot, v in rel.items()}
+            out.append(ZConstraint(f"Pluecker relation I = {I}, J = {J}", "pluecker", ((poly,),),
+                                   ("pluecker",)))
+    return out
+
+
 def _normalized(g: ZConstraint) -> ZConstraint:
     big = max(abs(v) for row in g.entries for p in row for v in p.values())
     s = Fraction(2) ** round(float(np.log2(float(big))))
     return ZConstraint(g.label, g.kind, tuple(tuple(pscale(p, 1 / s) for p in row) for row in g.entries),
                        g.source, g.scale * s)
+
+
+def _vector(p: XPoly, nz: int) -> tuple[int, NDArray[np.object_]]:
+    """``(L, v)`` with ``p = v . (1, z) / L`` and ``v`` integers, for ``p`` of degree ``<= 1``."""
+    L = lcm(*(c.denominator for c in p.values())) if p else 1
+    v = np.zeros(nz + 1, dtype=object)
+    for e, c in p.items():
+        if sum(e) > 1:
+            raise ValueError("polynomial of degree > 1 in z")
+        v[e.index(1) + 1 if any(e) else 0] = c.numerator * (L // c.denominator)
+    return L, v
+
+
+def _quadratic(M: NDArray[np.object_], L: int) -> XPoly:
+    """The polynomial ``(1, z) M (1, z)^T / L`` (``M`` integer) in exponent form."""
+    size = M.shape[0]
+    S = M + M.T
+    out: XPoly = {}
+    for a in range(size):
+        for b in range(a, size):
+            v = M[a, a] if a == b else S[a, b]
+            if v:
+                out[_exponent(size - 1, a, b)] = Fraction(v, L)
+    return out
+
+
+def _affine_mul(p: XPoly, q: XPoly) -> XPoly:
+    """``p q`` for ``p, q`` of degree ``<= 1`` in ``z`` (:func:`pmul`, in integer outer products)."""
+    if not p or not q:
+        return {}
+    nz = len(next(iter(p)))
+    (Lp, u), (Lq, v) = _vector(p, nz), _vector(q, nz)
+    return _quadratic(np.outer(u, v), Lp * Lq)
+
+
+def _schur_cohn_z(a: list[XPoly], nz: int) -> list[list[XPoly]]:
+    """:func:`schur_cohn_matrix` of coefficients ``a_j`` of degree ``<= 1`` in ``z``: each entry is a
+    quadratic form in ``(a_0, ..., a_d)`` (read off :func:`schur_cohn_matrix` in ``d + 1`` symbols),
+    evaluated with integer outer products of the coefficient vectors."""
+    d = len(a) - 1
+    Q = schur_cohn_matrix([{tuple(int(i == j) for i in range(d + 1)): Fraction(1)} for j in range(d + 1)])
+    vecs = [_vector(p, nz) for p in a]
+    L = lcm(*(Lj for Lj, _ in vecs))
+    w = [v * (L // Lj) for Lj, v in vecs]
+    outer: dict[tuple[int, int], NDArray[np.object_]] = {}
+    H: list[list[XPoly]] = [[{} for _ in range(d)] for _ in range(d)]
+    for i in range(d):
+        for j in range(i, d):
+            M = np.zeros((len(w[0]), len(w[0])), dtype=object)
+            for e, c in Q[i][j].items():
+                jj = [x for x, n in enumerate(e) for _ in range(n)]
+                if (jj[0], jj[1]) not in outer:
+                    outer[jj[0], jj[1]] = np.outer(w[jj[0]], w[jj[1]])
+                M = M + int(c) * outer[jj[0], jj[1]]
+            H[i][j] = H[j][i] = _quadratic(M, L * L)
+    return H
 
 
 #: Which products of hull rows :func:`stabilizer_constraints` adds: within each system, or all pairs.
@@ -198,11 +359,11 @@ def stabilizer_constraints(systems, products: str = "system") -> list[ZConstrain
     """Hull rows (``"hull"``, system-major, ``j = 0..d``), their pairwise products (``"product"``,
     rows ``a <= b`` in that order; within each system for ``products="system"``, every pair for
     ``products="all"``), Schur-Cohn matrices (``"schur_cohn"``) and Pluecker relations,
-    exact in ``z`` (normalized by powers of two). Needs ``k <= 2`` (for ``k = 1``, ``z = vec(K)``
+    exact in ``z`` (normalized by powers of two). Needs ``k <= 3`` (for ``k = 1``, ``z = vec(K)``
     and there are no Pluecker relations)."""
     k = systems.k
-    if k > 2:
-        raise ValueError(f"the moment relaxation is implemented for k <= 2, got k = {k}")
+    if k > 3:
+        raise ValueError(f"the moment relaxation is implemented for k <= 3, got k = {k}")
     d = systems.d
     nz, _ = z_coordinates(d, k)
     polys, labels = coeff_hull_polynomials(systems)
@@ -214,18 +375,18 @@ def stabilizer_constraints(systems, products: str = "system") -> list[ZConstrain
            for a, (p, lab) in enumerate(zip(zp, labels, strict=True))]
     for a, b in combinations_with_replacement(range(len(zp)), 2):
         if products == "all" or a // (d + 1) == b // (d + 1):
-            out.append(ZConstraint(f"({labels[a]}) * ({labels[b]})", "product", ((pmul(zp[a], zp[b]),),),
-                                   ("product", row[a], row[b])))
+            out.append(ZConstraint(f"({labels[a]}) * ({labels[b]})", "product",
+                                   ((_affine_mul(zp[a], zp[b]),),), ("product", row[a], row[b])))
     for i, s in enumerate(systems):
         C = closed_loop_coefficients(s.A, s.B)
         a_: list[XPoly] = [to_z({mono: v[d - j - 1] for mono, v in C.items() if v[d - j - 1]}, d, k)
                            for j in range(d)]  # a_j (coefficient of z^j) = c_{d-j}
         a_.append({_unit(nz): Fraction(1)})
-        H = schur_cohn_matrix(a_)
+        H = _schur_cohn_z(a_, nz)
         out.append(ZConstraint(f"{s.label}: Schur-Cohn matrix H(K) >= 0", "schur_cohn",
                                tuple(tuple(r) for r in H), ("schur_cohn", i)))
-    if k == 2:
-        out += pluecker_relations(d)
+    if k >= 2:
+        out += pluecker_relations(d, k)
     return [_normalized(g) for g in out]
 
 
@@ -248,12 +409,19 @@ def relaxation_constraints(systems, products: str = "system",
     ell = {e: c for e, c in ((_unit(nz), -side * s), (_unit(nz, v), Fraction(side))) if c}
     label = f"branch: {'+' if side > 0 else '-'}(z_{v} - {float(s):.6g}) >= 0"
     out = [ZConstraint(label, "branch", ((ell,),), ("branch",))]
-    out += [ZConstraint(f"({label}) * ({g.label})", "branch", ((pmul(ell, g.entries[0][0]),),),
+    out += [ZConstraint(f"({label}) * ({g.label})", "branch", ((_affine_mul(ell, g.entries[0][0]),),),
                         ("branch_hull", *g.source[1:]), g.scale)
             for g in cons if g.kind == "hull"]
     return cons + [_normalized(g) for g in out]
 
 
+@lru_cache(maxsize=1 << 16)
+def _exponent(nz: int, a: int, b: int) -> tuple[int, ...]:
+    """The exponent of ``z_a z_b`` (``(1, z)`` indices, 0 the constant), inverse of :func:`_slot`."""
+    return _unit(nz, *(x - 1 for x in (a, b) if x))
+
+
+@lru_cache(maxsize=1 << 16)
 def _slot(e: tuple[int, ...]) -> tuple[int, int]:
     """The Gram entry ``(a, b)``, ``a <= b``, of ``(1, z)`` whose product is the monomial ``e``."""
     idx = [i + 1 for i, x in enumerate(e) for _ in range(x)]
@@ -329,7 +497,7 @@ class MomentCertificate:
         how = ("in exact rational arithmetic" if self.exact is not None and self.exact["ok"]
                else f"numerically ({self.numeric['rule']})")
         return (f"(1, z) Z0 (1, z)^T + sum_l w_l g_l(z) + sum_i <Z_i, H_i(z)> + sum_r nu_r rho_r(z) = "
-                f"{self.c:.6g} < 0 identically in z = (vec K, 2x2 minors of K), where g_l are the "
+                f"{self.c:.6g} < 0 identically in z = (vec K, minors of K), where g_l are the "
                 "coefficient-hull rows lambda_j(c_i(K)) and their products, H_i the Schur-Cohn matrices of "
                 "the closed-loop characteristic polynomials (positive definite iff A_i - B_i K is Schur) "
                 f"and rho_r the Pluecker relations of the minors; w >= 0, Z_i >= 0 and Z0 > 0 (lambda_min = "
@@ -339,7 +507,8 @@ class MomentCertificate:
     def to_dict(self) -> dict[str, Any]:
         return to_jsonable({
             "kind": "positivstellensatz",
-            "coordinates": "z = (K.ravel(), mu_ab = K[0,a] K[1,b] - K[0,b] K[1,a], a < b)",
+            "coordinates": "z = (K.ravel(), det K[R, C] for 2 <= |R| = |C| <= k, by size, rows R, columns C; "
+                           "for k = 2 mu_ab = K[0,a] K[1,b] - K[0,b] K[1,a], a < b)",
             "c": self.c, "w": self.w, "nu": self.nu, "Z": self.Z, "Z0": self.Z0, "labels": self.labels,
             "numeric_check": self.numeric, "exact_check": self.exact, "t": self.t, "products": self.products,
             "branch": self.branch, "explanation": self.explanation,
@@ -361,7 +530,7 @@ class BranchCertificate:
     def explanation(self) -> str:
         assert self.pieces[0].branch is not None
         v, s, _ = self.pieces[0].branch
-        return (f"split on z_{v} = {s:.6g} (z = (vec K, 2x2 minors of K)); on each side: "
+        return (f"split on z_{v} = {s:.6g} (z = (vec K, minors of K)); on each side: "
                 + " | ".join(p.explanation for p in self.pieces))
 
     def to_dict(self) -> dict[str, Any]:

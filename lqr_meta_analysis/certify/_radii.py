@@ -613,20 +613,23 @@ def real_stability_radius(
     return (1.0 / best if best > 0 else math.inf), float(pts[j])
 
 
-def _duplication(d: int) -> NDArray[np.float64]:
-    """Duplication matrix ``D`` with ``vec(X) = D vech(X)`` for symmetric ``X`` (row-major vec)."""
-    idx = [(i, j) for i in range(d) for j in range(i, d)]
-    D = np.zeros((d * d, len(idx)))
-    for c, (i, j) in enumerate(idx):
-        D[i * d + j, c] = 1.0
-        D[j * d + i, c] = 1.0
-    return D
+def _vech_restrict(Kr: NDArray[np.floating], a: int, b: int) -> NDArray[np.floating]:
+    """``D_a^+ Kr D_b`` for ``Kr`` of shape ``(a^2, b^2)``: the map ``vech(X) -> vech(Kr vec(X))``
+    on symmetric ``X`` (row-major ``vec``; ``D`` the duplication matrix, ``vec(X) = D vech(X)``,
+    ``D^+ = D^T / (its column sums)``), by gathering entries instead of the two dense products.
 
-
-def _duplication_pair(d: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``D`` and its left inverse ``D^+`` (``vech <- vec`` on symmetric matrices)."""
-    D = _duplication(d)
-    return D, D.T / np.sum(D, axis=0)[:, None]
+    Entry ``((p, q), (i, j))`` (``p <= q``, ``i <= j``) is ``0.5 (Kr[pq, ij] + Kr[qp, ij])`` plus
+    the same at ``ji`` when ``i < j``: the only nonzero terms of the products, added in the same
+    way, so the result is the products' to the bit (``+ 0.0``: a zero is ``+0``, as they give).
+    """
+    K4 = Kr.reshape(a, a, b, b)
+    ra, ca = np.triu_indices(a)
+    Y = 0.5 * (K4[ra, ca] + K4[ca, ra])  # D_a^+ Kr
+    rb, cb = np.triu_indices(b)
+    out = Y[:, rb, cb] + Y[:, cb, rb]  # ... D_b
+    diag = rb == cb
+    out[:, diag] = Y[:, rb[diag], cb[diag]]
+    return out + 0.0
 
 
 #: Largest ``d`` for which :func:`directional_radius` solves the Kronecker eigenproblem (size
@@ -846,21 +849,19 @@ def directional_radius(A: NDArray[np.float64], W: NDArray[np.float64], *, imag_r
     d = A.shape[0]
     if d > KRONECKER_MAX_D:
         return directional_bracket(A, W)[0]
-    D, Dp = _duplication_pair(d)
-    n = D.shape[1]
-    M0 = Dp @ np.kron(A, A) @ D - np.eye(n)
-    M1 = -(Dp @ (np.kron(A, W) + np.kron(W, A)) @ D)
+    n = d * (d + 1) // 2
+    M0 = _vech_restrict(np.kron(A, A), d, d) - np.eye(n)
+    M1 = -_vech_restrict(np.kron(A, W) + np.kron(W, A), d, d)
     U, sv, Vt = np.linalg.svd(W)
     r = int(np.sum(sv > sv[0] * d * np.finfo(float).eps)) if sv.size and sv[0] > 0 else 0
     m = r * (r + 1) // 2
     if 0 < m < n:
         L, R = U[:, :r] * sv[:r], Vt[:r].T
-        Dr, Dpr = _duplication_pair(r)
-        U2 = Dp @ np.kron(L, L) @ Dr  # vech(Y) -> vech(L Y L^T)
-        V2 = Dpr @ np.kron(R.T, R.T) @ D  # vech(X) -> vech(R^T X R)
+        U2 = _vech_restrict(np.kron(L, L), d, r)  # vech(Y) -> vech(L Y L^T)
+        V2 = _vech_restrict(np.kron(R.T, R.T), r, d)  # vech(X) -> vech(R^T X R)
         C = np.block([[-np.linalg.solve(M0, np.hstack([M1, U2]))], [V2, np.zeros((m, m))]])
     else:
-        M2 = Dp @ np.kron(W, W) @ D
+        M2 = _vech_restrict(np.kron(W, W), d, d)
         C = np.block([[np.zeros((n, n)), np.eye(n)], [-np.linalg.solve(M0, M2), -np.linalg.solve(M0, M1)]])
     mus = np.linalg.eigvals(C)
     real = mus[(np.abs(mus.imag) <= imag_rtol * np.maximum(np.abs(mus), 1e-300)) & (mus.real > 0)].real

@@ -89,8 +89,10 @@ from ._moment import (
     MomentCertificate,
     MomentResult,
     ZConstraint,
+    _gram_exact,
     _ldl_positive,
     _normalized,
+    _rational,
     check_certificate,
     moment_relaxation,
 )
@@ -106,6 +108,7 @@ __all__ = [
     "shor_constraints",
     "shor_relaxation",
     "recheck_shor",
+    "checker_block",
 ]
 
 
@@ -565,3 +568,33 @@ def recheck_shor(systems, cert: ShorCertificate) -> tuple[bool, str]:
         return False, f"exact re-check FAILED (c = {idn.c:.3g}, first non-positive pivot {bad})"
     return True, ("Positivstellensatz identity of the scaled Shor relaxation re-checked exactly on "
                   "constraints rebuilt from the data")
+
+
+def checker_block(systems, cert: ShorCertificate) -> dict[str, Any]:
+    """The ``shor`` refutation block for the standalone checker
+    (:func:`lqr_meta_analysis.certify.standalone.check_shor`; docs/certificate-schema.md).
+
+    It carries the basis, the fixed factors ``f_i`` of :func:`reduced_loops` (the checker divides
+    them out of its own closed-loop polynomials) and the exact multipliers of :func:`recheck_shor`
+    divided by each constraint's ``scale``, so they weight the checker's unnormalized polynomials
+    in ``u``; ``gram`` is the exact ``Z_0`` forced by the identity. A ``1 x 1`` Schur-Cohn
+    constraint (``g_i`` of degree 1) has a scalar multiplier ``w``: it is written as a Schur-Cohn
+    term with ``factor = w / scale`` and ``L = [[1]]``."""
+    loops = reduced_loops(systems)
+    cons = shor_constraints(systems, cert.basis, loops=loops)
+    idn = cert.identity
+    cq, wq, nq, Lqs, Zqs = _rational({"c": idn.c, "w": idn.w, "nu": idn.nu, "Z": idn.Z})
+    Gq = _gram_exact(cons, 1 + len(cert.basis.active), cq, wq, nq, Zqs)
+    scal = [g for g in cons if g.m == 1]
+    mats = [g for g in cons if g.m > 1]
+    rows, schur = [], []
+    for wl, g in zip(wq, scal, strict=True):
+        if wl and g.kind == "schur_cohn":
+            schur.append({"system": int(g.source[1]), "factor": str(wl / g.scale), "L": [["1"]]})
+        elif wl:
+            rows.append({"source": [list(x) if isinstance(x, tuple) else x for x in g.source],
+                         "multiplier": str(wl / g.scale)})
+    schur += [{"system": int(g.source[1]), "factor": str(1 / g.scale), "L": [[str(x) for x in r] for r in L]}
+              for L, g in zip(Lqs, mats, strict=True)]
+    return {"basis": cert.basis.to_dict(), "fixed_factor": [[str(x) for x in f] for f, _ in loops],
+            "c": str(cq), "gram": [[str(x) for x in r] for r in Gq], "rows": rows, "schur_cohn": schur}

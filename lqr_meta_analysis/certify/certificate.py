@@ -18,7 +18,7 @@ from ._coeff import coeff_hull_system
 from ._lp import MotzkinCertificate
 from ._moment import BranchCertificate, MomentCertificate, checker_piece
 from ._refutation import recheck_refutation
-from ._shor import ShorCertificate
+from ._shor import ShorCertificate, checker_block
 from .proof import (
     PROOF_BUDGET,
     ExactProof,
@@ -131,20 +131,23 @@ def prove_verdict(systems, result, *, time_budget: float = PROOF_BUDGET) -> Proo
         pbh = prove_uncontrollable_mode(S[index], index)
         block, reason = pbh.block, pbh.reason
         verdict = "proved" if pbh.status == "proved" else "numerical"
-    elif isinstance(cert, MomentCertificate | BranchCertificate):
+    elif isinstance(cert, MomentCertificate | BranchCertificate | ShorCertificate):
         if work > certcheck.MAX_POLY_WORK:
             return _package_only(S, result.refutation, t0,
                                  f" (n d^4 (d + 1)^k = {work} exceeds its limit {certcheck.MAX_POLY_WORK})")
-        pieces = cert.pieces if isinstance(cert, BranchCertificate) else (cert,)
-        block = {"kind": "moment", "method": method, "pieces": [checker_piece(S, p) for p in pieces]}
+        if isinstance(cert, ShorCertificate):
+            block = {"kind": "shor", "method": method, **checker_block(S, cert)}
+            check = certcheck.check_shor
+        else:
+            pieces = cert.pieces if isinstance(cert, BranchCertificate) else (cert,)
+            block = {"kind": "moment", "method": method, "pieces": [checker_piece(S, p) for p in pieces]}
+            check = certcheck.check_moment
         try:
-            reason = certcheck.check_moment(block, S.d, S.k, [s.label for s in S], exact_systems(S))
+            reason = check(block, S.d, S.k, [s.label for s in S], exact_systems(S))
             verdict = "proved"
         except (certcheck.NotProved, certcheck.Malformed) as exc:  # the package and the checker disagree
             reason = f"the independent checker rejects the Positivstellensatz identity: {exc}"
             verdict = "numerical"
-    elif isinstance(cert, ShorCertificate):  # until the standalone checker has a rule for it
-        return _package_only(S, result.refutation, t0, " (no rule yet for the scaled Shor identity)")
     else:
         return Proof("numerical", f"the independent checker has no rule for a refutation by {method!r}",
                      "no_common_stabilizer", None, time.perf_counter() - t0)

@@ -372,7 +372,8 @@ class _MetaPoint:
     inner step decreased its ``J_i`` sufficiently (``inner_curvature``: the largest secant
     curvature ``2 (J_i(K') - J_i(K) + eta ||g_i||^2) / (eta^2 ||g_i||^2)`` of the inner steps).
     ``adapted``: the closed loops at the adapted gains ``K - eta grad J_i(K)``, in system order
-    (for Hessian-vector products there, :mod:`.stationary`)."""
+    (for Hessian-vector products there, :mod:`.stationary`; their ``rho`` is
+    :func:`~lqr_meta_analysis.lqr.evaluate_clearly_stable`'s, exact up to eigenvalue rounding)."""
 
     K: np.ndarray
     L: float
@@ -391,11 +392,11 @@ def _meta_point_or_raise(S, K: np.ndarray, eta: float) -> _MetaPoint:
     ok, curv = True, -math.inf
     adapted = []
     for s, p in zip(S, S.weights, strict=True):
-        at_K = lqr.evaluate(s, K)
+        at_K = lqr.evaluate_clearly_stable(s, K)  # rho is not used here: only whether it is < 1
         gi = at_K.gradient
         # at eta = 0 the adapted gain is K itself (K - 0 g == K exactly): no second evaluation
-        at_ad = at_K if eta == 0 else lqr.evaluate(s, K - eta * gi,
-                                                   what=f"adapted gain K - eta grad J(K) (eta = {eta:g})")
+        at_ad = at_K if eta == 0 else lqr.evaluate_clearly_stable(
+            s, K - eta * gi, what=f"adapted gain K - eta grad J(K) (eta = {eta:g})")
         adapted.append(at_ad)
         g = at_ad.gradient
         if eta > 0:

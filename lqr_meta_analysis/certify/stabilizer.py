@@ -32,7 +32,7 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     margin (``margin_effort="bounded"``: BFGS from each witness for at most
     :data:`~._search.MARGIN_ITERATIONS` iterations, no random starts); the message says what it
     gained and what the full search (``margin_effort="full"``) would add.
-``moment_sdp`` (``k <= 2``)
+``moment_sdp`` (``k <= 2``, ``d <= 8``; ``k = 3``, ``d <= 4``)
     The moment relaxation of "every ``A_i - B_i K`` is Schur" (:mod:`._moment`: Schur-Cohn
     matrices, hull rows and their products in the Pluecker coordinates of ``[I | K]``, cvxpy +
     Clarabel), only where no witness was found: ``t* < 0`` refutes with a Positivstellensatz
@@ -612,6 +612,9 @@ def _necessary_lp(ctx: StageContext) -> StageOutcome:
 MAX_COEFF_DIM = 12
 #: Largest d of the moment relaxation (moment matrix 1 + d for k = 1, 1 + 2d + d(d-1)/2 for k = 2).
 MAX_MOMENT_DIM = 8
+#: Largest d of the moment relaxation for k = 3 (moment matrix 1 + 3d + 3 C(d, 2) + C(d, 3): 35 at
+#: d = 4, 84 at d = 6, where one Clarabel solve alone exceeds the per-set budget).
+MAX_MOMENT_DIM_K3 = 4
 
 
 def _coeff_hull(ctx: StageContext) -> StageOutcome:
@@ -644,14 +647,14 @@ def _coeff_hull(ctx: StageContext) -> StageOutcome:
 
 def _moment_sdp(ctx: StageContext) -> StageOutcome:
     S = ctx.systems
-    if S.k > 2 or S.d > MAX_MOMENT_DIM or (S.k == 1 and S.d < 3):
+    if S.k > 3 or S.d > (MAX_MOMENT_DIM if S.k <= 2 else MAX_MOMENT_DIM_K3) or (S.k == 1 and S.d < 3):
         return StageOutcome(status="skipped",
                             message=f"implemented for k <= 2, d <= {MAX_MOMENT_DIM} (d >= 3 for k = 1, where "
-                            "jury_lp is exact below); "
+                            f"jury_lp is exact below) and k = 3, d <= {MAX_MOMENT_DIM_K3}; "
                             f"here (d, k) = ({S.d}, {S.k})")
     from ._moment import moment_relaxation
 
-    # the whole stage runs even when the time budget is used up: d <= 8, k <= 2 bound its cost
+    # the whole stage runs even when the time budget is used up: its size gate bounds its cost
     res = moment_relaxation(S)
     if res.status == "feasible" and res.K is not None:  # the first moments as a search start
         found = search_common_stabilizer(S, gains=[res.K], n_starts=2, rng=ctx.rng)
@@ -995,9 +998,9 @@ def certify_common_stabilizer(
     time_budget : float, optional
         Seconds; the search may use :data:`SEARCH_SHARE` of what is left when it starts, and
         the LMIs are skipped once it is used up. ``moment_sdp`` always runs in full (two SDPs
-        and a 2-start search at most; d <= 8, k <= 2 bound its size). An LP, SDP or LMI solve
-        already started is not interrupted (at (d, k) = (20, 10) one LMI solve takes 10-30 s on
-        2 cores).
+        and a 2-start search at most; d <= 8 for k <= 2, d <= 4 for k = 3 bound its size). An
+        LP, SDP or LMI solve already started is not interrupted (at (d, k) = (20, 10) one LMI
+        solve takes 10-30 s on 2 cores).
     prove : bool, optional
         Prove the verdict in exact rational arithmetic (``proof``; default True). Otherwise
         ``proof.verdict`` is ``"certified"`` / ``"numerical"`` with the reason "skipped".

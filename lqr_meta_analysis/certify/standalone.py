@@ -36,14 +36,24 @@ Claims and what is checked, for systems ``x+ = A_i x + B_i u`` and gains ``u = -
     stabilizer it would be ``> 0``. For affine rows ``f_j = c_j - G_j vec(K)`` this is
     ``sum_j y_j G_j = 0``, ``sum_j y_j c_j <= 0``; ``coeff_hull`` rows have degree ``<= k``.
 ``no_common_stabilizer`` by ``moment`` (a Positivstellensatz identity)
-    In ``z = (vec K, 2x2 minors of K)``: a Gram matrix ``Z_0 >= 0``, multipliers ``y >= 0`` of
-    rows recomputed here (the Fam-Meditch ``lambda_j`` of a system, products of two of them, and
-    for a split the branch row ``side (z_v - at) >= 0`` and its products with ``lambda_j``), and
+    In ``z = (vec K, minors of K of sizes 2..k)``, ``k <= 3``: a Gram matrix ``Z_0 >= 0``,
+    multipliers ``y >= 0`` of rows recomputed here (the Fam-Meditch ``lambda_j`` of a system,
+    products of two of them, and for a split the branch row ``side (z_v - at) >= 0`` and its
+    products with ``lambda_j``), and
     ``f_i >= 0``, ``L_i`` weighting the Schur-Cohn matrix ``H_i(K)`` of each closed-loop
     polynomial (positive definite at a stabilizer) with ``f_i L_i L_i^T``, such that
     ``(1,z) Z_0 (1,z)^T + sum y f(K) + sum_i f_i <L_i L_i^T, H_i(K)> = c < 0`` identically in
     ``vec(K)``: at a stabilizer the left side is ``>= 0``. A split has two pieces, the two sides
     of one hyperplane ``z_v = at``.
+``no_common_stabilizer`` by ``shor`` (the scaled Shor relaxation, ``k = 1``)
+    The identity of ``moment`` in ``u``, ``vec(K) = x0 + s u`` on the ``active`` entries (the pivot
+    columns, recomputed here, of the closed-loop coefficients' dependence on ``vec(K)``: every
+    spectrum is reached with the other entries at ``x0``), ``s, sigma > 0``. Per system a monic
+    ``f_i`` that divides ``det(zI - A_i + B_i K)`` for every ``K`` (exact division here) leaves
+    ``g_i``, Schur at a stabilizer; its Fam-Meditch ``lambda_j > 0``, the rows ``sigma_i^j
+    lambda_j`` (and products) too, and ``g_sigma = sum_j sigma^j lambda_j (z-1)^j (z+1)^(m-j)``
+    is Schur (its Cayley roots are ``g_i``'s divided by ``sigma``), so ``H(g_sigma) > 0`` weighted
+    by ``factor T_i L L^T T_i^T``. The Gram matrix must be positive definite.
 ``no_common_stabilizer`` by ``uncontrollable_mode``
     Rows ``W`` (full row rank) of system ``i`` with ``W B_i = 0`` and ``W A_i = X W``: then
     ``W (A_i - B_i K) = X W`` for every ``K``, so every eigenvalue of ``X`` is one of
@@ -56,7 +66,9 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
+from collections.abc import Callable
 from fractions import Fraction
+from itertools import combinations, permutations
 from math import gcd, lcm
 
 try:  # optional: exact integer matrix products in C
@@ -535,25 +547,36 @@ def coeff_hull_polynomials(A: Matrix, B: Matrix) -> dict[str, Poly]:
     """``{"lambda_j": lambda_j(K)}``, ``j = 0..d``: the barycentric coordinates of the coefficient
     vector of ``det(zI - A + BK)`` (leading 1 included) in the simplex of the coefficient vectors
     of ``(z - 1)^j (z + 1)^(d - j)``; Schur-stable implies every ``lambda_j > 0`` (Fam & Meditch)."""
-    d = len(A)
+    return {f"lambda_{j}": lam for j, lam in enumerate(barycentric(closed_loop_charpoly(A, B)))}
+
+
+def fam_meditch_vertices(m: int) -> list[list[int]]:
+    """Coefficients (highest power first) of ``(z - 1)^j (z + 1)^(m - j)``, ``j = 0..m``."""
     verts = []
-    for j in range(d + 1):
+    for j in range(m + 1):
         v = [1]
         for _ in range(j):
             v = poly_mul(v, [1, -1])
-        for _ in range(d - j):
+        for _ in range(m - j):
             v = poly_mul(v, [1, 1])
         verts.append(v)
-    V = [[Fraction(verts[j][r]) for j in range(d + 1)] for r in range(d + 1)]  # columns = vertices
-    L = solve(V, [[Fraction(int(r == c)) for c in range(d + 1)] for r in range(d + 1)])  # V^-1
-    coeffs = closed_loop_charpoly(A, B)
-    out = {}
-    for j in range(d + 1):
+    return verts
+
+
+def barycentric(coeffs: list[Poly]) -> list[Poly]:
+    """``[lambda_0, ..., lambda_m]`` with ``sum_j lambda_j (z - 1)^j (z + 1)^(m - j) = sum_r
+    coeffs[r] z^(m - r)`` (coefficients polynomials in the coordinates, highest power first)."""
+    m = len(coeffs) - 1
+    verts = fam_meditch_vertices(m)
+    V = [[Fraction(verts[j][r]) for j in range(m + 1)] for r in range(m + 1)]  # columns = vertices
+    L = solve(V, [[Fraction(int(r == c)) for c in range(m + 1)] for r in range(m + 1)])  # V^-1
+    out = []
+    for j in range(m + 1):
         lam: Poly = {}
         for r, p in enumerate(coeffs):
-            for m, x in p.items():
-                lam[m] = lam.get(m, Fraction(0)) + L[j][r] * x
-        out[f"lambda_{j}"] = {m: x for m, x in lam.items() if x}
+            for mono, x in p.items():
+                lam[mono] = lam.get(mono, Fraction(0)) + L[j][r] * x
+        out.append({mono: x for mono, x in lam.items() if x})
     return out
 
 
@@ -619,8 +642,13 @@ def schur_cohn(A: Matrix, B: Matrix) -> list[list[Poly]]:
     lower-triangular Toeplitz with first columns ``(a_d, ..., a_1)``, ``(a_0, ..., a_(d-1))``;
     positive definite iff ``A - BK`` is Schur stable (Schur-Cohn-Jury)."""
     p = closed_loop_charpoly(A, B)  # p_j: coefficient of z^(d-j)
-    d = len(A)
-    a = [p[d - j] for j in range(d + 1)]
+    return schur_cohn_matrix([p[len(A) - j] for j in range(len(A) + 1)])
+
+
+def schur_cohn_matrix(a: list[Poly]) -> list[list[Poly]]:
+    """``H = T_1 T_1^T - T_2 T_2^T`` for ``sum_j a_j z^j`` (``a`` ascending, polynomials in the
+    coordinates, ``a_d != 0``): positive definite iff every root lies in ``|z| < 1``."""
+    d = len(a) - 1
     T1 = [[a[d - (i - j)] if i >= j else {} for j in range(d)] for i in range(d)]
     T2 = [[a[i - j] if i >= j else {} for j in range(d)] for i in range(d)]
     H: list[list[Poly]] = [[{} for _ in range(d)] for _ in range(d)]
@@ -635,12 +663,19 @@ def schur_cohn(A: Matrix, B: Matrix) -> list[list[Poly]]:
 
 
 def moment_basis(d: int, k: int) -> list[Poly]:
-    """``(1, z)``, ``z = (vec K, K[0,a] K[1,b] - K[0,b] K[1,a] for a < b)`` (no minors if ``k = 1``)."""
+    """``(1, z)``, ``z = (vec K, det K[R, C] for 2 <= |R| = |C| <= k)``, the minors by size, then rows
+    ``R``, then columns ``C`` (lexicographic); for ``k = 2`` the minors are
+    ``K[0,a] K[1,b] - K[0,b] K[1,a]``, ``a < b`` (none if ``k = 1``)."""
     out: list[Poly] = [{(): Fraction(1)}]
     out += [{(v,): Fraction(1)} for v in range(k * d)]
-    if k == 2:
-        out += [{(a, d + b): Fraction(1), (b, d + a): Fraction(-1)}
-                for a in range(d) for b in range(a + 1, d)]
+    for m in range(2, k + 1):
+        for R in combinations(range(k), m):
+            for C in combinations(range(d), m):
+                det: Poly = {}
+                for perm in permutations(range(m)):  # Leibniz: sign = (-1)^(inversions)
+                    inv = sum(perm[i] > perm[j] for i in range(m) for j in range(i + 1, m))
+                    det[tuple(sorted(R[i] * d + C[perm[i]] for i in range(m)))] = Fraction((-1) ** inv)
+                out.append(det)
     return out
 
 
@@ -716,25 +751,15 @@ def _moment_piece(pc: object, where: str, d: int, k: int, data: list, cache: dic
             raise NotProved(f"{w}: factor {fct} is negative")
         if ("schur", i) not in cache:
             cache["schur", i] = schur_cohn(*data[i])
-        H = cache["schur", i]
-        for a in range(d):
-            for b in range(d):
-                z = fct * sum((L[a][j] * L[b][j] for j in range(cols)), Fraction(0))
-                if z:
-                    _padd(total, H[a][b], z)
-    left = sorted(m for m, x in total.items() if m and x)
-    if left:
-        raise NotProved(f"{where}: the identity fails (the coefficient of the monomial "
-                        f"{' '.join(f'K[{x // d}][{x % d}]' for x in left[0])} is {total[left[0]]}, not 0)")
-    if total.get((), Fraction(0)) != c:
-        raise NotProved(f"{where}: the identity's constant is {total.get((), Fraction(0))}, not c = {c}")
+        _add_gram(total, cache["schur", i], fct, L)
+    _identity_holds(total, c, where, lambda x: f"K[{x // d}][{x % d}]")
     return None if br is None else (v, at, side)
 
 
 def check_moment(ref: dict, d: int, k: int, names: list[str], data: list) -> str:
     pieces = field(ref, "pieces", "refutation")
-    if k > 2 or not isinstance(pieces, list) or len(pieces) not in (1, 2):
-        raise Malformed("refutation.pieces: one piece, or two (a split), for k <= 2")
+    if k > 3 or not isinstance(pieces, list) or len(pieces) not in (1, 2):
+        raise Malformed("refutation.pieces: one piece, or two (a split), for k <= 3")
     if len(data) * d**4 * (d + 1) ** k > MAX_POLY_WORK:
         raise NotProved(f"too large for this checker: n d^4 (d + 1)^k exceeds {MAX_POLY_WORK}")
     cache: dict = {}
@@ -801,6 +826,172 @@ def check_uncontrollable(ref: dict, d: int, k: int, names: list[str], data: list
             f"{[str(c) for c in p0]}) has an eigenvalue with |lambda| >= 1")
 
 
+def _divide_exactly(p: list[Poly], f: list[Fraction]) -> list[Poly] | None:
+    """``g`` with ``p = f g`` (coefficients highest power of ``z`` first: ``p``'s polynomials in the
+    coordinates, ``f``'s numbers with ``f[0] != 0``), or None if ``f`` does not divide ``p``."""
+    rem = [dict(c) for c in p]
+    g: list[Poly] = []
+    for r in range(len(p) - len(f) + 1):
+        q = {mono: x / f[0] for mono, x in rem[r].items() if x}
+        g.append(q)
+        for t in range(1, len(f)):
+            _padd(rem[r + t], q, -f[t])
+    return g if not any(x for c in rem[len(g):] for x in c.values()) else None
+
+
+def shor_loop(A: Matrix, B: Matrix, x0: list[Fraction], s: list[Fraction], active: list[int],
+              f: list[Fraction], sigma: Fraction) -> tuple[list[Poly], list[list[Poly]]] | None:
+    """The scaled hull rows ``sigma^j lambda_j(u)`` and the Schur-Cohn matrix ``H(g_sigma)(u)`` of one
+    system (``k = 1``) in ``u``, ``vec(K) = x0 + s u`` on the ``active`` entries (``x0`` elsewhere),
+    for ``g = det(zI - A + BK) / f``; None if ``f`` does not divide it for every ``u``."""
+    d = len(A)
+    p0, P1 = charpoly_affine(A, [r[0] for r in B])
+    p: list[Poly] = []
+    for j in range(d + 1):
+        c = p0[j] + sum((P1[j][v] * x0[v] for v in range(d)), Fraction(0))
+        q: Poly = {(a,): P1[j][v] * s[v] for a, v in enumerate(active) if P1[j][v]}
+        p.append({(): c, **q} if c else q)
+    g = _divide_exactly(p, f)
+    if g is None:
+        return None
+    m = len(g) - 1
+    rows = [{mono: sigma**j * x for mono, x in lam.items()} for j, lam in enumerate(barycentric(g))]
+    verts = fam_meditch_vertices(m)
+    gs: list[Poly] = [{} for _ in range(m + 1)]  # sum_j rows_j (z - 1)^j (z + 1)^(m - j), ascending
+    for j, row in enumerate(rows):
+        for r in range(m + 1):
+            if verts[j][m - r]:
+                _padd(gs[r], row, Fraction(verts[j][m - r]))
+    D = lcm(1, *(x.denominator for c in gs for x in c.values()))  # H(D g) = D^2 H(g), in integers
+    H = schur_cohn_matrix([{mono: Fraction(x * D) for mono, x in c.items()} for c in gs]) if m else []
+    return rows, [[{mono: x / D**2 for mono, x in h.items()} for h in r] for r in H]
+
+
+def _shor_basis(ref: dict, d: int, n: int) -> tuple[list[Fraction], list, list, list[Matrix], Matrix]:
+    """``x0, s, sigma`` and per system ``T_i`` and the fixed factor ``f_i`` of a ``shor`` refutation."""
+    basis = field(ref, "basis", "refutation")
+    x0, s = (matrix([field(basis, key, "refutation.basis")], 1, d, f"refutation.basis.{key}")[0]
+             for key in ("x0", "s"))
+    sigma = matrix([field(basis, "sigma", "refutation.basis")], 1, n, "refutation.basis.sigma")[0]
+    T, fixed = field(basis, "T", "refutation.basis"), field(ref, "fixed_factor", "refutation")
+    if not (isinstance(T, list) and isinstance(fixed, list) and len(T) == len(fixed) == n
+            and all(isinstance(f, list) and 1 <= len(f) <= d + 1 for f in fixed)):
+        raise Malformed(f"refutation: T and fixed_factor (degree 0..{d}) expected for each of {n} systems")
+    fq = [matrix([f], 1, len(f), f"refutation.fixed_factor[{i}]")[0] for i, f in enumerate(fixed)]
+    return x0, s, sigma, [matrix(Ti, d + 1 - len(f), d + 1 - len(f), f"refutation.basis.T[{i}]")
+                          for i, (Ti, f) in enumerate(zip(T, fixed, strict=True))], fq
+
+
+def _add_gram(total: Poly, H: list[list[Poly]], fct: Fraction, L: Matrix) -> None:
+    """``total += fct <L L^T, H>`` for a matrix ``H`` of polynomials."""
+    m, cols = len(L), len(L[0])
+    for a in range(m):
+        for b in range(m):
+            z = fct * sum((L[a][j] * L[b][j] for j in range(cols)), Fraction(0))
+            if z:
+                _padd(total, H[a][b], z)
+
+
+def _identity_holds(total: Poly, c: Fraction, where: str, name: Callable[[int], str]) -> None:
+    """Raise NotProved unless the polynomial ``total`` is the constant ``c`` (``name(x)``: variable ``x``)."""
+    left = sorted(mono for mono, x in total.items() if mono and x)
+    if left:
+        raise NotProved(f"{where}: the identity fails (the coefficient of the monomial "
+                        f"{' '.join(name(x) for x in left[0])} is {_brief(total[left[0]])}, not 0)")
+    if total.get((), Fraction(0)) != c:
+        raise NotProved(f"{where}: the identity's constant is {_brief(total.get((), Fraction(0)))}, "
+                        f"not c = {_brief(c)}")
+
+
+def _brief(x: Fraction) -> str:
+    """``x`` as ``p/q`` if short, else approximately."""
+    try:
+        return str(x) if len(str(x)) <= 40 else f"{float(x):.6g} (exactly a long p/q)"
+    except OverflowError:
+        return f"a p/q of {len(str(x))} characters"
+
+
+def check_shor(ref: dict, d: int, k: int, names: list[str], data: list) -> str:
+    if k != 1:
+        raise Malformed("refutation: a 'shor' refutation needs k = 1")
+    if len(data) * d**4 * (d + 1) ** k > MAX_POLY_WORK:
+        raise NotProved(f"too large for this checker: n d^4 (d + 1)^k exceeds {MAX_POLY_WORK}")
+    x0, s, sigma, T, fixed = _shor_basis(ref, d, len(data))
+    active = field(field(ref, "basis", "refutation"), "active", "refutation.basis")
+    J = [row for A, B in data for row in charpoly_affine(A, [r[0] for r in B])[1][1:]]
+    if not (isinstance(active, list) and active == rank_and_pivots(J)):
+        raise NotProved(f"refutation.basis.active {active} are not the pivot columns {rank_and_pivots(J)} "
+                        "of the closed-loop coefficients' dependence on vec(K)")
+    if any(s[v] <= 0 for v in active) or any(sg <= 0 for sg in sigma):
+        raise NotProved("refutation.basis: the scales s (of the active entries) and sigma must be positive")
+    loops = []
+    for i, ((A, B), f) in enumerate(zip(data, fixed, strict=True)):
+        if f[0] != 1:
+            raise NotProved(f"refutation.fixed_factor[{i}]: not monic")
+        loop = shor_loop(A, B, x0, s, active, f, sigma[i])
+        if loop is None:
+            raise NotProved(f"system {i} ({names[i]!r}): the fixed factor does not divide "
+                            "det(zI - A_i + B_i K) for every K")
+        loops.append(loop)
+    n = len(active)
+    c = number(field(ref, "c", "refutation"), "refutation.c")
+    if not c < 0:
+        raise NotProved(f"refutation: c = {c} is not negative")
+    G = matrix(field(ref, "gram", "refutation"), n + 1, n + 1, "refutation.gram")
+    if any(G[a][b] != G[b][a] for a in range(n + 1) for b in range(a)):
+        raise NotProved("refutation: gram is not symmetric")
+    if definiteness(integer_matrix(G)[0]) != "pd":
+        raise NotProved("refutation: gram is not positive definite")
+    basis = moment_basis(n, 1)
+    total: Poly = {}
+    for a in range(n + 1):
+        for b in range(n + 1):
+            if G[a][b]:
+                _padd(total, _pmul(basis[a], basis[b]), G[a][b])
+
+    def hull(i: object, j: object) -> Poly:
+        if not (type(i) is int and 0 <= i < len(data) and type(j) is int and 0 <= j < len(loops[i][0])):
+            raise Malformed(f"refutation: a hull row (system, j), system in 0..{len(data) - 1}, j in 0..m_i")
+        return loops[i][0][j]
+
+    rows, schur = field(ref, "rows", "refutation"), field(ref, "schur_cohn", "refutation")
+    if not (isinstance(rows, list) and isinstance(schur, list)):
+        raise Malformed("refutation: 'rows' and 'schur_cohn' must be lists")
+    for r, row in enumerate(rows):
+        where = f"refutation.rows[{r}]"
+        src, y = field(row, "source", where), number(field(row, "multiplier", where), f"{where}.multiplier")
+        if y < 0:
+            raise NotProved(f"{where}: multiplier {y} is negative")
+        if isinstance(src, list) and len(src) == 3 and src[0] == "hull":
+            _padd(total, hull(src[1], src[2]), y)
+        elif (isinstance(src, list) and len(src) == 3 and src[0] == "product"
+              and all(isinstance(x, list) and len(x) == 2 for x in src[1:])):
+            _padd(total, _pmul(hull(*src[1]), hull(*src[2])), y)
+        else:
+            raise Malformed(f"{where}.source: unknown row {src!r}")
+    for r, sc in enumerate(schur):
+        where = f"refutation.schur_cohn[{r}]"
+        sy = field(sc, "system", where)
+        if not (type(sy) is int and 0 <= sy < len(data) and T[sy]):
+            raise Malformed(f"{where}.system: an index of a system with deg g_i >= 1 expected")
+        fct, m = number(field(sc, "factor", where), f"{where}.factor"), len(T[sy])
+        Lv = field(sc, "L", where)
+        cols = len(Lv[0]) if isinstance(Lv, list) and Lv and isinstance(Lv[0], list) and Lv[0] else 0
+        if not cols:
+            raise Malformed(f"{where}.L: a nonempty {m} x r matrix expected")
+        L = matrix(Lv, m, cols, f"{where}.L")
+        if fct < 0:
+            raise NotProved(f"{where}: factor {fct} is negative")
+        TL = [[sum((T[sy][a][q] * L[q][j] for q in range(m)), Fraction(0)) for j in range(cols)]
+              for a in range(m)]  # <L L^T, T^T H T> = <(T L)(T L)^T, H>
+        _add_gram(total, loops[sy][1], fct, TL)
+    _identity_holds(total, c, "refutation", lambda x: f"u[{x}]")
+    return (f"no K stabilizes all {len(data)} systems: in the {n} entries of K that move the closed-loop "
+            "spectra, an SOS polynomial plus nonnegative multiples of constraints every stabilizer "
+            "satisfies (the scaled Shor relaxation, fixed factors divided out) is identically a negative "
+            "constant")
+
+
 def check_certificate(cert: object) -> str:
     """The statement the certificate proves; raises :class:`NotProved` or :class:`Malformed`."""
     if not isinstance(cert, dict) or cert.get("format") != FORMAT or cert.get("version") != VERSION:
@@ -820,7 +1011,9 @@ def check_certificate(cert: object) -> str:
             return check_uncontrollable(ref, d, k, names, data)  # type: ignore[arg-type]
         if kind == "moment":
             return check_moment(ref, d, k, names, data)  # type: ignore[arg-type]
-        raise Malformed(f"refutation.kind: expected 'motzkin', 'uncontrollable_mode' or 'moment', "
+        if kind == "shor":
+            return check_shor(ref, d, k, names, data)  # type: ignore[arg-type]
+        raise Malformed(f"refutation.kind: expected 'motzkin', 'uncontrollable_mode', 'moment' or 'shor', "
                         f"got {kind!r}")
     raise Malformed(f"claim: expected 'common_stabilizer', 'robust_stabilizer' or 'no_common_stabilizer', "
                     f"got {claim!r}")

@@ -224,10 +224,13 @@ def check_stationary_point(
     if int(max_iter) < 0:
         raise ValueError(f"max_iter must be >= 0, got {max_iter!r}")
 
-    def result(status, message, K, L, G, it, L0, g0, hist, stopped_by):
+    def result(status, message, K, L, G, it, L0, g0, hist, stopped_by, rechecked=None):
+        # rechecked: (max rho, adapted max rho) at K when the caller re-checked K already
         gn = None if G is None else float(np.linalg.norm(G))
         mr = am = None
-        if K is not None:
+        if rechecked is not None:
+            mr, am = rechecked
+        elif K is not None:
             try:
                 mr = verify_common_stabilizer(S, K).max_rho
                 am = max(_adapted_rho(S, K, eta)[0])
@@ -326,10 +329,10 @@ def check_stationary_point(
                f"max rho = {chk.max_rho:.6g}, "
                f"adapted gains max rho = {max(arho):.6g} (re-checked in numpy). A numerical certificate, "
                "not a proof.")
-        return result("certified", msg, K, L, G, it, L0, g0, hist, stopped_by)
+        return result("certified", msg, K, L, G, it, L0, g0, hist, stopped_by, (chk.max_rho, max(arho)))
     if reason is None:
         bad = [f"adapted gain of system {s.label!r} not certified stable"
                for s, ok in zip(S, aok, strict=True) if not ok]
         reason = "re-check failed: " + "; ".join([*chk.reasons, *bad])
     msg = f"not certified stationary: {reason}; ||grad L||_F = {gn:.3g} (tol {tol:g}) after {it} iterations"
-    return result("inconclusive", msg, K, L, G, it, L0, g0, hist, stopped_by)
+    return result("inconclusive", msg, K, L, G, it, L0, g0, hist, stopped_by, (chk.max_rho, max(arho)))

@@ -102,6 +102,13 @@ def register(sub: Any) -> None:
         "rollout probe (L is defined only there)",
     )
     p.add_argument(
+        "--adaptive-samples",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="zo, zo2, zo_hf: grow the outer sample size D during training by the norm test "
+        "(Byrd et al. 2012; theta = norm_test_theta, cap max_meta_samples in --config)",
+    )
+    p.add_argument(
         "--trust-region",
         type=float,
         metavar="F",
@@ -149,6 +156,7 @@ def _config(args: argparse.Namespace, run: Any = None) -> Any:
             ("iterate_check", args.iterate_check),
             ("iterate_fallback", args.iterate_fallback),
             ("adapted_probe", args.adapted_probe),
+            ("adaptive_samples", args.adaptive_samples),
             ("trust_region", args.trust_region),
             ("scheduler", args.scheduler),
         )

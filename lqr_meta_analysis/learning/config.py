@@ -13,7 +13,14 @@ from ..tasks.parallel import check_scheduler
 from ..tasks.simulator import PRECISIONS
 from .options import DIRECTIONS, ORACLES, EstimatorOptions, variant_of
 
-__all__ = ["METHODS", "MODEL_FREE_METHODS", "ON_DIVERGENCE", "TrainConfig"]
+__all__ = [
+    "MAX_SAMPLE_GROWTH",
+    "METHODS",
+    "MODEL_FREE_METHODS",
+    "ON_DIVERGENCE",
+    "SAMPLED_METHODS",
+    "TrainConfig",
+]
 
 #: ``zo``: Algorithm 2 one-point (the paper); ``zo2``: two-point (antithetic) ZO;
 #: ``maml``: exact meta-gradient; ``fomaml``: exact first-order MAML (Hessian term dropped);
@@ -25,6 +32,10 @@ __all__ = ["METHODS", "MODEL_FREE_METHODS", "ON_DIVERGENCE", "TrainConfig"]
 METHODS = ("zo", "zo2", "zo_hf", "maml", "fomaml", "baseline", "authors")
 #: The methods whose iterates only see rollouts.
 MODEL_FREE_METHODS = ("zo", "zo2", "zo_hf", "authors")
+#: The methods whose estimate reports its own variance, so that ``adaptive_samples`` can grow its ``D``.
+SAMPLED_METHODS = ("zo", "zo2", "zo_hf")
+#: ``max_meta_samples`` absent: ``D`` grows to at most this many times the configured ``num_meta_samples``.
+MAX_SAMPLE_GROWTH = 10
 ON_DIVERGENCE = ("backtrack", "stop")
 #: How the final gain of a model-free run is checked (``TrainConfig.final_check``).
 FINAL_CHECKS = ("data", "probe", "none")
@@ -87,18 +98,45 @@ class TrainConfig:
     hvp_step : float
         ``zo_hf``: the finite-difference step of its Hessian-vector product (0, the default: the
         radius).
+    stationary : bool
+        ``zo_hf``: the stationary estimate of ``g'_i`` (late-window costs, each noise path's
+        centre cost as a control variate;
+        :func:`~lqr_meta_analysis.learning.hessian_free.estimate_meta_gradient_hf`'s
+        ``stationary``), with ``directions = "orthogonal"``; default false.
     variance_step : bool
         ZO methods: the step of iteration ``n`` is ``alpha (||g_hat||^2 - V) / ||g_hat||^2``
         (``alpha / (1 + V / ||g||^2)`` with ``||g||^2`` estimated without bias by
         ``||g_hat||^2 - V``), ``V`` the estimate's own variance ``tr Var`` (from its samples), no
         step where ``||g_hat||^2 <= V``; default false (the paper's fixed ``alpha``);
         ``steps = "auto"`` turns it on.
+    adaptive_samples : bool
+        Methods :data:`SAMPLED_METHODS`: the sample size grows during training by the norm test
+        of Byrd, Chin, Nocedal, Wu (2012, eq. (3.9)): after iteration ``n``, with ``V_n`` the
+        estimate's own ``tr Var(g_hat_n)`` (the variance of the mean of its ``D_n`` samples),
+        the test is ``V_n <= theta^2 ||g_hat_n||^2`` (the sample gradient on the right, as in
+        eq. (3.9)), and ``D_{n+1} = max(D_n, v_n / (theta^2 ||g_hat_n||^2))`` with ``v_n`` the
+        per-sample ``tr Var`` (``per_sample_trace_variance``, ``D_n V_n`` without diverged
+        samples; eq. (3.12), :func:`~lqr_meta_analysis.learning.steps.norm_test_sample_size`),
+        rounded up to whole direction sets (``d k`` with orthogonal directions, pairs with
+        antithetic ones) and capped by ``max_meta_samples``. ``D`` never shrinks;
+        ``D_0 = num_meta_samples``; an estimate without a variance keeps ``D``. Default false
+        (the paper's fixed ``D``); ``steps = "auto"`` turns it on. See
+        :func:`~lqr_meta_analysis.learning.trainer.meta_step`.
+    norm_test_theta : float
+        ``theta`` of the norm test, in ``(0, 1)`` (default 0.5, as
+        :class:`~lqr_meta_analysis.learning.steps.ProbeOptions`; Byrd et al. use 0.5-0.9): where
+        the test holds, the ``variance_step`` factor ``1 - V / ||g_hat||^2`` is at least
+        ``1 - theta^2``.
+    max_meta_samples : int or None
+        The cap on ``D`` of ``adaptive_samples`` (at least ``num_meta_samples``; absent, the
+        default: :data:`MAX_SAMPLE_GROWTH` times ``num_meta_samples``).
     clip : float
         ``authors`` method: Frobenius-norm clip of each inner gradient estimate (10, as in the
         authors' code; 0 disables clipping).
     tolerance : float
         ``epsilon``: stop once the (estimated) meta-gradient norm is ``<= tolerance``
-        (default 1e-6; the paper gives no value).
+        (for an estimate with a variance: ``||g_hat|| + sqrt(tr Var)``; default 1e-6; the paper
+        gives no value).
     seed : int
         Iteration ``n`` uses ``SeedSequence(seed, spawn_key=(n,))``.
     on_divergence : str
@@ -150,7 +188,10 @@ class TrainConfig:
         (:func:`~lqr_meta_analysis.learning.iterate_check.check_iterate`: the probe's excited
         trajectories plus those of the earlier iterates identify every task, and the ellipsoid
         certificate holds at confidence ``1 - delta_n``, a union bound over the iterations at
-        ``check_confidence``), halving the step otherwise.
+        ``check_confidence``), halving the step otherwise; before the check the step must
+        decrease ``L`` sufficiently on the models identified from the run's data (Armijo,
+        halving, or doubling within the trust region; a zero step otherwise: trainer module
+        docstring).
     iterate_fallback : str
         ``iterate_check = "data"``: a task that cannot be certified from data (no trajectories,
         or residuals that look nonlinear) is accepted on the growing probe (``"probe"``,
@@ -159,7 +200,8 @@ class TrainConfig:
     adapted_probe : bool
         ZO methods with ``eta > 0``: a proposed iterate must also keep every *adapted* gain
         stabilizing, tested from rollouts (:func:`~lqr_meta_analysis.learning.trainer.probe_adapted`:
-        the probe at ``K - eta g_hat_i(K)``, ``g_hat_i`` the method's inner estimate). ``L``
+        the probe at ``K - eta g_bar_i(K)``, ``g_bar_i`` an inner estimate with 4x the method's
+        ``num_inner_samples`` directions). ``L``
         (eq. (obj)) is defined only there; default False (the paper's rule).
     trust_region : float
         ``0`` (default, off) or a fraction in ``(0, 1]``: a step is at most this fraction of the
@@ -194,7 +236,11 @@ class TrainConfig:
     precision: str = "float64"
     paired_inner: bool = False
     hvp_step: float = 0.0
+    stationary: bool = False
     variance_step: bool = False
+    adaptive_samples: bool = False
+    norm_test_theta: float = 0.5
+    max_meta_samples: int | None = None
     clip: float = 10.0
     tolerance: float = 1e-6
     seed: int = 0
@@ -282,6 +328,13 @@ class TrainConfig:
             if not isinstance(self.scheduler, str):
                 raise bad("scheduler", "absent, 'local', 'processes:N' or a Dask address 'tcp://host:port'")
             check_scheduler(self.scheduler)
+        th = self.norm_test_theta
+        if isinstance(th, bool) or not isinstance(th, int | float) or not 0 < th < 1:
+            raise bad("norm_test_theta", "a number in (0, 1)")
+        object.__setattr__(self, "norm_test_theta", float(th))
+        cap, D = self.max_meta_samples, self.num_meta_samples
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < D):
+            raise bad("max_meta_samples", f"absent or an integer >= num_meta_samples = {D}")
         if 0 < self.cost_jump_factor < 1:
             raise bad("cost_jump_factor", "0 (off) or a number >= 1")
         for name, allowed in (
@@ -297,13 +350,19 @@ class TrainConfig:
         ):
             if getattr(self, name) not in allowed:
                 raise bad(name, f"one of {', '.join(map(repr, allowed))}")
-        for name in ("record_exact", "baseline", "paired_inner", "variance_step", "adapted_probe"):
+        for name in ("record_exact", "baseline", "paired_inner", "stationary", "variance_step",
+                     "adaptive_samples", "adapted_probe"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
         if self.horizon_tolerance > 0 and self.steps != "auto":
             raise ValidationError(
                 f"config: horizon_tolerance = {self.horizon_tolerance!r} chooses the horizon at K0 with "
                 "steps = 'auto'; with steps = 'paper' set horizon itself (or horizon_tolerance = 0)"
+            )
+        if self.adaptive_samples and self.method not in SAMPLED_METHODS:
+            raise ValidationError(
+                f"config: adaptive_samples = true grows D of an estimate that reports its variance "
+                f"(methods {', '.join(map(repr, SAMPLED_METHODS))}), not of method {self.method!r}"
             )
         if self.paired_inner and self.method != "zo2":
             raise ValidationError("config: paired_inner = true pairs the inner directions of a two-point "
@@ -313,11 +372,29 @@ class TrainConfig:
                 "config: method 'zo_hf' needs common random numbers (common_noise >= 1, e.g. 1000, with "
                 "directions = 'orthogonal'): its differences of rollout costs are noise without them"
             )
+        if self.stationary and (self.method != "zo_hf" or self.directions != "orthogonal"):
+            raise ValidationError(
+                "config: stationary = true is the stationary Hessian-free estimate: it needs method "
+                f"'zo_hf' with directions = 'orthogonal', got {self.method!r}, {self.directions!r}"
+            )
         if self.method == "zo2" and (self.baseline or self.directions == "antithetic"):
             raise ValidationError(
                 "config: method 'zo2' (two-point) takes neither baseline = true nor directions = "
                 "'antithetic' (use method 'zo' with them)"
             )
+
+    def sample_cap(self) -> int:
+        """The most ``D`` that ``adaptive_samples`` grows to: ``max_meta_samples``, or
+        :data:`MAX_SAMPLE_GROWTH` times ``num_meta_samples`` when absent.
+
+        Examples
+        --------
+        >>> TrainConfig(num_meta_samples=20).sample_cap()
+        200
+        """
+        if self.max_meta_samples is not None:
+            return self.max_meta_samples
+        return MAX_SAMPLE_GROWTH * self.num_meta_samples
 
     def estimator_options(self) -> EstimatorOptions:
         """The options of the estimators of the ZO methods and of ``authors``.
@@ -352,6 +429,7 @@ class TrainConfig:
             clip=self.clip or None,
             paired_inner=self.paired_inner,
             hvp_step=self.hvp_step or None,
+            stationary=self.stationary,
         )
 
     # ------------------------------------------------------------------ I/O

@@ -90,9 +90,14 @@ single-path gradients averaged over the frames (each frame on its own path). Mea
 (experiments/bench_meta_estimators.py: 8 seeds, 3000 rollouts per system, median relative
 error on ``paper-20x10`` and three generated (20, 10) sets): 0.22 / 0.38 / 0.26 / 0.22 with
 ``M = 2 dk`` (0.17-0.21 of it the ``l = 50`` bias), 0.21 / 0.10 / 0.13 / 0.15 with
-``stationary=True`` and ``M = dk`` (0.05-0.07 at 10000 rollouts per system); one estimate
-0.2 s of CPU on one thread against 0.39-0.46 s for Algorithm 2 at the same budget (the
-rollouts are most of both; Algorithm 2 also draws independent noise for every query).
+``stationary=True`` and ``M = dk`` (0.05-0.07 at 10000 rollouts per system). Cost: the
+``D`` directions of the stationary part take only ``2 dk`` distinct gains ``K'_i +- Q_j``, and
+are queried grouped by gain, so that the compiled kernel sets each up once (the order of
+common-noise queries changes no number); one stationary estimate takes 0.14-0.15 s of CPU on
+one thread against 0.36-0.38 s for Algorithm 2 at the same budget, 2.4-2.7 times less
+(``bench_meta_estimators.py --focus``, load 8 on 2 cores; 0.20-0.21 s before the grouping and
+the kernel's blocked products). The rollout kernel is most of it; Algorithm 2 also draws
+independent noise for every query.
 
 The rollout count is exact and closed-form (:func:`hf_rollouts_per_task`).
 """
@@ -257,9 +262,14 @@ def _directions(
     if base is None:
         V = sample_directions(1, n, system.k, system.d, options.radius, rng, options.directions)[0]
         return V, None
-    f = base.shape[0]
-    signs = rng.integers(0, 2, size=(-(-n // f), f)) * 2.0 - 1.0
+    signs = _signs(n, base.shape[0], rng)
     return (signs[:, :, None, None] * base[None]).reshape(-1, system.k, system.d)[:n], signs
+
+
+def _signs(n: int, f: int, rng: np.random.Generator) -> NDArray[np.float64]:
+    """The independent Rademacher signs ``(ceil(n / f), f)`` of the frames of ``n`` directions
+    built from a frame of ``f`` (:func:`_directions`)."""
+    return rng.integers(0, 2, size=(-(-n // f), f)) * 2.0 - 1.0
 
 
 def _base_frame(
@@ -337,25 +347,35 @@ def _stationary_gradient(
     path's centre cost as a control variate whose mean comes from ``dk`` more centre rollouts
     on independent noise (:func:`_control_rollouts`)."""
     rng_v, rng_j = rng.spawn(2)
-    V, signs = _directions(system, n, options, base, rng_v)
-    assert signs is not None, "a base frame gives signed frames"
     f, dk = base.shape[0], system.k * system.d
+    signs = _signs(n, f, rng_v)  # the directions signs[b, j] base[j] of _directions, not built
     groups = (np.arange(n) // f) % options.common_noise  # the noise path of each direction
     paths = int(groups.max()) + 1
     m = _control_rollouts(paths, f)
-    # the directions, the centre of each path, then m centres on paths of their own (one call)
+    q = n + paths + m
+    # direction b f + j has gain K + signs[b, j] base[j], one of the 2 f gains K -+ base[j]: the
+    # directions are queried grouped by gain (the kernel sets a gain up once for consecutive
+    # rollouts), then the centre of each path and m centres on paths of their own, in one call;
+    # each rollout's cost depends only on its gain and its path, so the order changes no number
+    gain = (2 * np.arange(f) + (signs > 0)).ravel()[:n]
+    order = np.concatenate([np.argsort(gain, kind="stable"), np.arange(n, q)])
+    gains = np.empty((q, *K.shape))
+    unique = K + np.stack([-base, base], axis=1).reshape(2 * f, *K.shape)  # gain 2 j + (sign > 0)
+    np.take(unique, gain[order[:n]], axis=0, out=gains[:n], mode="clip")  # in range; "clip": no buffer
+    gains[n:] = K
     out = query_costs(
         system,
-        np.concatenate([K + V, np.broadcast_to(K, (paths + m, *K.shape))]),
+        gains,
         oracle=options.oracle,
         horizon=options.horizon,
         rng=rng_j,
         divergence_bound=options.divergence_bound,
-        paths=np.concatenate([groups, np.arange(paths + m)]),
+        paths=np.concatenate([groups, np.arange(paths + m)])[order],
         precision=options.precision,
     )
-    q, nd = n + paths + m, out.n_diverged
-    late, diverged = out.late_costs, out.diverged
+    nd = out.n_diverged
+    late, diverged = np.empty(q), np.empty(q, dtype=bool)
+    late[order], diverged[order] = out.late_costs, out.diverged
     centres, ext = late[n : n + paths], late[n + paths :]
     ok = ~diverged[:n] & ~diverged[n : n + paths][groups]
     coef = dk / options.radius**2 * (np.where(ok, late[:n], 0.0) - np.where(ok, centres[groups], 0.0))

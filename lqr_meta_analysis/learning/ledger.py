@@ -18,7 +18,7 @@ from typing import Any, cast
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from .._core.values import to_jsonable
 from ..errors import FileFormatError, ValidationError
@@ -26,7 +26,14 @@ from ..sysid.least_squares import Identification, ResidualDiagnostics, identific
 from ..systems import LQRSystem, SystemSet
 from ..tasks.task_set import as_task_set
 
-__all__ = ["LEDGER_FORMAT", "DataLedger", "TaskData", "ledger_models", "task_identification"]
+__all__ = [
+    "LEDGER_FORMAT",
+    "DataLedger",
+    "TaskData",
+    "ledger_cost_models",
+    "ledger_models",
+    "task_identification",
+]
 
 #: ``format`` of :meth:`DataLedger.to_dict`.
 LEDGER_FORMAT = "lqr-meta-data-ledger"
@@ -199,3 +206,26 @@ def ledger_models(ledger: DataLedger) -> SystemSet | None:
         models.append(LQRSystem(ident.A, ident.B, np.eye(ledger.d), np.eye(ledger.k), np.eye(ledger.d),
                                 name=name))
     return SystemSet(models)
+
+
+def ledger_cost_models(ledger: DataLedger, weights: ArrayLike | None = None) -> SystemSet | None:
+    """The ledger's least-squares models with what its data say about their cost: each task's
+    fitted stage cost ``H = diag(Q, R)`` (:attr:`DataLedger.stage_cost`) and residual covariance
+    ``Psi_hat`` (the models of :func:`~lqr_meta_analysis.learning.iterate_check.check_iterate`'s
+    cost ratio), weighted by ``weights`` (the tasks' ``p``); None unless every task has
+    identifying data, a fitted stage cost and a positive definite ``Psi_hat``.
+
+    A function of the ledger alone (a resumed run sees the same models). Paper: the LQR
+    ``(A_i, B_i, Q_i, R_i, Psi_i)`` of task ``i`` (Section III), estimated.
+    """
+    d, models = ledger.d, []
+    for name, data, H in zip(ledger.names, ledger.data, ledger.stage_cost, strict=True):
+        ident = None if data is None or H is None else task_identification(data, d, confidence=0.5)
+        Psi = None if ident is None else ident.record.noise_cov
+        if ident is None or H is None or Psi is None:
+            return None
+        Psi = 0.5 * (np.asarray(Psi) + np.asarray(Psi).T)
+        if not np.linalg.eigvalsh(Psi)[0] > 0:
+            return None
+        models.append(LQRSystem(ident.A, ident.B, H[:d, :d], H[d:, d:], Psi, name=name))
+    return SystemSet(models, weights)

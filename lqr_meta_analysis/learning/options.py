@@ -139,6 +139,11 @@ class EstimatorOptions:
         :func:`~lqr_meta_analysis.learning.hessian_free.estimate_meta_gradient_hf` only:
         ``delta`` of the central difference of gradients that estimates a Hessian-vector
         product (> 0); ``None`` (default): ``radius``.
+    stationary : bool
+        :func:`~lqr_meta_analysis.learning.hessian_free.estimate_meta_gradient_hf` only (its
+        ``stationary``): ``g'_i`` from the late-window costs with each noise path's centre cost
+        as a control variate; needs variant ``"baseline_subtracted"``, orthogonal directions and
+        ``common_noise >= 1``. Default False.
 
     Raises
     ------
@@ -169,6 +174,7 @@ class EstimatorOptions:
     clip: float | None = 10.0
     paired_inner: bool = False
     hvp_step: float | None = None
+    stationary: bool = False
 
     def __post_init__(self) -> None:
         def put(name: str, value: object) -> None:
@@ -204,10 +210,20 @@ class EstimatorOptions:
             )
         if self.hvp_step is not None:
             put("hvp_step", _positive_float(self.hvp_step, "hvp_step"))
+        if not isinstance(self.stationary, bool | np.bool_):
+            raise ValidationError(f"stationary must be True or False, got {self.stationary!r}")
+        put("stationary", bool(self.stationary))
         G = self.common_noise
         if not isinstance(G, int | np.integer) or G < 0:  # a bool is an int: True is one path
             raise ValidationError(f"common_noise must be an integer >= 0 (noise paths), got {G!r}")
         put("common_noise", int(G))
+        if self.stationary and not (
+            self.variant == "baseline_subtracted" and self.directions == "orthogonal" and G
+        ):
+            raise ValidationError(
+                "stationary=True needs variant='baseline_subtracted', directions='orthogonal' and "
+                f"common_noise >= 1, got {self.variant!r}, {self.directions!r}, {G}"
+            )
         try:
             bound = float(self.divergence_bound)
         except (TypeError, ValueError):

@@ -98,7 +98,7 @@ from .._core.values import fields_jsonable
 from ..errors import ValidationError
 from ..systems import SystemSet, as_system_set
 from ..tasks.task_set import TaskSet, as_task_set, task_model
-from .config import MODEL_FREE_METHODS, TrainConfig
+from .config import MODEL_FREE_METHODS, SAMPLED_METHODS, TrainConfig
 from .estimators import estimate_meta_gradient
 from .options import EstimatorOptions, _positive_float, _positive_int
 
@@ -115,6 +115,7 @@ __all__ = [
     "StepChoice",
     "TrustRegion",
     "choose_steps",
+    "grow_sample_size",
     "norm_test_sample_size",
     "rollouts_per_iteration",
     "trust_step",
@@ -204,6 +205,79 @@ def norm_test_sample_size(
     while v / D > target and D < hi:
         D += 1
     return D
+
+
+def grow_sample_size(
+    num_samples: int,
+    trace_variance: float,
+    per_sample_trace_variance: float,
+    grad_norm: float,
+    *,
+    theta: float,
+    maximum: int,
+    block: int = 1,
+) -> tuple[int, float]:
+    """``(D_{n+1}, ratio)``: the norm test on an estimate of ``D_n`` samples and the size it asks for.
+
+    The test is ``V <= theta^2 ||g_hat||^2`` (Byrd et al. 2012, eq. (3.9), with the sample
+    gradient ``g_hat`` on the right), ``ratio = V / (theta^2 ||g_hat||^2)`` (``<= 1``: it
+    passes); ``V`` is the estimate's ``tr Var``, the variance of the mean of its samples. The
+    next size is :func:`norm_test_sample_size` of the per-sample ``v`` (eq. (3.12):
+    ``v / (theta^2 ||g_hat||^2)``) at least ``D_n``, rounded up to a multiple of ``block`` and
+    capped by the largest multiple of ``block`` at most ``maximum`` (never below ``D_n``). An
+    estimate without a variance (``V`` NaN) keeps ``D_n`` (ratio NaN).
+
+    Parameters
+    ----------
+    num_samples : int
+        ``D_n`` (``>= 1``).
+    trace_variance : float
+        ``V = tr Var(g_hat)`` (``>= 0`` or NaN).
+    per_sample_trace_variance : float
+        ``v``, ``tr Var`` of one sample's term; NaN: ``D_n V``.
+    grad_norm : float
+        ``||g_hat||_F``.
+    theta : float
+        In ``(0, 1)``.
+    maximum : int
+        The cap (``>= 1``).
+    block : int
+        Whole sets of directions (``d k`` for orthogonal frames, 2 for antithetic pairs).
+
+    Raises
+    ------
+    ValidationError
+        A negative number or an invalid ``theta``, bound or block.
+
+    References
+    ----------
+    Byrd, Chin, Nocedal, Wu (2012), eq. (3.9), (3.12). Not in the paper (its ``D`` is fixed).
+
+    Examples
+    --------
+    >>> grow_sample_size(100, 1.0, 100.0, 2.0, theta=0.5, maximum=1000)  # 1 / (0.25 x 4) = 1: passes
+    (100, 1.0)
+    >>> grow_sample_size(100, 2.0, 200.0, 2.0, theta=0.5, maximum=1000)  # 200 / (0.25 x 4)
+    (200, 2.0)
+    >>> grow_sample_size(8, 2.0, 16.0, 1.0, theta=0.5, maximum=30, block=8)  # 64, capped at 24
+    (24, 8.0)
+    """
+    D = _positive_int(num_samples, "num_samples")
+    theta = _positive_float(theta, "theta")
+    if not theta < 1:
+        raise ValidationError(f"theta must be in (0, 1), got {theta!r}")
+    cap, b = _positive_int(maximum, "maximum"), _positive_int(block, "block")
+    if math.isnan(trace_variance):
+        return D, math.nan
+    V = _nonnegative(trace_variance, "trace_variance")
+    g = _nonnegative(grad_norm, "grad_norm")
+    v = D * V if math.isnan(per_sample_trace_variance) else _nonnegative(per_sample_trace_variance,
+                                                                         "per_sample_trace_variance")
+    target = theta * theta * g * g
+    ratio = V / target if target > 0 else (0.0 if V == 0 else math.inf)
+    top = max(D, cap // b * b)
+    need = norm_test_sample_size(v, g, theta=theta, minimum=D, maximum=max(top, D))
+    return min(top, max(D, -(-need // b) * b)), ratio
 
 
 def variance_aware_step(ell: float, grad_norm: float, trace_variance: float, *, gamma: float = 1.0) -> float:
@@ -622,8 +696,9 @@ class StepChoice:
 
     def apply(self, config: TrainConfig) -> TrainConfig:
         """``config`` with ``radius, eta, num_meta_samples, num_inner_samples, horizon``, ``alpha``
-        the noise-free ``descent_alpha`` with ``variance_step`` on, and ``trust_region`` (the trust
-        fraction) replaced (:func:`apply_choice`)."""
+        the noise-free ``descent_alpha`` with ``variance_step`` on, ``adaptive_samples`` on for the
+        methods whose estimate reports its variance (``D`` chosen here is ``D_0``), and
+        ``trust_region`` (the trust fraction) replaced (:func:`apply_choice`)."""
         return apply_choice(config, self.to_dict())
 
 
@@ -635,9 +710,10 @@ _CHOSEN = {"radius": "radius", "eta": "eta", "descent_alpha": "alpha", "num_meta
 def apply_choice(config: TrainConfig, choice: dict[str, Any]) -> TrainConfig:
     """``config`` with the values of a step choice (:meth:`StepChoice.to_dict`, e.g. read back
     from a run folder's ``steps.json`` to resume) in their fields (a choice written before the
-    horizon was chosen keeps the config's)."""
+    horizon was chosen keeps the config's); ``variance_step`` on, and ``adaptive_samples`` for
+    the methods :data:`~lqr_meta_analysis.learning.config.SAMPLED_METHODS`."""
     chosen = {field_: choice[key] for key, field_ in _CHOSEN.items() if key in choice}
-    return config.replace(**chosen, variance_step=True)
+    return config.replace(**chosen, variance_step=True, adaptive_samples=config.method in SAMPLED_METHODS)
 
 
 def rollouts_per_iteration(options: EstimatorOptions, batch: int) -> int:
@@ -965,7 +1041,10 @@ def hf_sample_sizes(
     at most the configured ``M``; ``D`` is the largest whole number of frames that keeps the
     queries within what the configured ``D, M`` cost. ``v_in`` is one task's per-direction
     ``tr Var`` of a gradient at ``K0``, from a probe of the estimator at ``eta = 0`` with the
-    configured options (``D tr Var / sum_i w_i^2``).
+    configured options (``D tr Var / sum_i w_i^2``; the plain estimate even with ``stationary``:
+    the inner ``g_i`` is never the stationary one). With ``stationary`` the queries count the
+    control variate's centre rollouts
+    (:func:`~lqr_meta_analysis.learning.hessian_free.hf_rollouts_per_task`).
 
     Parameters
     ----------
@@ -1005,11 +1084,13 @@ def hf_sample_sizes(
     need = config.eta**2 * v_in / (INNER_DISPLACEMENT * opts.radius) ** 2 if math.isfinite(v_in) else math.inf
     frames = max(lo, math.ceil(need / frame)) if math.isfinite(need) else math.inf
     M = int(min(opts.num_inner_samples, frame * frames)) if math.isfinite(frames) else opts.num_inner_samples
-    cost = lambda D: hf_rollouts_per_task(replace(opts, num_meta_samples=D, num_inner_samples=M), T.k, T.d)  # noqa: E731
-    budget, D = hf_rollouts_per_task(opts, T.k, T.d), opts.num_meta_samples
-    while cost(D + frame) <= budget:
+    def cost(o: EstimatorOptions) -> int:  # the queries of an estimate (with the stationary control's)
+        return hf_rollouts_per_task(o, T.k, T.d, stationary=o.stationary)
+
+    budget, D = cost(opts), opts.num_meta_samples
+    while cost(replace(opts, num_meta_samples=D + frame, num_inner_samples=M)) <= budget:
         D += frame
-    spent = cost(D)
+    spent = cost(replace(opts, num_meta_samples=D, num_inner_samples=M))
     why = (
         f"M = {M}, D = {D}: M the fewest whole frames (>= {lo}) whose inner noise (per-direction tr Var "
         f"{v_in:.4g} per task, probed at K0, eta = 0) moves an adapted gain by at most "

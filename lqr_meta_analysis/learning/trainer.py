@@ -3,7 +3,9 @@
 Algorithm 3 iterates ``K_{n+1} = K_n - alpha grad_hat L(K_n)`` with the Algorithm 2 estimate.
 The paper prints the loop condition as ``while ||grad_hat L(K)|| <= epsilon``, which would stop
 at once (or never start) for any sensible ``epsilon``; we implement the evident intent,
-**``while ||grad_hat L(K_n)|| > epsilon``** (and at most ``iterations`` iterations).
+**``while ||grad_hat L(K_n)|| > epsilon``** (and at most ``iterations`` iterations); for an
+estimate that reports its variance, ``while ||grad_hat L(K_n)|| + sqrt(tr Var) > epsilon``
+(a noise-dominated estimate of small norm does not stop the run).
 
 The tasks are any sequence of :mod:`~lqr_meta_analysis.tasks` (``LQRSystem``, a python-control
 model, a Gymnasium environment, a step function: :mod:`lqr_meta_analysis.tasks.adapters`).
@@ -56,6 +58,29 @@ pass, the iterates are those of plain gradient descent. The ZO methods have no e
 and keep the probe rule above; :attr:`TrainResult.objective` (and the message) says when a run
 ends with its objective above the initial one (exact diagnostics needed to know it).
 
+Descent (ZO methods, ``iterate_check = "data"``): the data of the run's checks identify every
+task (:func:`~lqr_meta_analysis.learning.ledger.ledger_cost_models`: least-squares ``A, B``,
+the fitted stage cost, the residual covariance), and before any candidate is rolled out the
+step along the estimate ``G`` must pass the Armijo test on ``L_hat``, the objective ``L`` of
+those models (:func:`~lqr_meta_analysis.learning.cost_ratio.identified_descent`: halving from
+the first ``a``, or, when that passes and the trust region gives a cap, doubling up to the cap
+while ``L_hat`` keeps falling). The estimate still chooses the direction; the models only
+accept, shorten or lengthen the step. Where no tried step passes (``G`` ascends ``L_hat``, or
+every step raises it) the iteration takes a zero step, ``K_{n+1} = K_n``, without rollouts or
+a check (the next iteration draws a new estimate). The data check then certifies the
+candidate (halving it otherwise, as above). Without identified costs for every task (a stage
+cost that is not quadratic) the test does not run. The rows record ``L_hat`` at ``K_n`` and at
+``K_{n+1}`` (:data:`DATA_FIELDS`).
+
+Sample size (``adaptive_samples``, methods ``zo``, ``zo2``, ``zo_hf``): the number of outer
+samples ``D_n`` of iteration ``n`` is part of the state. After the estimate of iteration ``n``
+the norm test of Byrd, Chin, Nocedal, Wu (2012, eq. (3.9)) is checked with the estimate's own
+variance, ``tr Var(g_hat_n) <= theta^2 ||g_hat_n||^2``, and ``D_{n+1}`` is the size eq. (3.12)
+asks for, never below ``D_n``, in whole direction sets, capped
+(:func:`~lqr_meta_analysis.learning.steps.grow_sample_size`); the row records ``D_n``, the
+test's ratio and ``D_{n+1}`` (:data:`SAMPLE_FIELDS`), and its ``rollouts`` the queries at
+``D_n``. A resumed run takes ``D`` from the last row before its checkpoint.
+
 History: see :data:`HISTORY_FIELDS`. The exact diagnostics (:data:`EXACT_FIELDS`, never used
 by the ZO iterates) are recorded when every task has a model and ``record_exact`` is on; for
 model-free tasks (or ``record_exact = false``) those keys are absent from the rows, not filled in.
@@ -87,6 +112,7 @@ from ..tasks.protocol import SupportsTrajectories, Task
 from ..tasks.task_set import TaskSet, as_task_set, run_rollouts, task_model
 from .authors import estimate_authors_direction
 from .config import MODEL_FREE_METHODS, TrainConfig
+from .cost_ratio import IdentifiedDescent, identified_descent
 from .diagnostics import (
     EXACT_FIELDS,
     SUMMARY_FIELDS,
@@ -105,9 +131,10 @@ from .iterate_check import (
     commit,
     ledger_models,
 )
+from .ledger import ledger_cost_models
 from .run_folder import CHECKPOINT_FORMAT, SUMMARY_FORMAT, RunFolder
 from .stability import CHECK_KEY, StabilityRecord, check_final_gain
-from .steps import apply_choice, choose_steps, trust_step
+from .steps import apply_choice, choose_steps, grow_sample_size, trust_step
 
 __all__ = [
     "HISTORY_FIELDS",
@@ -122,6 +149,7 @@ __all__ = [
     "iteration_rng",
     "ARMIJO_C",
     "DATA_FIELDS",
+    "SAMPLE_FIELDS",
     "train",
     "run_summary",
 ]
@@ -146,7 +174,10 @@ HISTORY_FIELDS = (
 #: ``1 - delta_n``; the mean over the tasks of ``J_i(K_{n+1}) / J_i*`` on the identified models
 #: and its lower and upper bounds over their error ellipsoids (None where not computed); the
 #: mean stage cost of the check's excited rollouts (``probe_cost``). ``trust_step`` (the step
-#: cap of the trust region) is added when ``trust_region > 0`` and models are known.
+#: cap of the trust region) is added when ``trust_region > 0`` and models are known. The
+#: descent test on the ledger's models (module docstring) adds ``identified_objective``
+#: (``L_hat(K_n)``) and ``identified_objective_next`` (``L_hat`` at the step taken, the same
+#: models; NaN where undefined) to the rows where it ran.
 DATA_FIELDS = (
     "certificate",
     "certificate_confidence",
@@ -154,7 +185,14 @@ DATA_FIELDS = (
     "identified_ratio_lower",
     "identified_ratio_upper",
     "probe_cost",
+    "identified_objective",
+    "identified_objective_next",
 )
+
+#: Keys added to a row by ``adaptive_samples``: ``D_n``, the ratio of the norm test
+#: ``tr Var(g_hat_n) / (theta^2 ||g_hat_n||^2)`` (``<= 1``: it passes; None without a variance)
+#: and ``D_{n+1}`` (module docstring).
+SAMPLE_FIELDS = ("meta_samples", "norm_test_ratio", "next_meta_samples")
 
 #: The constant ``c`` of the Armijo sufficient-decrease test of the exact methods
 #: (module docstring): a step ``a`` along ``-G`` is accepted when
@@ -313,24 +351,40 @@ def probe_stability(
 
 
 def probe_adapted(
-    tasks: TaskSet, K: NDArray[np.float64], cfg: TrainConfig, rng: np.random.Generator
+    tasks: TaskSet,
+    K: NDArray[np.float64],
+    cfg: TrainConfig,
+    rng: np.random.Generator,
+    *,
+    inner_factor: int = 4,
 ) -> tuple[list[str], int]:
-    """``adapted_probe``: the tasks whose estimated adapted gain fails the stability probe, and the
-    rollouts spent.
+    """``adapted_probe``: the tasks whose adapted gain, with a low-variance inner estimate, fails
+    the stability probe, and the rollouts spent.
 
     The meta-objective ``L(K) = sum_i p_i J_i(K - eta grad J_i(K))`` (eq. (obj)) is defined only
     where every adapted gain is stabilizing, a subset of the common stable set that shrinks as
     ``eta`` grows. A step can stay stabilizing for every task and still leave it; the probe of
     ``K`` alone cannot see that, and the estimator's inner rollouts there blow up (the estimate
-    of the next iteration is then noise of norm ``1e9`` and more). Each task ``i`` gets the
-    method's inner estimate ``g_hat_i`` at ``K``
-    (:func:`~lqr_meta_analysis.learning.estimators.estimate_gradient` with the run's estimator
-    options: ``num_inner_samples`` directions of radius ``radius``), then
-    :func:`probe_stability` at ``K - eta g_hat_i``; a diverged inner query flags the task too.
-    It tests the gain the estimator will roll out, noise included, not the exact adapted gain.
+    of the next iteration is then noise of norm ``1e9`` and more).
+
+    What it tests: whether ``L`` is defined at ``K``, through each task's adapted gain
+    ``K - eta g_bar_i``, ``g_bar_i`` an inner estimate
+    (:func:`~lqr_meta_analysis.learning.estimators.estimate_gradient`, the run's estimator options)
+    with ``inner_factor`` times ``num_inner_samples`` directions: its variance is
+    ``1 / inner_factor`` of one inner estimate of the method, so a noisy estimate that happens to
+    fail does not refuse a ``K`` where the adapted gains stabilize. Then :func:`probe_stability`
+    at ``K - eta g_bar_i``; a diverged inner query (``K`` within ``radius`` of the task's
+    stability boundary) flags the task too. It is not the exact adapted gain: ``g_bar_i`` keeps
+    the smoothing bias of radius ``radius`` and ``1 / sqrt(inner_factor)`` of the noise, and the
+    probe misses an instability too slow to show within ``probe_horizon`` steps. Measured on
+    paper-2x2 at half the exact eta limit (``zo_hf``, 32 directions, ``r = 0.036``, 10 streams
+    per point, on the ray ``K0 + t grad L``): where the exact adapted gains have ``rho <= 0.73``,
+    one inner estimate flags 6/10, ``inner_factor = 4`` 1/10; where one has ``rho = 1.34``,
+    8/10 and 7/10.
     """
     flagged, spent = [], 0
     options = cfg.estimator_options()
+    options = replace(options, num_inner_samples=inner_factor * options.num_inner_samples)
     for task, (r_g, r_p) in zip(tasks, (s.spawn(2) for s in rng.spawn(len(tasks))), strict=True):
         est = estimate_gradient(task, K, options=options, rng=r_g)
         pr = probe_stability([task], K - cfg.eta * est.gradient, rollouts=cfg.probe_rollouts,
@@ -417,6 +471,9 @@ class TrainState:
     ledger : DataLedger or None
         ``iterate_check = "data"``: the data of every check of the run so far
         (:class:`~lqr_meta_analysis.learning.iterate_check.DataLedger`, checkpointed).
+    num_meta_samples : int or None
+        ``adaptive_samples``: ``D_n``, the outer samples of the next estimate (None: the
+        config's ``num_meta_samples``, ``D_0``).
     """
 
     K: NDArray[np.float64]
@@ -424,6 +481,7 @@ class TrainState:
     stop_reason: str | None = None
     message: str = ""
     ledger: DataLedger | None = None
+    num_meta_samples: int | None = None
 
 
 def iteration_rng(seed: int, n: int) -> np.random.Generator:
@@ -440,6 +498,14 @@ def _variance_scale(cfg: TrainConfig, gnorm: float, variance: float) -> float | 
     if not (cfg.variance_step and cfg.method in MODEL_FREE_METHODS and math.isfinite(variance)):
         return None
     return max(gnorm**2 - variance, 0.0) / gnorm**2
+
+
+def _standard_error(trace_variance: float) -> float:
+    """``sqrt(tr Var g_hat)``, 0 when unknown (exact methods): the ``while ||grad L(K_n)|| > epsilon``
+    of Algorithm 3 on an estimate stops only when ``||g_hat|| + sqrt(tr Var)`` is at most
+    ``epsilon`` (``E ||g_hat - g||^2 = tr Var``): a noise-dominated estimate of small norm says
+    nothing about ``||g||``."""
+    return math.sqrt(trace_variance) if math.isfinite(trace_variance) and trace_variance > 0 else 0.0
 
 
 def _data_fields(check: IterateCheck) -> dict[str, Any]:
@@ -475,6 +541,8 @@ class _Direction:
         False if every sample diverged (ZO) or an adapted gain is not stabilizing (exact).
     trace_variance : float
         ``tr Var`` of the estimate from its own samples (NaN: not known, or exact).
+    per_sample_trace_variance : float
+        ``tr Var`` of one of its samples (NaN: not known, or exact).
     """
 
     gradient: NDArray[np.float64]
@@ -482,6 +550,7 @@ class _Direction:
     diverged: int
     usable: bool
     trace_variance: float = float("nan")
+    per_sample_trace_variance: float = float("nan")
 
 
 def _direction(
@@ -497,11 +566,14 @@ def _direction(
         if cfg.method == "authors":
             est = estimate_authors_direction(tasks, K, options=cfg.estimator_options(), rng=rng)
         elif cfg.method == "zo_hf":
-            est = estimate_meta_gradient_hf(tasks, K, eta=cfg.eta, options=cfg.estimator_options(), rng=rng)
+            opts = cfg.estimator_options()
+            est = estimate_meta_gradient_hf(tasks, K, eta=cfg.eta, options=opts, rng=rng,
+                                            stationary=opts.stationary)
         else:
             est = estimate_meta_gradient(tasks, K, eta=cfg.eta, options=cfg.estimator_options(), rng=rng)
         variance = float(getattr(est, "trace_variance", float("nan")))
-        return _Direction(est.gradient, est.rollouts, est.diverged, est.used > 0, variance)
+        per_sample = float(getattr(est, "per_sample_trace_variance", float("nan")))
+        return _Direction(est.gradient, est.rollouts, est.diverged, est.used > 0, variance, per_sample)
     key = {"maml": "meta_gradient", "fomaml": "fo_gradient", "baseline": "mean_gradient"}[cfg.method]
     if diag is None:
         raise AssertionError("exact methods need the diagnostics")  # pragma: no cover
@@ -518,7 +590,8 @@ class _Step:
     Attributes
     ----------
     K : ndarray or None
-        The accepted ``K_{n+1} = K_n - step grad_hat L(K_n)`` (Algorithm 3), None if no step was.
+        The accepted ``K_{n+1} = K_n - step grad_hat L(K_n)`` (Algorithm 3), None if no step was
+        (the run stops); ``K_n`` itself for the zero step of the identified descent test.
     step : float
         The accepted step size (0 if none).
     backtracks : int
@@ -538,6 +611,9 @@ class _Step:
         The data check of the accepted candidate (``iterate_check = "data"``).
     trust : float or None
         The trust-region cap on the step (``trust_region > 0``; None when off or no models).
+    descent : IdentifiedDescent or None
+        ``iterate_check = "data"``: the Armijo test on the identified models (module docstring;
+        None where it did not run). When it found no step, ``K`` is ``K_n`` and ``step`` 0.
     """
 
     K: NDArray[np.float64] | None
@@ -549,6 +625,7 @@ class _Step:
     ledger: DataLedger | None = None
     check: IterateCheck | None = None
     trust: float | None = None
+    descent: IdentifiedDescent | None = None
 
 
 def _objective_key(method: str) -> str:
@@ -652,7 +729,14 @@ def _accept_step(
     if model_free and not by_data and cfg.cost_jump_factor > 0:
         base = probe(K, streams[-1])
         rollouts += base.rollouts
-    check = None
+    check = ident = None
+    models = ledger_cost_models(ledger, tasks.weights) if by_data and ledger is not None else None
+    if models is not None:
+        ident = identified_descent(models, K, G, eta=cfg.eta, alpha=a, halvings=cfg.max_backtracks,
+                                   c=ARMIJO_C, maximum=trust)
+        if not ident.step > 0:  # no identified decrease along -G: K_{n+1} = K_n, no rollouts spent
+            return _Step(K, 0.0, ident.halvings, 0, "", ledger=ledger, trust=trust, descent=ident)
+        a = ident.step
     for attempt in range(cfg.max_backtracks + 1):
         cand = K - a * G
         check_passed = False
@@ -698,7 +782,10 @@ def _accept_step(
             rollouts += spent
             ok, who = not adapted, ", ".join(adapted)
         if ok:
-            return _Step(cand, a, attempt, rollouts, "", ledger=ledger, check=check, trust=trust)
+            if models is not None and ident is not None and a != ident.step:  # L_hat at the certified step
+                ident = identified_descent(models, K, G, eta=cfg.eta, alpha=a, halvings=0, c=ARMIJO_C)
+            return _Step(cand, a, attempt, rollouts, "", ledger=ledger, check=check, trust=trust,
+                         descent=ident)
         if cfg.on_divergence == "stop" or attempt == cfg.max_backtracks:
             how = "on_divergence='stop'" if cfg.on_divergence == "stop" else f"after {attempt} step halvings"
             if by_data and not check_passed:
@@ -736,7 +823,9 @@ def meta_step(
     stability check, for the exact methods the Armijo test, and backtracking (module
     docstring); a gradient norm ``<= tolerance`` stops with ``"converged"``, a destabilizing
     step or unusable direction with ``"diverged"``, an exact step without sufficient decrease
-    with ``"no_descent"`` (``K`` unchanged).
+    with ``"no_descent"`` (``K`` unchanged). With ``adaptive_samples`` the estimate has
+    ``state.num_meta_samples`` outer samples (``D_0 = num_meta_samples`` when None) and the next
+    state carries ``D_{n+1}`` of the norm test (module docstring, :data:`SAMPLE_FIELDS`).
 
     Parameters
     ----------
@@ -757,6 +846,9 @@ def meta_step(
     K, n = state.K, state.iteration
     if cfg.method not in MODEL_FREE_METHODS and reference is None:
         raise ValidationError(f"method {cfg.method!r} needs the model of every task")
+    cap = cfg.sample_cap()  # of the configured D_0, before D_n replaces it
+    if cfg.adaptive_samples and state.num_meta_samples is not None:
+        cfg = cfg.replace(num_meta_samples=state.num_meta_samples)
     t_diag = time.perf_counter()
     diag = None
     if reference is not None and (cfg.record_exact or cfg.method not in MODEL_FREE_METHODS):
@@ -771,6 +863,13 @@ def meta_step(
     if diag is not None and cfg.record_exact:
         row.update(diag.to_row(G))
     row["grad_norm"] = gnorm
+    D_next = cfg.num_meta_samples
+    if cfg.adaptive_samples and direction.usable:
+        D_next, ratio = grow_sample_size(
+            cfg.num_meta_samples, direction.trace_variance, direction.per_sample_trace_variance, gnorm,
+            theta=cfg.norm_test_theta, maximum=cap, block=_sample_block(tasks, cfg),
+        )  # fmt: skip
+        row.update(meta_samples=cfg.num_meta_samples, norm_test_ratio=ratio, next_meta_samples=D_next)
     step, backtracks, nxt = 0.0, 0, state
     if not direction.usable:
         if cfg.method in MODEL_FREE_METHODS:
@@ -784,8 +883,9 @@ def meta_step(
                 f"(eta = {cfg.eta:g}); the exact {cfg.method} direction is undefined"
             )
         nxt = replace(state, stop_reason="diverged", message=message)
-    elif not gnorm > cfg.tolerance:  # Algorithm 3: while ||grad|| > epsilon
-        message = f"gradient norm {gnorm:.3g} <= tolerance {cfg.tolerance:g} at iteration {n}"
+    elif not gnorm + (se := _standard_error(direction.trace_variance)) > cfg.tolerance:  # Algorithm 3
+        error = f" (with its standard error {se:.3g})" if se > 0 else ""
+        message = f"gradient norm {gnorm:.3g}{error} <= tolerance {cfg.tolerance:g} at iteration {n}"
         nxt = replace(state, stop_reason="converged", message=message)
     elif (scale := _variance_scale(cfg, gnorm, direction.trace_variance)) == 0.0:
         row["variance_scale"] = 0.0  # the estimate is within its noise: a zero step, K_{n+1} = K_n
@@ -805,6 +905,9 @@ def meta_step(
             row["trust_step"] = accepted.trust
         if accepted.check is not None:
             row.update(_data_fields(accepted.check))
+        if (descent := accepted.descent) is not None:  # L_hat(K_{n+1}) on the models of the test
+            row.update(identified_objective=descent.objective,
+                       identified_objective_next=descent.candidate if step > 0 else descent.objective)
     row.update(
         step_size=step,
         backtracks=backtracks,
@@ -813,7 +916,30 @@ def meta_step(
         seconds=time.perf_counter() - t0,
         diagnostic_seconds=t_diag,
     )
+    if cfg.adaptive_samples and nxt.stop_reason is None:
+        nxt = replace(nxt, num_meta_samples=D_next)
     return nxt, row
+
+
+def _sample_block(tasks: TaskSet, cfg: TrainConfig) -> int:
+    """The whole set of directions ``D`` grows by: a frame of ``d k`` orthogonal directions, an
+    antithetic pair, or one direction."""
+    return {"orthogonal": tasks.k * tasks.d, "antithetic": 2}.get(cfg.directions, 1)
+
+
+def _resumed_samples(cfg: TrainConfig, history: list[dict[str, Any]], start: int) -> int | None:
+    """``adaptive_samples``: ``D_start`` of a resumed run, the ``next_meta_samples`` of the history
+    row of iteration ``start - 1`` (None: off, or ``start = 0``)."""
+    if not cfg.adaptive_samples or start == 0:
+        return None
+    row = next((r for r in history if r.get("iteration") == start - 1), {})
+    D = row.get("next_meta_samples")
+    if isinstance(D, bool) or not isinstance(D, int) or D < 1:
+        raise ValidationError(
+            f"cannot resume adaptive_samples at iteration {start}: the history row of iteration "
+            f"{start - 1} has no next_meta_samples (the sample size of the next estimate)"
+        )
+    return D
 
 
 def train(
@@ -938,7 +1064,8 @@ def _train(
             ledger = commit(empty, initial_check)
     folder.write_config()
     K_initial = K
-    state = TrainState(K=K, iteration=start, ledger=ledger)
+    state = TrainState(K=K, iteration=start, ledger=ledger,
+                       num_meta_samples=_resumed_samples(cfg, folder.history, start))
     with folder:
         while state.stop_reason is None and state.iteration < cfg.iterations:
             state, row = meta_step(

@@ -5,9 +5,11 @@ The kernel simulates many closed loops of one system in *whitened* coordinates
 outside (numpy, reproducible) and ``F_m = L^{-1}(A - B K_m) L``; the stage cost is
 ``g_t = y_t^T G_m y_t`` with ``G_m = L^T (Q + K_m^T R K_m) L``. Rollout ``m`` reads its noise
 from row ``idx[m]`` of ``Z`` (common random numbers: several rollouts may share a row). Each
-rollout keeps its own ``[F_m; G_m]`` (``2d x d`` doubles, in L1 cache) and advances ``l`` steps with one fused
-matrix-vector product per step, written column-wise (``h += H[:, j] y_j``) so that LLVM
-vectorizes it without reassociating sums (``fastmath`` stays off; results do not depend on
+rollout keeps its own ``[F_m; G_m]`` (``2d x d`` doubles, in L1 cache; the ``O(k d^2)`` setup is
+skipped when the gain equals the previous rollout's, so that callers querying one gain on many
+noise paths list those rollouts consecutively) and advances ``l`` steps with one fused
+matrix-vector product per step, written column-wise (``h += H[:, j] y_j``, four columns per
+pass) so that LLVM vectorizes it without reassociating sums (``fastmath`` stays off; results do not depend on
 the number of threads). Rollouts run in parallel (``prange``) in blocks of ``_BLOCK``.
 
 For small ``d`` the per-step loops are too short to vectorize; the *lane* kernel advances
@@ -59,10 +61,22 @@ def _rollout_kernel_py(AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, di
         RK = np.empty((k, d), K.dtype)
         y = np.empty(d, K.dtype)
         h = np.empty(2 * d, K.dtype)
-        for n in range(blk * _BLOCK, min(N, (blk + 1) * _BLOCK)):
-            _one_rollout(
-                AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
-            )
+        first = blk * _BLOCK
+        for n in range(first, min(N, (blk + 1) * _BLOCK)):
+            if n == first or not _same_gain(K, n):  # else H already holds this gain's matrices
+                _setup(AtT, BtT, Qt, R, L, K, n, Kt, H, RK)
+            _one_rollout(M0, Z, idx, bound, costs, late, diverged, n, l, half, H, y, h)
+
+
+def _same_gain_py(K, n):  # pragma: no cover
+    """Whether gain ``n`` equals gain ``n - 1`` entry by entry (``k d`` comparisons against the
+    ``O(k d^2)`` setup they can save)."""
+    k, d = K.shape[1], K.shape[2]
+    for c in range(k):
+        for j in range(d):
+            if K[n, c, j] != K[n - 1, c, j]:
+                return False
+    return True
 
 
 def _setup_py(AtT, BtT, Qt, R, L, K, n, Kt, H, RK):  # pragma: no cover
@@ -96,36 +110,43 @@ def _setup_py(AtT, BtT, Qt, R, L, K, n, Kt, H, RK):  # pragma: no cover
                 H[j, d + i] += rcj * Kt[c, i]
 
 
-def _one_rollout_py(
-    AtT, BtT, Qt, R, L, K, M0, Z, idx, bound, costs, late, diverged, n, l, half, Kt, H, RK, y, h
-):  # pragma: no cover
-    k, d = Kt.shape
+def _matvec_py(H, y, h, m):  # pragma: no cover
+    """``h[i] = sum_j H[j, i] y[j]`` for ``i < m``, summed from ``0`` in the order ``j = 0, 1, ..``
+    (as the lane kernel does), four columns ``j`` per pass over ``h`` (a quarter of the loads and
+    stores of ``h``; the same additions in the same order, so the same bits)."""
+    d = y.shape[0]
+    for i in range(m):
+        h[i] = 0.0
+    j = 0
+    while j + 4 <= d:
+        y0, y1, y2, y3 = y[j], y[j + 1], y[j + 2], y[j + 3]
+        for i in range(m):
+            h[i] = (((h[i] + H[j, i] * y0) + H[j + 1, i] * y1) + H[j + 2, i] * y2) + H[j + 3, i] * y3
+        j += 4
+    while j < d:
+        yj = y[j]
+        for i in range(m):
+            h[i] += H[j, i] * yj
+        j += 1
+
+
+def _one_rollout_py(M0, Z, idx, bound, costs, late, diverged, n, l, half, H, y, h):  # pragma: no cover
+    """Rollout ``n`` with the closed-loop matrices ``H`` of its gain (:func:`_setup_py`)."""
+    d = H.shape[0]
     z = idx[n]  # the noise path of rollout n
-    _setup(AtT, BtT, Qt, R, L, K, n, Kt, H, RK)
     for i in range(d):
         s = 0.0
         for j in range(d):
             s += M0[i, j] * Z[z, 0, j]
         y[i] = s
-    # x_1 = F x_0 + w_0
-    for i in range(d):
-        h[i] = 0.0
-    for j in range(d):
-        yj = y[j]
-        for i in range(d):
-            h[i] += H[j, i] * yj
+    _matvec(H, y, h, d)  # x_1 = F x_0 + w_0
     for i in range(d):
         y[i] = h[i] + Z[z, 1, i]
     total = 0.0
     second = 0.0
     bad = False
     for t in range(1, l + 1):
-        for i in range(2 * d):
-            h[i] = 0.0
-        for j in range(d):
-            yj = y[j]
-            for i in range(2 * d):
-                h[i] += H[j, i] * yj
+        _matvec(H, y, h, 2 * d)
         g = 0.0
         for i in range(d):
             g += y[i] * h[d + i]
@@ -237,6 +258,8 @@ def _rollout_kernel_lanes_py(  # pragma: no cover
 
 _setup = _setup_py  # replaced by the compiled versions in _compile
 _one_rollout = _one_rollout_py
+_same_gain = _same_gain_py
+_matvec = _matvec_py
 
 
 def kernel(name: str) -> Any:
@@ -264,6 +287,8 @@ def _compile() -> None:
     opts: _JitOptions = {"cache": True, "fastmath": False, "nogil": True}
     g["_setup"] = njit(inline="always", **opts)(_setup_py)
     g["_one_rollout"] = njit(inline="always", **opts)(_one_rollout_py)
+    g["_same_gain"] = njit(inline="always", **opts)(_same_gain_py)
+    g["_matvec"] = njit(inline="always", **opts)(_matvec_py)
     _COMPILED.update(
         rollout=njit(parallel=True, **opts)(_rollout_kernel_py),
         rollout_serial=njit(parallel=False, **opts)(_renamed(_rollout_kernel_py, "_serial")),
