@@ -212,9 +212,13 @@ def plot(runs: list[dict[str, Any]], refs: dict[str, dict[str, Any]], target: fl
     families = list(dict.fromkeys(r["family"] for r in runs))
     fig, axes = plt.subplots(1, len(families), figsize=(5.2 * len(families), 3.6), squeeze=False)
     for ax, fam in zip(axes[0], families, strict=True):
-        for i, r in enumerate(x for x in runs if x["family"] == fam):
+        mine = [x for x in runs if x["family"] == fam]
+        for i, r in enumerate(x for x in mine if x["route"] != "paper-probe"):
             ax.plot(range(len(r["ratios"])), r["ratios"], label=f"{r['route']}, seed {r['seed']}",
                     **C.style(i, markevery=5))
+        for j, r in enumerate(x for x in mine if x["route"] == "paper-probe"):  # one grey series per seed
+            ax.plot(range(len(r["ratios"])), r["ratios"], color="#999999", linewidth=1.0,
+                    label="paper-probe, every seed" if j == 0 else None)
         ax.axhline(target, color="#777777", linestyle=":", linewidth=1.0, label=f"target {target:g}")
         ax.axhline(refs[fam]["mean_ratio"], color="#009E73", linestyle="--", linewidth=1.0,
                    label="best certified common gain")
