@@ -37,6 +37,13 @@ own iteration, streams ``iteration_rng(seed, n)``):
     after each iteration ``D_{n+1} = max(D_n, v_n / (theta^2 ||g_hat_n||^2))`` in whole frames,
     ``v_n`` the estimate's own per-sample variance, capped at 10 times the split's ``D``; the
     rollouts at each ``D_n`` are counted;
+``zo_hf-auto``
+    method ``zo_hf`` with ``steps = "auto"`` (orthogonal frames, common random numbers): the
+    ``zo_hf-vln`` recipe assembled by :func:`~lqr_meta_analysis.learning.steps.choose_steps`,
+    but with ``r``, ``eta`` and ``alpha`` from check's rule on models *identified from rollouts*
+    around ``K0`` (not check's recommendation on the true models), ``hvp_step = r / 4`` of that
+    ``r``, and a trust fraction 0.5 (inactive without ``iterate_check = "data"``); the probe's
+    rollouts are counted;
 ``zo-paper``
     the paper's Algorithm 2 (one-point, ``D = M = 100``) at check's steps.
 
@@ -77,6 +84,7 @@ METHODS: dict[str, dict[str, Any]] = {
                  "horizon_tolerance": 0.1, "split_budget": True},  # these two: not TrainConfig fields here
     "zo_hf-vln": {"method": "zo_hf", "directions": "orthogonal", "common_noise": 1000, "variance_step": True,
                   "adaptive_samples": True, "horizon_tolerance": 0.1, "split_budget": True},
+    "zo_hf-auto": {"method": "zo_hf", "steps": "auto", "directions": "orthogonal", "common_noise": 1000},
     "zo-paper": {"method": "zo", "num_meta_samples": 100, "num_inner_samples": 100},
 }
 FULL: dict[str, Any] = {

@@ -102,3 +102,27 @@ def test_open_loop_unstable_set_without_gain_exits_65(
     save_systems(SystemSet([LQRSystem([[1.5]], [[1.0]], name="u")]), path)
     assert main(["train", str(path), "--out", str(tmp_path / "o"), "--iterations", "1"]) == 65
     assert "lqr-meta check" in capsys.readouterr().err
+
+
+def test_train_zo_hf_steps_auto_writes_and_resumes_the_choice(tmp_path: Path) -> None:
+    """``--method zo_hf --steps auto`` on paper-1x1, 2 iterations: steps.json holds the zo_hf choice
+    (hvp_step r / 4, the horizon, the split), the written config is it applied (variance_step and
+    adaptive_samples on), and a resumed run re-applies it."""
+    out = tmp_path / "run"
+    args = ["train", "paper-1x1", "--out", str(out), "--method", "zo_hf", "--directions", "orthogonal",
+            "--common-noise", "1000", "--steps", "auto"]
+    assert main(args + ["--iterations", "2"]) == 0
+    steps = json.loads((out / "steps.json").read_text())["choice"]
+    assert steps["hvp_step"] == pytest.approx(steps["radius"] / 4, rel=1e-15)
+    assert steps["horizon"] >= 50 and "hf_sample_sizes" in steps["why"]["num_meta_samples"]
+    chosen = {"radius": "radius", "eta": "eta", "descent_alpha": "alpha", "horizon": "horizon",
+              "num_meta_samples": "num_meta_samples", "num_inner_samples": "num_inner_samples",
+              "hvp_step": "hvp_step"}
+    for run in ("first", "resumed"):
+        config = json.loads((out / "config.json").read_text())
+        assert {f: config[f] for f in chosen.values()} == {f: steps[k] for k, f in chosen.items()}, run
+        assert config["variance_step"] and config["adaptive_samples"], run
+        if run == "first":
+            assert main(args + ["--iterations", "3", "--resume"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["iterations"] == 3 and summary["method"] == "zo_hf"

@@ -68,8 +68,9 @@ class TrainConfig:
     horizon : int
         ``l``, paper 50.
     horizon_tolerance : float
-        ``0`` (default: the horizon is ``horizon``), or, with ``steps = "auto"`` only, the
-        relative gradient bias of the rollout cost's transient allowed: the horizon is then the
+        ``0`` (default: the horizon is ``horizon``; with ``steps = "auto"`` and method ``zo_hf``,
+        :data:`~lqr_meta_analysis.learning.steps.HORIZON_TOLERANCE`), or, with ``steps = "auto"``
+        only, the relative gradient bias of the rollout cost's transient allowed: the horizon is then the
         shortest ``l >= horizon`` with ``(1 + rho^2) / (l (1 - rho^2)) <= horizon_tolerance``,
         ``rho`` the slowest closed loop of the (identified) models at ``K0``
         (:func:`~lqr_meta_analysis.learning.steps.rollout_horizon`;
@@ -181,7 +182,13 @@ class TrainConfig:
         ``"auto"``: chosen from a short probe at the initial gain
         (:func:`~lqr_meta_analysis.learning.steps.choose_steps`: the descent step from the
         smoothness of the (identified) models, the sample size by the norm test, the step
-        shrunk for the estimator's variance), written to the run folder (``steps.json``).
+        shrunk for the estimator's variance), written to the run folder (``steps.json``); it
+        turns ``variance_step`` on, and ``adaptive_samples`` for :data:`SAMPLED_METHODS`. Every
+        method but ``authors``. With ``zo_hf``: the same ``r``, ``eta`` and descent step, then
+        its recipe: the horizon from the contraction at ``horizon_tolerance`` (0.1 when 0),
+        ``hvp_step = r / 4`` unless set, and 8 frames of ``dk`` directions for each of ``D`` and
+        ``M`` split by :func:`~lqr_meta_analysis.learning.steps.hf_sample_sizes` (the
+        configured ``D, M`` are not used).
     iterate_check : str
         Model-free methods: ``"probe"`` (default) accepts a candidate ``K_{n+1}`` that passes the
         rollout probe; ``"data"`` accepts it only when it is certified from data

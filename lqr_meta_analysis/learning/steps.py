@@ -71,6 +71,21 @@ steps on their models):
 6. **alpha** ``= min(check's descent step, variance_aware_step(ell, ||g||, v(M) / D, gamma = 1.5))``
    (``gamma = 1.5`` is check's ``DESCENT_GAMMA``: with no noise the rule is check's own step).
 
+Method ``zo_hf`` (the Hessian-free estimate,
+:func:`~lqr_meta_analysis.learning.hessian_free.estimate_meta_gradient_hf`): steps 1-2 as above
+(the same ``r``, ``eta`` and descent step from the identified models), then its own recipe
+(measured in experiments/bench_zo_vs_exact.py, method ``zo_hf-vln``):
+
+* the horizon by :func:`rollout_horizon` at ``horizon_tolerance`` (:data:`HORIZON_TOLERANCE`
+  when the config's is 0), as :func:`choose_horizon` chooses it;
+* the Hessian-vector product's difference step ``hvp_step = r / 4``
+  (:data:`HF_HVP_FRACTION`; a configured ``hvp_step > 0`` is kept);
+* a budget of ``D = M = ProbeOptions.hf_frames`` frames of ``dk`` directions (the configured
+  ``D, M`` are Algorithm 2's and are not used), split by :func:`hf_sample_sizes`;
+* a probe of the estimator at the chosen ``D, M`` for ``||g||`` and ``tr Var`` at ``K0``
+  (step 4), ``alpha`` as in step 6;
+* ``variance_step`` and ``adaptive_samples`` on (:func:`apply_choice`, as for ``zo``/``zo2``).
+
 What it does not do: the identified models are estimates (the error ellipsoid is not used to
 shrink ``r``, ``eta`` or ``alpha``), ``ell`` is measured, not certified, and the inner-noise
 share is the approximation above (bias of the second-order term not counted).
@@ -87,6 +102,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -98,7 +114,7 @@ from .._core.values import fields_jsonable
 from ..errors import ValidationError
 from ..systems import SystemSet, as_system_set
 from ..tasks.task_set import TaskSet, as_task_set, task_model
-from .config import MODEL_FREE_METHODS, SAMPLED_METHODS, TrainConfig
+from .config import MAX_SAMPLE_GROWTH, MODEL_FREE_METHODS, SAMPLED_METHODS, TrainConfig
 from .estimators import estimate_meta_gradient
 from .options import EstimatorOptions, _positive_float, _positive_int
 
@@ -122,8 +138,12 @@ __all__ = [
     "variance_aware_step",
 ]
 
-#: The model-free methods whose estimator (Algorithm 2, :func:`estimate_meta_gradient`) the probe runs.
-PROBED_METHODS = ("zo", "zo2")
+#: The model-free methods whose estimator the probe runs (Algorithm 2, :func:`estimate_meta_gradient`,
+#: for ``zo``/``zo2``; the Hessian-free estimate for ``zo_hf``).
+PROBED_METHODS = ("zo", "zo2", "zo_hf")
+#: ``steps = "auto"`` with ``zo_hf``: the Hessian-vector product's difference step as a fraction of ``r``
+#: (experiments/bench_zo_vs_exact.py, ``zo_hf-v*``).
+HF_HVP_FRACTION = 0.25
 #: The inner estimate's noise may move an adapted gain by this fraction of ``r`` (rms; module
 #: docstring, step 3).
 INNER_DISPLACEMENT = 0.1
@@ -594,11 +614,15 @@ class ProbeOptions:
         Bounds on ``D`` (10, 10 000).
     max_rollouts : int or None
         Rollouts per iteration the chosen ``D, M`` may cost (default: what the configured
-        ``D, M`` cost).
+        ``D, M`` cost; not used for ``zo_hf``, whose budget is ``hf_frames``).
     identify_rollouts, identify_horizon : int
         Identification of the model-free tasks around ``K0`` (50 x 50 per task).
     identify_input_noise : float
         Its excitation ``s`` (1.0, as ``lqr-meta identify``).
+    hf_frames : int
+        Method ``zo_hf``: the budget is ``D = M =`` this many frames of ``dk`` directions before
+        :func:`hf_sample_sizes` splits it (8: the batch-means variance of each part has 7
+        degrees of freedom).
     """
 
     theta: float = 0.5
@@ -609,6 +633,7 @@ class ProbeOptions:
     identify_rollouts: int = 50
     identify_horizon: int = 50
     identify_input_noise: float = 1.0
+    hf_frames: int = 8
 
     def __post_init__(self) -> None:
         put = lambda name, v: object.__setattr__(self, name, v)  # noqa: E731
@@ -616,7 +641,8 @@ class ProbeOptions:
         put("trust_fraction", _positive_float(self.trust_fraction, "trust_fraction"))
         if self.trust_fraction > 1:
             raise ValidationError(f"trust_fraction must be in (0, 1], got {self.trust_fraction!r}")
-        for name in ("min_meta_samples", "max_meta_samples", "identify_rollouts", "identify_horizon"):
+        for name in ("min_meta_samples", "max_meta_samples", "identify_rollouts", "identify_horizon",
+                     "hf_frames"):
             put(name, _positive_int(getattr(self, name), name))
         if self.min_meta_samples > self.max_meta_samples:
             raise ValidationError(
@@ -665,11 +691,15 @@ class StepChoice:
         ``"exact"``, ``"identified"`` or ``"none"``.
     horizon : int
         The rollout horizon ``l``: :func:`rollout_horizon` on the models at ``K0`` with
-        ``TrainConfig.horizon_tolerance`` when that is positive and there are models, else the
-        config's.
+        ``TrainConfig.horizon_tolerance`` when that is positive and there are models (method
+        ``zo_hf``: :data:`HORIZON_TOLERANCE` when it is 0), else the config's.
+    hvp_step : float
+        ``TrainConfig.hvp_step``: ``zo_hf``'s ``HF_HVP_FRACTION r`` unless configured, else the
+        config's (0: the radius).
     why : dict of str
         One line per choice: ``models``, ``radius``, ``eta``, ``alpha``, ``num_meta_samples``,
-        ``num_inner_samples``, ``trust_fraction``, ``horizon``.
+        ``num_inner_samples``, ``trust_fraction``, ``horizon``; for ``zo_hf`` also ``hvp_step``,
+        ``variance_step``, ``adaptive_samples``.
     """
 
     radius: float
@@ -688,6 +718,7 @@ class StepChoice:
     rollouts_per_iteration: int
     models: str
     horizon: int = 50
+    hvp_step: float = 0.0
     why: dict[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -695,7 +726,7 @@ class StepChoice:
         return fields_jsonable(self)
 
     def apply(self, config: TrainConfig) -> TrainConfig:
-        """``config`` with ``radius, eta, num_meta_samples, num_inner_samples, horizon``, ``alpha``
+        """``config`` with ``radius, eta, num_meta_samples, num_inner_samples, horizon, hvp_step``, ``alpha``
         the noise-free ``descent_alpha`` with ``variance_step`` on, ``adaptive_samples`` on for the
         methods whose estimate reports its variance (``D`` chosen here is ``D_0``), and
         ``trust_region`` (the trust fraction) replaced (:func:`apply_choice`)."""
@@ -704,14 +735,15 @@ class StepChoice:
 
 #: The config field each chosen value of a :class:`StepChoice` sets.
 _CHOSEN = {"radius": "radius", "eta": "eta", "descent_alpha": "alpha", "num_meta_samples": "num_meta_samples",
-           "num_inner_samples": "num_inner_samples", "trust_fraction": "trust_region", "horizon": "horizon"}
+           "num_inner_samples": "num_inner_samples", "trust_fraction": "trust_region", "horizon": "horizon",
+           "hvp_step": "hvp_step"}
 
 
 def apply_choice(config: TrainConfig, choice: dict[str, Any]) -> TrainConfig:
     """``config`` with the values of a step choice (:meth:`StepChoice.to_dict`, e.g. read back
     from a run folder's ``steps.json`` to resume) in their fields (a choice written before the
-    horizon was chosen keeps the config's); ``variance_step`` on, and ``adaptive_samples`` for
-    the methods :data:`~lqr_meta_analysis.learning.config.SAMPLED_METHODS`."""
+    horizon or ``hvp_step`` was chosen keeps the config's); ``variance_step`` on, and
+    ``adaptive_samples`` for the methods :data:`~lqr_meta_analysis.learning.config.SAMPLED_METHODS`."""
     chosen = {field_: choice[key] for key, field_ in _CHOSEN.items() if key in choice}
     return config.replace(**chosen, variance_step=True, adaptive_samples=config.method in SAMPLED_METHODS)
 
@@ -779,10 +811,11 @@ def _run_probe(
     eta: float,
     options: EstimatorOptions,
     streams: list[np.random.Generator],
+    estimate: Callable[..., Any] = estimate_meta_gradient,
 ) -> tuple[list[tuple[NDArray[np.float64], int, float]], int]:
     runs, rollouts = [], 0
     for stream in streams:
-        est = estimate_meta_gradient(T, K0, eta=eta, options=options, rng=stream)
+        est = estimate(T, K0, eta=eta, options=options, rng=stream)
         if est.used == 0:
             raise ValidationError(
                 f"every rollout of the probe at K0 diverged (r = {options.radius:g}, eta = {eta:g}): "
@@ -807,17 +840,18 @@ def _measure(
     rng: np.random.Generator,
     *,
     resolve: bool = True,
+    estimate: Callable[..., Any] = estimate_meta_gradient,
 ) -> _Probe:
-    """One run (two without the estimator's variance); with ``resolve``, once more, pooled, if
-    the gradient is not resolved."""
+    """One run of ``estimate`` (two without the estimator's variance); with ``resolve``, once
+    more, pooled, if the gradient is not resolved."""
     streams = iter(rng.spawn(4))
-    runs, rollouts = _run_probe(T, K0, eta, options, [next(streams)])
+    runs, rollouts = _run_probe(T, K0, eta, options, [next(streams)], estimate)
     if not math.isfinite(runs[0][2]):
-        more, n = _run_probe(T, K0, eta, options, [next(streams)])
+        more, n = _run_probe(T, K0, eta, options, [next(streams)], estimate)
         runs, rollouts = runs + more, rollouts + n
     probe = _pool(runs, rollouts)
     if resolve and not probe.resolved:
-        more, n = _run_probe(T, K0, eta, options, [next(streams) for _ in runs])
+        more, n = _run_probe(T, K0, eta, options, [next(streams) for _ in runs], estimate)
         probe = _pool(runs + more, rollouts + n)
     return probe
 
@@ -1132,6 +1166,11 @@ def choose_steps(
         A model-free method other than :data:`PROBED_METHODS` (``authors``: fixed settings), an
         exact method on tasks without models, or a probe whose every rollout diverged.
 
+    Notes
+    -----
+    Method ``zo_hf`` (module docstring): the budget is ``ProbeOptions.hf_frames`` frames of ``D``
+    and of ``M``, not the configured ``D, M``; ``ProbeOptions.max_rollouts`` is not used.
+
     References
     ----------
     Byrd et al. (2012), eq. (3.9), (3.12); paper: Theorem (eq. (recur)), Algorithms 2 and 3.
@@ -1147,8 +1186,8 @@ def choose_steps(
     method = config.method
     if method in MODEL_FREE_METHODS and method not in PROBED_METHODS:
         raise ValidationError(
-            f"steps 'auto' does not apply to method {method!r}: it probes Algorithm 2's estimator "
-            f"(methods {', '.join(map(repr, PROBED_METHODS))}) or takes check's steps (the exact methods)"
+            f"steps 'auto' does not apply to method {method!r}: it probes the estimator of methods "
+            f"{', '.join(map(repr, PROBED_METHODS))} or takes check's steps (the exact methods)"
         )
     rng_id, rng_probe = rng.spawn(2)
     exact = method not in MODEL_FREE_METHODS
@@ -1187,7 +1226,8 @@ def choose_steps(
         f"a step travels at most {probe.trust_fraction:g} x the distance from K_n along it "
         f"to the stability boundary of the {kind} models"
     )
-    horizon, why["horizon"] = _horizon_line(models, K, config.horizon, config.horizon_tolerance, kind)
+    tol = config.horizon_tolerance or (HORIZON_TOLERANCE if method == "zo_hf" else 0.0)
+    horizon, why["horizon"] = _horizon_line(models, K, config.horizon, tol, kind)
     if exact:
         assert models is not None, "the exact methods have models"
         g = float(np.linalg.norm(meta_gradient(models, K, 0.0 if method == "baseline" else eta)))
@@ -1198,9 +1238,13 @@ def choose_steps(
             num_meta_samples=config.num_meta_samples,
             num_inner_samples=config.num_inner_samples, trust_fraction=probe.trust_fraction, grad_norm=g,
             trace_variance=0.0, per_sample_trace_variance=0.0, inner_trace_variance=0.0, smoothness=ell,
-            probe_rollouts=0, rollouts_per_iteration=0, models=kind, horizon=horizon, why=why,
+            probe_rollouts=0, rollouts_per_iteration=0, models=kind, horizon=horizon,
+            hvp_step=config.hvp_step, why=why,
         )  # fmt: skip
-    est_opts = config.replace(radius=r, eta=eta, horizon=horizon).estimator_options()
+    chosen = config.replace(radius=r, eta=eta, horizon=horizon)
+    if method == "zo_hf":
+        return _hf_choice(T, K, chosen, (alpha_descent, ell, descent), spent, kind, why, probe, rng_probe)
+    est_opts = chosen.estimator_options()
     coef = None
     if models is not None:
         h = max(float(np.linalg.norm(gradient(s, K))) for s in models)
@@ -1294,5 +1338,77 @@ def _probe_choice(
         trust_fraction=probe.trust_fraction, grad_norm=g, trace_variance=V,
         per_sample_trace_variance=measured.per_sample, inner_trace_variance=v_in, smoothness=ell,
         probe_rollouts=spent + at_zero.rollouts + measured.rollouts, rollouts_per_iteration=cost,
-        models=kind, horizon=est_opts.horizon, why=why,
+        models=kind, horizon=est_opts.horizon, hvp_step=est_opts.hvp_step or 0.0, why=why,
+    )  # fmt: skip
+
+
+def _hf_choice(
+    T: TaskSet,
+    K: NDArray[np.float64],
+    config: TrainConfig,
+    descent: tuple[float, float, str],
+    spent: int,
+    kind: str,
+    why: dict[str, str],
+    probe: ProbeOptions,
+    rng: np.random.Generator,
+) -> StepChoice:
+    """Method ``zo_hf`` (module docstring): ``hvp_step``, the frames budget split by
+    :func:`hf_sample_sizes`, a probe of the estimate at the split for ``||g||``, ``tr Var`` and
+    ``alpha``. ``config`` has the chosen ``r``, ``eta`` and horizon; ``descent = (alpha, ell, why)``."""
+    from .hessian_free import estimate_meta_gradient_hf
+
+    alpha_descent, ell, descent_line = descent
+    hvp = config.hvp_step if config.hvp_step > 0 else HF_HVP_FRACTION * config.radius
+    why["hvp_step"] = (
+        f"hvp_step = {hvp:.4g} kept from the config"
+        if config.hvp_step > 0
+        else f"hvp_step = {hvp:.4g}: {HF_HVP_FRACTION:g} r, the Hessian-vector product's difference step"
+    )
+    n = probe.hf_frames * T.k * T.d
+    budget = config.replace(hvp_step=hvp, num_meta_samples=n, num_inner_samples=n, max_meta_samples=None)
+    rng_split, rng_g = rng.spawn(2)
+    sizes = hf_sample_sizes(T, K, budget, rng=rng_split)
+    D, M = sizes.num_meta_samples, sizes.num_inner_samples
+    opts = budget.replace(num_meta_samples=D, num_inner_samples=M).estimator_options()
+    estimate = partial(estimate_meta_gradient_hf, stationary=opts.stationary)
+    measured = _measure(T, K, config.eta, opts, rng_g, estimate=estimate)
+    g2 = measured.g2 if measured.resolved else measured.noise
+    g, V = math.sqrt(g2), measured.per_sample / D
+    alpha_var = variance_aware_step(ell, g, V, gamma=AUTO_GAMMA) if math.isfinite(ell) else math.inf
+    alpha = min(alpha_descent, alpha_var)
+    batch = opts.batch_size if opts.batch_size is not None else len(T)
+    passes = V <= probe.theta**2 * g2
+    why["num_meta_samples"] = (
+        f"D = {D}: the budget of {probe.hf_frames} frames (D = M = {n}) split by hf_sample_sizes; probe "
+        f"at the split ({measured.samples} samples): ||g|| = {g:.4g}"
+        + ("" if measured.resolved else " (not resolved: taken at its noise level)")
+        + f", tr Var = {V:.4g} {'<=' if passes else '>'} theta^2 ||g||^2 = {probe.theta**2 * g2:.4g} "
+        f"(the norm test at K0, theta = {probe.theta:g}; adaptive_samples grows D from here)"
+    )
+    why["num_inner_samples"] = sizes.why
+    if math.isfinite(alpha_var):
+        why["alpha"] = (
+            f"alpha = {alpha:.4g}: the smaller of {descent_line} and the variance-aware step "
+            f"{AUTO_GAMMA:g} / (ell (1 + tr Var / ||g||^2)) = {alpha_var:.4g} at the probe"
+        )
+    else:
+        why["alpha"] = descent_line
+    why["variance_step"] = (
+        "on: the step of iteration n is the descent step times (||g_hat_n||^2 - V_n) / ||g_hat_n||^2, "
+        "V_n the estimate's own tr Var"
+    )
+    cap = config.max_meta_samples if config.max_meta_samples is not None else MAX_SAMPLE_GROWTH * D
+    why["adaptive_samples"] = (
+        f"on: D grows by the norm test (theta = {config.norm_test_theta:g}) on each estimate's own "
+        f"variance, from D_0 = {D} in whole direction sets, capped at {cap}"
+    )
+    return StepChoice(
+        radius=config.radius, eta=config.eta, alpha=alpha, descent_alpha=alpha_descent,
+        num_meta_samples=D, num_inner_samples=M, trust_fraction=probe.trust_fraction, grad_norm=g,
+        trace_variance=V, per_sample_trace_variance=measured.per_sample,
+        inner_trace_variance=sizes.inner_trace_variance, smoothness=ell,
+        probe_rollouts=spent + sizes.probe_rollouts + measured.rollouts,
+        rollouts_per_iteration=batch * sizes.rollouts_per_task, models=kind, horizon=config.horizon,
+        hvp_step=hvp, why=why,
     )  # fmt: skip
