@@ -741,14 +741,7 @@ def _moment_piece(pc: object, where: str, d: int, k: int, data: list, cache: dic
         i, w = field(sc, "system", where), f"{where}.schur_cohn[{r}]"
         if not (type(i) is int and 0 <= i < len(data)):
             raise Malformed(f"{w}.system: an index in 0..{len(data) - 1} expected")
-        fct = number(field(sc, "factor", w), f"{w}.factor")
-        Lv = field(sc, "L", w)
-        cols = len(Lv[0]) if isinstance(Lv, list) and Lv and isinstance(Lv[0], list) and Lv[0] else 0
-        if not cols:
-            raise Malformed(f"{w}.L: a nonempty {d} x m matrix expected")
-        L = matrix(Lv, d, cols, f"{w}.L")
-        if fct < 0:
-            raise NotProved(f"{w}: factor {fct} is negative")
+        fct, L = _gram_factor(sc, d, w)
         if ("schur", i) not in cache:
             cache["schur", i] = schur_cohn(*data[i])
         _add_gram(total, cache["schur", i], fct, L)
@@ -882,6 +875,19 @@ def _shor_basis(ref: dict, d: int, n: int) -> tuple[list[Fraction], list, list, 
                           for i, (Ti, f) in enumerate(zip(T, fixed, strict=True))], fq
 
 
+def _gram_factor(sc: dict, rows: int, where: str) -> tuple[Fraction, Matrix]:
+    """``(factor, L)`` of a Schur-Cohn multiplier ``factor L L^T``: a nonnegative number and a
+    nonempty ``rows x m`` matrix."""
+    fct = number(field(sc, "factor", where), f"{where}.factor")
+    Lv = field(sc, "L", where)
+    cols = len(Lv[0]) if isinstance(Lv, list) and Lv and isinstance(Lv[0], list) and Lv[0] else 0
+    if not cols:
+        raise Malformed(f"{where}.L: a nonempty {rows} x m matrix expected")
+    if fct < 0:
+        raise NotProved(f"{where}: factor {fct} is negative")
+    return fct, matrix(Lv, rows, cols, f"{where}.L")
+
+
 def _add_gram(total: Poly, H: list[list[Poly]], fct: Fraction, L: Matrix) -> None:
     """``total += fct <L L^T, H>`` for a matrix ``H`` of polynomials."""
     m, cols = len(L), len(L[0])
@@ -974,15 +980,9 @@ def check_shor(ref: dict, d: int, k: int, names: list[str], data: list) -> str:
         sy = field(sc, "system", where)
         if not (type(sy) is int and 0 <= sy < len(data) and T[sy]):
             raise Malformed(f"{where}.system: an index of a system with deg g_i >= 1 expected")
-        fct, m = number(field(sc, "factor", where), f"{where}.factor"), len(T[sy])
-        Lv = field(sc, "L", where)
-        cols = len(Lv[0]) if isinstance(Lv, list) and Lv and isinstance(Lv[0], list) and Lv[0] else 0
-        if not cols:
-            raise Malformed(f"{where}.L: a nonempty {m} x r matrix expected")
-        L = matrix(Lv, m, cols, f"{where}.L")
-        if fct < 0:
-            raise NotProved(f"{where}: factor {fct} is negative")
-        TL = [[sum((T[sy][a][q] * L[q][j] for q in range(m)), Fraction(0)) for j in range(cols)]
+        m = len(T[sy])
+        fct, L = _gram_factor(sc, m, where)
+        TL = [[sum((T[sy][a][q] * L[q][j] for q in range(m)), Fraction(0)) for j in range(len(L[0]))]
               for a in range(m)]  # <L L^T, T^T H T> = <(T L)(T L)^T, H>
         _add_gram(total, loops[sy][1], fct, TL)
     _identity_holds(total, c, "refutation", lambda x: f"u[{x}]")
