@@ -57,6 +57,18 @@ def test_the_step_is_the_first_halving_with_sufficient_decrease() -> None:
     assert out.slope == pytest.approx(G[0, 0] ** 2, rel=1e-10)
 
 
+def test_a_decrease_below_the_armijo_line_is_refused() -> None:
+    """With c = 0.5 from alpha = 12.5: K0 + 0.60 and K0 + 0.30 lower J, but by less than
+    c a <G, grad J>; K0 + 0.15 is the first step on the Armijo line's side (a plain decrease test
+    would take j = 0, half the constant j = 1)."""
+    S, g = SystemSet([PLANT]), dJ(0.5)
+    for a in (12.5, 6.25):
+        assert J(0.5) - 0.5 * a * g**2 < J(0.5 - a * g) < J(0.5)
+    assert J(0.5 - 3.125 * g) <= J(0.5) - 0.5 * 3.125 * g**2
+    out = identified_descent(S, K0, np.array([[g]]), eta=0.0, alpha=12.5, halvings=4, c=0.5)
+    assert (out.halvings, out.step) == (2, 3.125)
+
+
 def test_a_passing_first_step_doubles_while_l_hat_falls_up_to_the_cap() -> None:
     """From alpha = 1 (K0 + 0.048) the doublings lower J until a_cl passes its minimum; the cap of
     the trust region stops them earlier; without a cap there is no expansion."""

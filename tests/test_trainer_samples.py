@@ -192,8 +192,8 @@ def test_the_stationary_hessian_free_estimate_is_wired_through_the_config() -> N
     opts = cfg.estimator_options()
     est = estimate_meta_gradient_hf(T, np.zeros((1, 2)), eta=cfg.eta, options=opts, rng=rng, stationary=True)
     plain = estimate_meta_gradient_hf(T, np.zeros((1, 2)), eta=cfg.eta, options=opts,
-                                      rng=iteration_rng(0, 0).spawn(2)[0])
+                                      rng=iteration_rng(0, 0).spawn(2)[0], stationary=False)
     assert row["grad_norm"] == float(np.linalg.norm(est.gradient)) != float(np.linalg.norm(plain.gradient))
     per_task = hf_rollouts_per_task(opts, 1, 2, stationary=True)
-    assert per_task > hf_rollouts_per_task(opts, 1, 2)
+    assert per_task > hf_rollouts_per_task(opts, 1, 2, stationary=False)
     assert row["rollouts"] == len(T) * per_task + (row["backtracks"] + 1) * cfg.probe_rollouts * len(T)

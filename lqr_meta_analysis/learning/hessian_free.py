@@ -180,14 +180,14 @@ def _queries(n: int, options: EstimatorOptions, frame: int) -> int:
     return n
 
 
-def hf_rollouts_per_task(options: EstimatorOptions, k: int, d: int, *, stationary: bool = False) -> int:
+def hf_rollouts_per_task(options: EstimatorOptions, k: int, d: int, *, stationary: bool | None = None) -> int:
     """Cost queries of :func:`estimate_meta_gradient_hf` per batch member at ``K`` of shape
     ``(k, d)``: ``3 q(M) + q(D)`` with ``q(n) = n`` (one-point), ``2 n`` (two-point),
     ``n + min(G, ceil(n / f))`` (baseline: one centre query per noise path,
     ``G = max(common_noise, 1)``, ``f = dk`` for orthogonal frames, else 1), plus
     ``ceil(sqrt(f + 1) min(G, ceil(D / f)))`` with ``stationary`` (the centre rollouts of the
-    control mean). Not in the paper (the count of
-    this estimator's queries).
+    control mean; None: ``options.stationary``). Not in the paper (the count of this estimator's
+    queries).
 
     Examples
     --------
@@ -196,6 +196,7 @@ def hf_rollouts_per_task(options: EstimatorOptions, k: int, d: int, *, stationar
     40
     """
     frame = _frame(options, k, d)
+    stationary = options.stationary if stationary is None else stationary
     return (
         3 * _queries(options.num_inner_samples, options, frame)
         + _queries(options.num_meta_samples, options, frame)
@@ -521,7 +522,7 @@ def estimate_meta_gradient_hf(
     eta: float,
     options: EstimatorOptions | None = None,
     rng: np.random.Generator | int | None = None,
-    stationary: bool = False,
+    stationary: bool | None = None,
     **keywords: object,
 ) -> MetaGradientEstimate:
     """Hessian-free zeroth-order MAML meta-gradient (module docstring; not Algorithm 2).
@@ -548,12 +549,13 @@ def estimate_meta_gradient_hf(
         ``M`` multiples of ``dk`` make full frames.
     rng : Generator, int or None
         Each batch member gets an independent child stream.
-    stationary : bool
+    stationary : bool, optional
         Estimate ``g'_i`` from the late-window costs (``t > l // 2``: the start transient
         discarded, so that the target is the ergodic gradient) with each noise path's centre
         cost as a control variate (module docstring, "Stationary estimate"); ``ceil(sqrt(dk +
         1) P)`` more rollouts per member for ``P`` noise paths (:func:`hf_rollouts_per_task`).
-        Needs the baseline variant, orthogonal directions and common noise. Default False.
+        Needs the baseline variant, orthogonal directions and common noise. Default (None):
+        ``options.stationary``.
     **keywords
         Instead of ``options``: EstimatorOptions fields, starting from :data:`HF_DEFAULTS`.
 
@@ -591,6 +593,7 @@ def estimate_meta_gradient_hf(
         raise ValidationError(f"inner step eta must be finite and >= 0, got {eta!r}")
     opts = _options(options, keywords, "estimate_meta_gradient_hf")
     _check_tasks(S, opts)
+    stationary = opts.stationary if stationary is None else bool(stationary)
     if stationary and not (
         opts.variant == "baseline_subtracted" and opts.directions == "orthogonal" and opts.common_noise
     ):
@@ -600,7 +603,7 @@ def estimate_meta_gradient_hf(
         )
     members, weights, children = _batch(S, opts.batch_size, rng)
     terms = [
-        _hf_one(S[i], K, eta=eta, options=opts, stationary=bool(stationary), rng=c)
+        _hf_one(S[i], K, eta=eta, options=opts, stationary=stationary, rng=c)
         for i, c in zip(members, children, strict=True)
     ]
     return _combine(S, members, weights, terms)

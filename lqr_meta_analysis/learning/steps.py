@@ -102,7 +102,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -1119,7 +1118,7 @@ def hf_sample_sizes(
     frames = max(lo, math.ceil(need / frame)) if math.isfinite(need) else math.inf
     M = int(min(opts.num_inner_samples, frame * frames)) if math.isfinite(frames) else opts.num_inner_samples
     def cost(o: EstimatorOptions) -> int:  # the queries of an estimate (with the stationary control's)
-        return hf_rollouts_per_task(o, T.k, T.d, stationary=o.stationary)
+        return hf_rollouts_per_task(o, T.k, T.d)
 
     budget, D = cost(opts), opts.num_meta_samples
     while cost(replace(opts, num_meta_samples=D + frame, num_inner_samples=M)) <= budget:
@@ -1371,8 +1370,7 @@ def _hf_choice(
     sizes = hf_sample_sizes(T, K, budget, rng=rng_split)
     D, M = sizes.num_meta_samples, sizes.num_inner_samples
     opts = budget.replace(num_meta_samples=D, num_inner_samples=M).estimator_options()
-    estimate = partial(estimate_meta_gradient_hf, stationary=opts.stationary)
-    measured = _measure(T, K, config.eta, opts, rng_g, estimate=estimate)
+    measured = _measure(T, K, config.eta, opts, rng_g, estimate=estimate_meta_gradient_hf)
     g2 = measured.g2 if measured.resolved else measured.noise
     g, V = math.sqrt(g2), measured.per_sample / D
     alpha_var = variance_aware_step(ell, g, V, gamma=AUTO_GAMMA) if math.isfinite(ell) else math.inf

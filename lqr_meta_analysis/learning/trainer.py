@@ -566,9 +566,7 @@ def _direction(
         if cfg.method == "authors":
             est = estimate_authors_direction(tasks, K, options=cfg.estimator_options(), rng=rng)
         elif cfg.method == "zo_hf":
-            opts = cfg.estimator_options()
-            est = estimate_meta_gradient_hf(tasks, K, eta=cfg.eta, options=opts, rng=rng,
-                                            stationary=opts.stationary)
+            est = estimate_meta_gradient_hf(tasks, K, eta=cfg.eta, options=cfg.estimator_options(), rng=rng)
         else:
             est = estimate_meta_gradient(tasks, K, eta=cfg.eta, options=cfg.estimator_options(), rng=rng)
         variance = float(getattr(est, "trace_variance", float("nan")))
