@@ -3,11 +3,18 @@
 For each cell (state dimension ``d``, spread ``s``) the script draws ``n_sets`` sets of
 ``n_systems`` systems and asks :func:`lqr_meta_analysis.certify.stabilizer.certify_common_stabilizer`
 whether one gain stabilizes them all (Assumption 1.1). The figure shows the fraction of sets in
-each verdict. Rows (d, k): (1, 1), (2, 1), (3, 1), (4, 1), (3, 2), (4, 2), (5, 2), (6, 3), so that
-dimension and inputs are separated. Every refutation is re-checked from the data alone
-(:func:`lqr_meta_analysis.certify._refutation.recheck_refutation`: Motzkin multipliers on rebuilt
-rows, or the Positivstellensatz identity of ``moment_sdp`` in exact arithmetic); the JSON keeps,
-per cell, the deciding methods, the per-set seconds and the re-check results.
+each verdict. Rows (d, k): (1, 1), (2, 1), (3, 1), (4, 1), (3, 2), (4, 2), (5, 2), (6, 3), (7, 3),
+(8, 4), so that dimension and inputs are separated. Every refutation is re-checked from the data
+alone (:func:`lqr_meta_analysis.certify._refutation.recheck_refutation`: Motzkin multipliers on
+rebuilt rows, or the Positivstellensatz identity of ``moment_sdp`` in exact arithmetic), and every
+verdict goes through the exact step, whose proofs the standalone checker
+(:mod:`lqr_meta_analysis.certify.standalone`) accepts; the JSON keeps, per cell, the deciding methods,
+the per-set seconds, the re-check results, how many verdicts were proved exactly, and per set what
+stopped each stage.
+
+Budgets are work, not seconds (the certifier's defaults: BFGS starts and iterations, evaluations of
+max rho, solver calls), so the verdicts are the same on a quiet and on a loaded machine; only the
+``seconds`` differ.
 
 Generator: the paper's own recipe (Section VI, :func:`lqr_meta_analysis.generate.similar_systems`)
 with the spread ``s`` as its variance (the paper's 0.25 is on the grid), but without the stability
@@ -37,12 +44,11 @@ NAME = "fig_phase_diagram"
 VERDICTS = ("certified", "refuted", "inconclusive")
 
 FULL = {
-    "dims": [[1, 1], [2, 1], [3, 1], [4, 1], [3, 2], [4, 2], [5, 2], [6, 3]],
+    "dims": [[1, 1], [2, 1], [3, 1], [4, 1], [3, 2], [4, 2], [5, 2], [6, 3], [7, 3], [8, 4]],
     "spreads": [0.001, 0.004, 0.016, 0.0625, 0.25, 1.0],
     "n_sets": 10,
     "n_systems": 5,
     "rho_open": 1.5,
-    "time_budget": 20.0,
 }
 QUICK = {
     "dims": [[1, 1], [2, 1]],
@@ -50,7 +56,6 @@ QUICK = {
     "n_sets": 2,
     "n_systems": 3,
     "rho_open": 1.5,
-    "time_budget": 5.0,
 }
 
 
@@ -71,15 +76,19 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
 
     counts = dict.fromkeys(VERDICTS, 0)
     methods: dict[str, int] = {}
-    max_rho, seconds, rechecked, search_best = [], [], [], []
+    proved = 0
+    max_rho, seconds, rechecked, search_best, stops = [], [], [], [], []
     for g in rng.spawn(config["n_sets"]):
         g_set, g_cert = g.spawn(2)
         S = unstable_similar_set(
             config["d"], config["k"], config["n_systems"], config["spread"], config["rho_open"], g_set
         )
         t0 = time.perf_counter()
-        cert = certify_common_stabilizer(S, rng=g_cert, time_budget=config["time_budget"])
+        cert = certify_common_stabilizer(S, rng=g_cert)
         seconds.append(time.perf_counter() - t0)
+        proved += bool(cert.proof is not None and cert.proof.proved)
+        stops.append({a.method: a.evidence["stopped_by"] for a in cert.attempts
+                      if "stopped_by" in a.evidence})
         counts[cert.status] = counts.get(cert.status, 0) + 1
         methods[str(cert.method)] = methods.get(str(cert.method), 0) + 1
         max_rho.append(cert.max_rho)
@@ -88,8 +97,9 @@ def task(config: dict[str, Any], rng: Any) -> dict[str, Any]:
         if cert.refutation is not None:
             ok, how = recheck_refutation(S, cert.refutation)
             rechecked.append({"method": cert.method, "ok": ok, "how": how})
-    return {"counts": counts, "decided_by": methods, "max_rho_at_witness": max_rho, "seconds": seconds,
-            "refutations_rechecked": rechecked, "search_best_max_rho": search_best}
+    return {"counts": counts, "decided_by": methods, "proved_exactly": proved, "max_rho_at_witness": max_rho,
+            "seconds": seconds, "refutations_rechecked": rechecked, "search_best_max_rho": search_best,
+            "stopped_by": stops}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -118,7 +128,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             "n_sets": cfg["n_sets"],
             "n_systems": cfg["n_systems"],
             "rho_open": cfg["rho_open"],
-            "time_budget": cfg["time_budget"],
         }
         for d, k in cfg["dims"]
         for s in cfg["spreads"]

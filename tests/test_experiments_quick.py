@@ -113,6 +113,8 @@ def test_phase_diagram_fractions_and_witnesses(tmp_path):
         assert len(cell["refutations_rechecked"]) == cell["counts"]["refuted"]
         assert all(r["ok"] for r in cell["refutations_rechecked"])
         assert len(cell["seconds"]) == cfg["n_sets"]
+        # every decided set of the quick grid is proved by the exact step (standalone checker)
+        assert cell["proved_exactly"] == cell["counts"]["certified"] + cell["counts"]["refuted"]
         i, j = cfg["dims"].index([cell["d"], cell["k"]]), cfg["spreads"].index(cell["spread"])
         for v, n in cell["counts"].items():
             assert data["fractions"][v][i][j] == pytest.approx(n / cfg["n_sets"])
@@ -131,7 +133,6 @@ def test_phase_diagram_fractions_and_witnesses(tmp_path):
             "n_sets": cfg["n_sets"],
             "n_systems": cfg["n_systems"],
             "rho_open": cfg["rho_open"],
-            "time_budget": cfg["time_budget"],
         }
         g_set, g_cert = task_rng(mod, config).spawn(cfg["n_sets"])[0].spawn(2)
         S = mod.unstable_similar_set(
@@ -140,7 +141,7 @@ def test_phase_diagram_fractions_and_witnesses(tmp_path):
         assert abs(np.max(np.abs(np.linalg.eigvals(S[0].A))) - cfg["rho_open"]) < 1e-12  # unstable nominal
         # the variants are the paper's N(A0, spread) draws, not rescaled: open-loop unstable here
         assert min(np.max(np.abs(np.linalg.eigvals(s.A))) for s in S) > 1
-        cert = certify_common_stabilizer(S, rng=g_cert, time_budget=cfg["time_budget"])
+        cert = certify_common_stabilizer(S, rng=g_cert)
         assert cert.status == status
         if status == "certified":
             check = verify_common_stabilizer(S, cert.K)

@@ -167,6 +167,28 @@ def test_lemma4_corrected_bound_holds_on_random_sets():
     assert n >= 20
 
 
+def test_lemma4_given_hessian_norms_are_the_computed_ones():
+    """Passing Lemma 3's exact norms (as the counterexample search does) gives the same check to
+    the bit; other norms move the intermediate bound by exactly the implied amount; a wrong count
+    is refused."""
+    rng = np.random.default_rng(3)
+    S = SystemSet([LQRSystem(0.5 * rng.standard_normal((3, 3)) / math.sqrt(3), rng.standard_normal((3, 2)))
+                   for _ in range(3)])
+    K = np.zeros((2, 3))
+    eta = 1e-3
+    hn = [lemma3_check(s, K).exact for s in S]
+    assert hn == [lqr.hessian_norm(s, K) for s in S]
+    assert lemma4_check(S, K, eta, hessian_norms=hn) == lemma4_check(S, K, eta)
+    doubled = lemma4_check(S, K, eta, hessian_norms=[2 * h for h in hn])
+    # intermediate bound: sum_i p_i (1 + eta ||H_i||) ||grad J_i(K - eta grad J_i(K))||_F
+    extra = sum(p * eta * h * np.linalg.norm(lqr.gradient(s, maml.adapted_gain(s, K, eta)))
+                for s, p, h in zip(S, S.weights, hn, strict=True))
+    assert doubled.intermediate_bound == pytest.approx(lemma4_check(S, K, eta).intermediate_bound + extra,
+                                                       rel=1e-12)
+    with pytest.raises(ValueError, match="hessian_norms has 2 entries for 3 systems"):
+        lemma4_check(S, K, eta, hessian_norms=hn[:2])
+
+
 def test_lemma4_adapted_gain_not_stabilizing_is_a_status():
     c = lemma4_check([LQRSystem([[0.5]], [[1.0]])], [[0.0]], 50.0)
     assert c.status == "not-stabilizing" and c.holds is None and "adapted gain" in c.reason

@@ -69,3 +69,21 @@ def test_singular_F():
     F = np.array([[0.0, 1.0], [0.0, 0.0]])
     C = np.array([[2.0, 0.5], [0.5, 1.0]])
     assert np.allclose(stein(F, C), C + F @ C @ F.T, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 20, 33])
+def test_real_schur_is_scipys_to_the_bit(n):
+    """The direct dgees call gives scipy.linalg.schur's T and U exactly (same call, same
+    workspace), in C and Fortran order; a non-finite matrix raises ValueError as scipy does."""
+    from lqr_meta_analysis._core.linalg import real_schur
+
+    rng = np.random.default_rng(10 + n)
+    M = rng.standard_normal((n, n))
+    for X in (M, np.asfortranarray(M)):
+        T, U = real_schur(X)
+        T0, U0 = scipy.linalg.schur(X, output="real")
+        assert np.array_equal(T, T0) and np.array_equal(U, U0)
+    assert np.allclose(U @ T @ U.T, M, rtol=0, atol=1e-12 * n * np.abs(M).max())
+    M[0, 0] = np.nan
+    with pytest.raises(ValueError, match="infs or NaNs"):
+        real_schur(M)

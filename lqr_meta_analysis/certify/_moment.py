@@ -65,6 +65,14 @@ Pluecker relation lies in the span of the coefficients, so order 2 does not coup
 A feasible relaxation (``t* >= 0``) proves nothing; when ``Y`` is numerically rank one its first
 row gives a candidate ``K`` that the caller re-checks with
 :func:`~.verify.verify_common_stabilizer`.
+
+**A branch tree.** A feasible relaxation can still be split: a half-space ``side (z_v - s) >= 0``
+holds on its side at every stabilizer there, so it and its products with the hull rows are added
+(:func:`relaxation_constraints`), and a relaxation of the half refuted with ``t* < 0`` proves that
+no stabilizer lies in it. :func:`branch_tree` splits feasible halves again
+(:func:`split_point`) within a work budget; the leaves are refuted each by its own certificate,
+and at every internal node the two children are the two sides of one hyperplane
+(:func:`tree_gap`), so the leaves cover every ``z`` (:class:`BranchCertificate`).
 """
 
 from __future__ import annotations
@@ -90,6 +98,10 @@ __all__ = [
     "MomentCertificate",
     "BranchCertificate",
     "relaxation_constraints",
+    "tree_gap",
+    "split_point",
+    "BranchTree",
+    "branch_tree",
     "MomentResult",
     "z_coordinates",
     "pluecker_relations",
@@ -116,8 +128,9 @@ class ZConstraint:
 
     ``source`` names it for the standalone checker, which rebuilds it from the data in
     ``vec(K)``: ``("hull", i, j)`` (``lambda_j`` of system ``i``), ``("product", (i, j), (i2,
-    j2))``, ``("schur_cohn", i)``, ``("branch",)``, ``("branch_hull", i, j)`` (the branch row
-    times a hull row) or ``("pluecker",)``; the entries are the rebuilt polynomial divided by
+    j2))``, ``("schur_cohn", i)``, ``("branch", l)``, ``("branch_hull", i, j, l)`` (the branch row
+    of level ``l`` of the path, :func:`relaxation_constraints`, times a hull row; ``l`` omitted when
+    0) or ``("pluecker",)``; the entries are the rebuilt polynomial divided by
     ``scale`` (a power of two, :func:`_normalized`).
     """
 
@@ -355,12 +368,31 @@ def _schur_cohn_z(a: list[XPoly], nz: int) -> list[list[XPoly]]:
 PRODUCTS = ("system", "all")
 
 
-def stabilizer_constraints(systems, products: str = "system") -> list[ZConstraint]:
+#: How many sets' constraints :func:`stabilizer_constraints` keeps (a branch tree rebuilds them for
+#: every node, leaf piece and re-check; 4 s each at (5, 2) with all products).
+CONSTRAINT_CACHE = 4
+_constraint_cache: dict[tuple, list[ZConstraint]] = {}
+
+
+def stabilizer_constraints(systems, products: str = "system", *, fresh: bool = False) -> list[ZConstraint]:
     """Hull rows (``"hull"``, system-major, ``j = 0..d``), their pairwise products (``"product"``,
     rows ``a <= b`` in that order; within each system for ``products="system"``, every pair for
     ``products="all"``), Schur-Cohn matrices (``"schur_cohn"``) and Pluecker relations,
     exact in ``z`` (normalized by powers of two). Needs ``k <= 3`` (for ``k = 1``, ``z = vec(K)``
-    and there are no Pluecker relations)."""
+    and there are no Pluecker relations). A pure function of the data: the last
+    :data:`CONSTRAINT_CACHE` results are kept, keyed by the systems' exact bytes and labels;
+    ``fresh=True`` rebuilds them (a re-check that trusts no object of the run)."""
+    if fresh:
+        return _stabilizer_constraints(systems, products)
+    key = (products, *((s.label, s.A.shape, s.A.tobytes(), s.B.shape, s.B.tobytes()) for s in systems))
+    if key not in _constraint_cache:
+        if len(_constraint_cache) >= CONSTRAINT_CACHE:
+            del _constraint_cache[next(iter(_constraint_cache))]
+        _constraint_cache[key] = _stabilizer_constraints(systems, products)
+    return list(_constraint_cache[key])
+
+
+def _stabilizer_constraints(systems, products: str) -> list[ZConstraint]:
     k = systems.k
     if k > 3:
         raise ValueError(f"the moment relaxation is implemented for k <= 3, got k = {k}")
@@ -392,27 +424,51 @@ def stabilizer_constraints(systems, products: str = "system") -> list[ZConstrain
 
 #: A branch ``(v, s, side)``: the half-space ``side * (z_v - s) >= 0`` (``side`` = +1 or -1).
 Branch = tuple[int, float, int]
+#: The half-spaces from the root of a branch tree to a node, root first (``()``: all of z-space).
+Path = tuple[Branch, ...]
 
 
-def relaxation_constraints(systems, products: str = "system",
-                           branch: Branch | None = None) -> list[ZConstraint]:
-    """:func:`stabilizer_constraints`, plus for a ``branch`` ``(v, s, side)`` the affine row
-    ``l(z) = side (z_v - s) >= 0`` and its products with the hull rows (kind ``"branch"``),
-    ``s`` read as the exact rational value of the float."""
-    cons = stabilizer_constraints(systems, products)
-    if branch is None:
-        return cons
-    v, s, side = int(branch[0]), Fraction(float(branch[1])), int(branch[2])
-    if side not in (1, -1):
-        raise ValueError(f"branch side must be +1 or -1, got {side!r}")
+def relaxation_constraints(systems, products: str = "system", path: Path = (), *,
+                           fresh: bool = False) -> list[ZConstraint]:
+    """:func:`stabilizer_constraints` (``fresh`` passed on), plus for each half-space ``(v, s, side)``
+    of ``path`` (level ``l``) the affine row ``l(z) = side (z_v - s) >= 0`` and its products with the
+    hull rows (kind ``"branch"``, sources ``("branch", l)`` and ``("branch_hull", i, j, l)``, ``l``
+    omitted when 0), ``s`` read as the exact rational value of the float."""
+    cons = stabilizer_constraints(systems, products, fresh=fresh)
     nz, _ = z_coordinates(systems.d, systems.k)
-    ell = {e: c for e, c in ((_unit(nz), -side * s), (_unit(nz, v), Fraction(side))) if c}
-    label = f"branch: {'+' if side > 0 else '-'}(z_{v} - {float(s):.6g}) >= 0"
-    out = [ZConstraint(label, "branch", ((ell,),), ("branch",))]
-    out += [ZConstraint(f"({label}) * ({g.label})", "branch", ((_affine_mul(ell, g.entries[0][0]),),),
-                        ("branch_hull", *g.source[1:]), g.scale)
-            for g in cons if g.kind == "hull"]
+    hull = [g for g in cons if g.kind == "hull"]
+    out = []
+    for level, (v, s, side) in enumerate((int(v), Fraction(float(s)), side) for v, s, side in path):
+        if side not in (1, -1) or not 0 <= v < nz:
+            raise ValueError(f"branch {level}: coordinate in 0..{nz - 1} and side +1 or -1 expected, "
+                             f"got ({v}, {side!r})")
+        ell = {e: c for e, c in ((_unit(nz), -side * s), (_unit(nz, v), Fraction(side))) if c}
+        label = f"branch: {'+' if side > 0 else '-'}(z_{v} - {float(s):.6g}) >= 0"
+        tag = (level,) if level else ()
+        out.append(ZConstraint(label, "branch", ((ell,),), ("branch", *tag)))
+        out += [ZConstraint(f"({label}) * ({g.label})", "branch", ((_affine_mul(ell, g.entries[0][0]),),),
+                            ("branch_hull", *g.source[1:], *tag), g.scale) for g in hull]
     return cons + [_normalized(g) for g in out]
+
+
+def tree_gap(paths: list[Path], depth: int = 0) -> str | None:
+    """None if ``paths`` (all sharing their first ``depth`` half-spaces) are the leaves of a complete
+    binary tree below that node: at each internal node the two sides of one hyperplane
+    ``z_v = s``, so the leaves cover it; else the first reason why not."""
+    if len(paths) == 1 and len(paths[0]) == depth:
+        return None
+    if any(len(p) == depth for p in paths):
+        return f"at depth {depth} a piece is repeated or has pieces below it"
+    cuts = sorted({p[depth][:2] for p in paths})
+    if len(cuts) > 1:
+        return f"at depth {depth} the pieces split on different hyperplanes {cuts}"
+    for side in (1, -1):
+        below = [p for p in paths if p[depth][2] == side]
+        gap = tree_gap(below, depth + 1) if below else (
+            f"at depth {depth} no piece is on the side {side:+d} of z_{cuts[0][0]} = {cuts[0][1]}")
+        if gap is not None:
+            return gap
+    return None
 
 
 @lru_cache(maxsize=1 << 16)
@@ -471,8 +527,9 @@ class MomentCertificate:
         The relaxation's optimum ``t*``.
     products : str
         The ``products`` argument of :func:`stabilizer_constraints` the multipliers refer to.
-    branch : tuple or None
-        The half-space ``(v, s, side)`` of :func:`relaxation_constraints` this piece assumes.
+    path : tuple
+        The half-spaces ``(v, s, side)`` of :func:`relaxation_constraints` this piece assumes (root
+        first; empty for a refutation of all of ``z``-space).
     """
 
     c: float
@@ -485,7 +542,12 @@ class MomentCertificate:
     exact: dict | None
     t: float
     products: str = "system"
-    branch: Branch | None = None
+    path: Path = ()
+
+    @property
+    def branch(self) -> Branch | None:
+        """The last half-space of :attr:`path` (the one its sibling in the tree negates), or None."""
+        return self.path[-1] if self.path else None
 
     @property
     def ok(self) -> bool:
@@ -511,27 +573,33 @@ class MomentCertificate:
                            "for k = 2 mu_ab = K[0,a] K[1,b] - K[0,b] K[1,a], a < b)",
             "c": self.c, "w": self.w, "nu": self.nu, "Z": self.Z, "Z0": self.Z0, "labels": self.labels,
             "numeric_check": self.numeric, "exact_check": self.exact, "t": self.t, "products": self.products,
-            "branch": self.branch, "explanation": self.explanation,
+            "branch": self.branch, "path": self.path, "explanation": self.explanation,
         })
 
 
 @dataclass(frozen=True)
 class BranchCertificate:
-    """A refutation split in two: ``z_v <= s`` and ``z_v >= s`` each refuted by a
-    :class:`MomentCertificate` (their union is all of ``z``-space)."""
+    """A refutation by a branch tree: the ``pieces`` are its leaves, each a :class:`MomentCertificate`
+    of the half-spaces on its :attr:`~MomentCertificate.path`; at every internal node the two
+    children are the two sides of one hyperplane ``z_v = s`` (:func:`tree_gap`), so the leaves cover
+    all of ``z``-space. A single split is the tree of depth 1."""
 
-    pieces: tuple[MomentCertificate, MomentCertificate]
+    pieces: tuple[MomentCertificate, ...]
 
     @property
     def ok(self) -> bool:
-        return all(p.ok for p in self.pieces)
+        return tree_gap([p.path for p in self.pieces]) is None and all(p.ok for p in self.pieces)
 
     @property
     def explanation(self) -> str:
-        assert self.pieces[0].branch is not None
-        v, s, _ = self.pieces[0].branch
-        return (f"split on z_{v} = {s:.6g} (z = (vec K, minors of K)); on each side: "
-                + " | ".join(p.explanation for p in self.pieces))
+        cuts = sorted({(v, s) for p in self.pieces for v, s, _ in p.path})
+        splits = ", ".join(f"z_{v} = {s:.6g}" for v, s in cuts)
+        return (f"branch tree of {len(self.pieces)} leaves (depth {max(len(p.path) for p in self.pieces)}; "
+                f"splits on {splits}) covering every z; each leaf has its own identity, with the "
+                "half-spaces side (z_v - s) >= 0 of its path and their products with the hull rows among "
+                "the rows g_l (c = "
+                + ", ".join(f"{p.c:.3g}" for p in self.pieces) + "); the first leaf's: "
+                + self.pieces[0].explanation)
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": "branch", "pieces": [p.to_dict() for p in self.pieces],
@@ -562,6 +630,8 @@ class MomentResult:
         is rank one (status ``"candidate"``), else only a starting point for a local search.
     certificate : MomentCertificate or None
         The dual identity and its re-checks (also when they failed: then status is inconclusive).
+    Y : ndarray or None
+        The moment matrix whenever the relaxation is feasible (where to split it, not evidence).
     """
 
     status: str
@@ -572,6 +642,7 @@ class MomentResult:
     t: float | None = None
     K: NDArray[np.float64] | None = None
     certificate: MomentCertificate | None = None
+    Y: NDArray[np.float64] | None = None
 
     def evidence(self) -> dict:
         """JSON-able record (the certificate's matrices included)."""
@@ -580,11 +651,11 @@ class MomentResult:
 
 
 def moment_relaxation(
-    systems, *, exact: bool = True, products: str = "system", branch: Branch | None = None,
+    systems, *, exact: bool = True, products: str = "system", path: Path = (),
     constraints: list[ZConstraint] | None = None,
 ) -> MomentResult:
     """Solve the relaxation of the module docstring (cvxpy + Clarabel) and, if ``t* < 0``, the
-    certificate SDP and its re-checks (the exact one if ``exact``). ``products`` and ``branch``
+    certificate SDP and its re-checks (the exact one if ``exact``). ``products`` and ``path``
     select the constraints (:func:`relaxation_constraints`; ``constraints`` overrides them).
 
     An inaccurate solve (``optimal_inaccurate``) refutes only if the exact re-check passes; any
@@ -596,7 +667,7 @@ def moment_relaxation(
     d, k = systems.d, systems.k
     nz, _ = z_coordinates(d, k)
     size = nz + 1
-    cons = relaxation_constraints(systems, products, branch) if constraints is None else constraints
+    cons = relaxation_constraints(systems, products, path) if constraints is None else constraints
     scal = [g for g in cons if g.m == 1 and g.kind != "pluecker"]
     mats = [g for g in cons if g.m > 1]
     plk = [g for g in cons if g.kind == "pluecker"]
@@ -631,7 +702,7 @@ def moment_relaxation(
         if rank_one:
             msg += "; moment matrix numerically rank one: candidate gain from its first row"
         return MomentResult("candidate" if rank_one else "feasible", msg, time.perf_counter() - t0,
-                            t=tv, K=first, **base)
+                            t=tv, K=first, Y=Yv, **base)
     cert = _dual_certificate(cp, size, GS, GP, GH, tv)
     base["solver_status"] = f"{status}; certificate SDP: {cert['solver_status']}"
     if cert.get("Z0") is None:
@@ -641,7 +712,7 @@ def moment_relaxation(
     labels = tuple(g.label for g in scal) + tuple(g.label for g in plk) + tuple(g.label for g in mats)
     certificate = MomentCertificate(c=cert["c"], w=cert["w"], nu=cert["nu"], Z=tuple(cert["Z"]),
                                     Z0=cert["Z0"], labels=labels, numeric=chk["numeric"],
-                                    exact=chk["exact"], t=tv, products=products, branch=branch)
+                                    exact=chk["exact"], t=tv, products=products, path=path)
     if chk["exact"] is not None:
         ok = chk["exact"]["ok"]
         how = "exact rational re-check " + ("passed" if ok else "FAILED")
@@ -653,6 +724,74 @@ def moment_relaxation(
            f"lambda_min(Z0) = {chk['numeric']['lambda_min_Z0']:.3g}: {how}")
     return MomentResult("refuted" if ok else "inconclusive", msg, time.perf_counter() - t0, t=tv,
                         certificate=certificate, **base)
+
+
+def split_point(Y: NDArray[np.float64], depth: int) -> tuple[int, float]:
+    """Where to split a feasible node of a branch tree: ``(v, Y_0v / Y_00)``, at the first moment of
+    the node's own moment matrix ``Y``, on ``z_0 = K[0, 0]`` at the root (the single split that
+    preceded the tree, whose certificates it therefore keeps) and below on the coordinate of ``z``
+    with the largest variance ``Y_vv / Y_00 - (Y_0v / Y_00)^2`` (the direction in which ``Y`` is
+    farthest from rank one). On the two (5, 2) sets that one split left undecided and the tree
+    decides: 4 and 8 relaxations (always the largest variance: 6 and 4; always ``z_0``: 6, and
+    nothing refuted in 12)."""
+    z = Y[0, 1:] / Y[0, 0]
+    v = int(np.argmax(np.diag(Y)[1:] / Y[0, 0] - z**2)) if depth else 0
+    return v, float(z[v])
+
+
+@dataclass(frozen=True)
+class BranchTree:
+    """A grown branch tree: the refutation if every leaf was refuted, and every node solved.
+
+    Attributes
+    ----------
+    certificate : BranchCertificate or None
+        The leaves' certificates if all of them re-checked (:func:`tree_gap` holds), else None.
+    nodes : tuple of (Path, MomentResult)
+        Every relaxation solved, in order (the root excluded).
+    message : str
+        How the tree ended: refuted, a node neither refuted nor splittable (``"candidate"`` or
+        ``"inconclusive"``), or the work budget used up.
+    """
+
+    certificate: BranchCertificate | None
+    nodes: tuple[tuple[Path, MomentResult], ...]
+    message: str
+
+
+def branch_tree(systems, root: MomentResult, *, max_nodes: int, products: str = "all") -> BranchTree:
+    """Grow a tree of half-spaces from a feasible ``root`` (with its moment matrix) depth first:
+    each feasible node is split at :func:`split_point` into its two sides, each side's relaxation
+    (:func:`moment_relaxation` with the node's path) solved, a refuted side (exact re-check passed)
+    is a leaf. Stops at the first side that is neither refuted nor feasible, or after ``max_nodes``
+    relaxations (a work budget, never wall-clock)."""
+    if root.Y is None or max_nodes < 1:
+        raise ValueError(f"branch_tree needs a feasible root relaxation with its moment matrix Y and "
+                         f"max_nodes >= 1, got max_nodes = {max_nodes}")
+    open_: list[tuple[Path, NDArray[np.float64]]] = [((), root.Y)]
+    nodes: list[tuple[Path, MomentResult]] = []
+    leaves: list[MomentCertificate] = []
+    while open_:
+        path, Y = open_.pop()
+        v, s = split_point(Y, len(path))
+        for side in (1, -1):
+            if len(nodes) == max_nodes:
+                return BranchTree(None, tuple(nodes), f"work budget of {max_nodes} relaxations used up with "
+                                  f"{len(leaves)} leaves refuted and {len(open_) + 1} nodes open")
+            child = (*path, (v, s, side))
+            res = moment_relaxation(systems, products=products, path=child)
+            nodes.append((child, res))
+            if res.status == "refuted" and res.certificate is not None:
+                leaves.append(res.certificate)
+            elif res.status == "feasible" and res.Y is not None:
+                open_.append((child, res.Y))
+            else:
+                return BranchTree(None, tuple(nodes), f"half-space {len(nodes)} (depth {len(child)}, "
+                                  f"{'+' if side > 0 else '-'}(z_{v} - {s:.6g}) >= 0): {res.message}")
+    depth = max(len(c.path) for c in leaves)
+    return BranchTree(BranchCertificate(tuple(leaves)), tuple(nodes),
+                      f"branch tree of {len(leaves)} leaves (depth {depth}, {len(nodes)} relaxations): "
+                      "every leaf refuted, exact rational re-checks passed")
 
 
 def _dual_certificate(cp, size: int, GS, GP, GH, tv: float) -> dict:
@@ -770,8 +909,10 @@ def checker_piece(systems, cert: MomentCertificate) -> dict:
     The constraints are rebuilt from the data; the exact multipliers of :func:`check_certificate`
     are divided by each constraint's ``scale``, so they weight the checker's own (unnormalized)
     polynomials in ``vec(K)``, and ``Z_0`` is the exact Gram matrix forced by the identity (the
-    Pluecker terms vanish identically in ``vec(K)``, so they are not part of the piece)."""
-    cons = relaxation_constraints(systems, cert.products, cert.branch)
+    Pluecker terms vanish identically in ``vec(K)``, so they are not part of the piece). Its
+    ``branch`` is None (no half-space), one half-space (a single split, the format before the tree)
+    or the list of the path's half-spaces, root first."""
+    cons = relaxation_constraints(systems, cert.products, cert.path)
     numbers = {"c": cert.c, "w": cert.w, "nu": cert.nu, "Z": cert.Z}
     cq, wq, nq, Lqs, Zqs = _rational(numbers)
     size = z_coordinates(systems.d, systems.k)[0] + 1
@@ -782,11 +923,10 @@ def checker_piece(systems, cert: MomentCertificate) -> dict:
              "multiplier": str(wl / g.scale)} for wl, g in zip(wq, scal, strict=True) if wl]
     schur = [{"system": int(g.source[1]), "factor": str(1 / g.scale), "L": [[str(x) for x in r] for r in L]}
              for L, g in zip(Lqs, mats, strict=True)]
-    branch = None
-    if cert.branch is not None:
-        v, at, side = cert.branch
-        branch = {"coordinate": int(v), "at": str(Fraction(float(at))), "side": int(side)}
-    return {"branch": branch, "c": str(cq), "gram": [[str(x) for x in r] for r in Gq], "rows": rows,
+    path = [{"coordinate": int(v), "at": str(Fraction(float(at))), "side": int(side)}
+            for v, at, side in cert.path]
+    return {"branch": path[0] if len(path) == 1 else path or None, "c": str(cq),
+            "gram": [[str(x) for x in r] for r in Gq], "rows": rows,
             "schur_cohn": schur}
 
 

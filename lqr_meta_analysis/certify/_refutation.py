@@ -7,7 +7,8 @@ systems (the float data as exact rationals) and verifies the certificate's numbe
   of the rebuilt :class:`~._lp.StrictSystem` must equal the certificate's, and ``y >= 0``,
   ``y != 0``, ``sum_j y_j G_j = 0``, ``sum_j y_j c_j <= 0`` hold exactly;
 * ``moment_sdp``: :func:`~._moment.check_certificate` with exact arithmetic on the rebuilt
-  constraints (for a split, on both halves, which must be the two sides of one hyperplane);
+  constraints (for a branch tree, on every leaf, and the leaves' paths must form a complete binary
+  tree, :func:`~._moment.tree_gap`);
 * ``shor_sdp``: :func:`~._shor.recheck_shor` (the scaled constraints rebuilt from the data and the
   certificate's basis, the identity checked in exact arithmetic);
 * ``pbh``: the PBH test of the named system, run again, finds it not stabilizable.
@@ -19,7 +20,7 @@ from fractions import Fraction
 
 from ._coeff import coeff_hull_system
 from ._lp import MotzkinCertificate, jury2_system, necessary_system, slab_system
-from ._moment import BranchCertificate, MomentCertificate, check_certificate, relaxation_constraints
+from ._moment import BranchCertificate, MomentCertificate, check_certificate, relaxation_constraints, tree_gap
 from ._pbh import PBHResult, pbh_test
 from ._shor import ShorCertificate, recheck_shor
 
@@ -27,7 +28,7 @@ __all__ = ["recheck_refutation"]
 
 def _moment_ok(systems, cert: MomentCertificate) -> bool:
     numbers = {"c": cert.c, "w": cert.w, "nu": cert.nu, "Z": cert.Z, "Z0": cert.Z0}
-    cons = relaxation_constraints(systems, cert.products, cert.branch)
+    cons = relaxation_constraints(systems, cert.products, cert.path, fresh=True)
     exact = check_certificate(cons, numbers, exact=True)["exact"]
     return bool(exact is not None and exact["ok"])
 
@@ -50,11 +51,15 @@ def recheck_refutation(systems, refutation) -> tuple[bool, str]:
     if isinstance(cert, ShorCertificate):
         return recheck_shor(systems, cert)
     if isinstance(cert, BranchCertificate):
-        sides = {p.branch[2] for p in cert.pieces if p.branch is not None}
-        same = len({(p.branch[0], p.branch[1]) for p in cert.pieces if p.branch is not None}) == 1
-        ok = same and sides == {1, -1} and all(_moment_ok(systems, p) for p in cert.pieces)
-        return ok, "both halves of the split re-checked exactly (Positivstellensatz identities)"
+        gap = tree_gap([p.path for p in cert.pieces])
+        if gap is not None:
+            return False, f"the pieces are not the leaves of a complete tree of half-spaces: {gap}"
+        ok = all(_moment_ok(systems, p) for p in cert.pieces)
+        return ok, (f"every leaf of the tree ({len(cert.pieces)} pieces on half-spaces covering z-space) "
+                    "re-checked exactly (Positivstellensatz identities)")
     if isinstance(cert, MomentCertificate):
+        if cert.path:
+            return False, "a single Positivstellensatz identity on a half-space covers not all of z-space"
         return _moment_ok(systems, cert), "Positivstellensatz identity re-checked exactly"
     if isinstance(cert, MotzkinCertificate):
         st = _BUILDERS[refutation.method](systems)

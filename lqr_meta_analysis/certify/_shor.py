@@ -452,7 +452,7 @@ class ShorCertificate:
 
     def to_dict(self) -> dict[str, Any]:
         idn = self.identity.to_dict()
-        for key in ("kind", "coordinates", "nu", "branch", "explanation"):
+        for key in ("kind", "coordinates", "nu", "branch", "path", "explanation"):
             idn.pop(key, None)
         return {"kind": "shor_positivstellensatz", "basis": self.basis.to_dict(), **idn,
                 "explanation": self.explanation}

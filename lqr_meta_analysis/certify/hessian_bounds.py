@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -237,14 +238,20 @@ def _c4_corrected(system: LQRSystem, cl: lqr.ClosedLoop) -> float:
     )
 
 
-def lemma4_check(systems, K: ArrayLike, eta: float) -> Lemma4Check:
+def lemma4_check(
+    systems, K: ArrayLike, eta: float, *, hessian_norms: Sequence[float] | None = None
+) -> Lemma4Check:
     """Evaluate Lemma 4 (printed and corrected) and the exact ``||grad L(K)||_F``.
 
     Returns a ``status`` of ``"not-stabilizing"`` (K or an adapted gain) or ``"undefined"``
-    (some ``sigma_min(Q) = 0``) with NaN numbers instead of raising.
+    (some ``sigma_min(Q) = 0``) with NaN numbers instead of raising. ``hessian_norms``: the
+    exact ``||nabla^2 J_i(K)||`` (:func:`lqr_meta_analysis.lqr.hessian_norm` at ``K``) in system
+    order, if the caller has them (e.g. :attr:`Lemma3Check.exact`); else computed here.
     """
     S = as_system_set(systems)
     eta = float(eta)
+    if hessian_norms is not None and len(hessian_norms) != len(S):
+        raise ValueError(f"hessian_norms has {len(hessian_norms)} entries for {len(S)} systems")
     try:
         cls = [lqr.evaluate(s, K) for s in S]
         adapted = [
@@ -258,9 +265,11 @@ def lemma4_check(systems, K: ArrayLike, eta: float) -> Lemma4Check:
             corrected_bound=_NAN, exact=_NAN, ratio=_NAN, corrected_ratio=_NAN, holds=None,
             corrected_holds=None, reason=str(exc),
         )
+    hn = hessian_norms if hessian_norms is not None else [lqr.hessian_norm(s, cl.K, at=cl)
+                                                           for s, cl in zip(S, cls, strict=True)]
     inter = sum(
-        p * (1 + eta * lqr.hessian_norm(s, cl.K, at=cl)) * float(np.linalg.norm(ca.gradient))
-        for s, p, cl, ca in zip(S, S.weights, cls, adapted, strict=False)
+        p * (1 + eta * h) * float(np.linalg.norm(ca.gradient))
+        for p, h, ca in zip(S.weights, hn, adapted, strict=False)
     )
     if any(s.sigma_min_Q <= 0 for s in S):
         return Lemma4Check(
@@ -377,6 +386,7 @@ def _admissible(s: LQRSystem, K) -> bool:
 def _objectives(s: LQRSystem, K, eta: float, rng, only: str | None = None) -> dict:
     out: dict = {}
     want = lambda name: only is None or only.startswith(name)  # noqa: E731
+    c3 = None
     if want("lemma3"):
         c3 = lemma3_check(s, K)
         if c3.status == "ok":
@@ -384,7 +394,10 @@ def _objectives(s: LQRSystem, K, eta: float, rng, only: str | None = None) -> di
             out["lemma3_corrected"] = (c3.corrected_ratio, {"exact": c3.exact, "bound": c3.corrected_bound})
     cl = lqr.evaluate(s, K)
     if want("lemma4"):
-        c4 = lemma4_check([s], K, eta)
+        # ||nabla^2 J(K)||: Lemma 3's exact norm when it ran (the same computation at the same K)
+        hnorm = (c3.exact if c3 is not None and c3.status != "not-stabilizing"
+                 else lqr.hessian_norm(s, K, at=cl))
+        c4 = lemma4_check([s], K, eta, hessian_norms=[hnorm])
         if c4.status == "ok":
             out["lemma4_paper"] = (c4.ratio, {"exact": c4.exact, "bound": c4.bound, "eta": eta})
             out["lemma4_corrected"] = (
@@ -397,10 +410,9 @@ def _objectives(s: LQRSystem, K, eta: float, rng, only: str | None = None) -> di
 
         fazel = _paper_radii(s, cl)[1]
         gnorm = _n2(cl.gradient)
-        hnorm = lqr.hessian_norm(s, K, at=cl)
         if math.isfinite(fazel) and gnorm > 0 and hnorm > 0:
             eta_s = min(eta, fazel / gnorm, 1.0 / hnorm)
-            c4s = lemma4_check([s], K, eta_s)
+            c4s = lemma4_check([s], K, eta_s, hessian_norms=[hnorm])
             if c4s.status == "ok":
                 out["lemma4_paper_small_step"] = (
                     c4s.ratio,

@@ -39,8 +39,10 @@ first; each attempt is recorded as a :class:`~._result.MethodOutcome`:
     identity re-checked in exact rational arithmetic; a rank-one moment matrix proposes a gain,
     and otherwise the BFGS search is restarted from the first moments (a gain near the
     relaxation's optimum); if neither decides, it is retried with all cross-system products,
-    and then split in two at the first moment of ``z_0 = K[0, 0]`` (refuted if both halves are,
-    each with its own exact identity).
+    and then split into a tree of half-spaces (:func:`._moment.branch_tree`: at the first moment
+    of ``z_0 = K[0, 0]``, then each feasible half on its coordinate of largest variance, at most
+    :data:`MAX_BRANCH_NODES` relaxations; refuted if every leaf is, each with its own exact
+    identity).
 ``shor_sdp`` (``k = 1``, ``3 <= d <= 12``)
     The first-order (Shor) relaxation of the Schur-Cohn QMI at any ``d`` (:mod:`._shor`): the
     fixed (uncontrollable) factor of each closed-loop polynomial divided out exactly, a scaled
@@ -615,6 +617,9 @@ MAX_MOMENT_DIM = 8
 #: Largest d of the moment relaxation for k = 3 (moment matrix 1 + 3d + 3 C(d, 2) + C(d, 3): 35 at
 #: d = 4, 84 at d = 6, where one Clarabel solve alone exceeds the per-set budget).
 MAX_MOMENT_DIM_K3 = 4
+#: Work budget of ``moment_sdp``'s branch tree where the whole relaxation is feasible: at most this
+#: many half-space relaxations (SDP solves; a refuted one adds its certificate SDP).
+MAX_BRANCH_NODES = 10
 
 
 def _coeff_hull(ctx: StageContext) -> StageOutcome:
@@ -652,7 +657,7 @@ def _moment_sdp(ctx: StageContext) -> StageOutcome:
                             message=f"implemented for k <= 2, d <= {MAX_MOMENT_DIM} (d >= 3 for k = 1, where "
                             f"jury_lp is exact below) and k = 3, d <= {MAX_MOMENT_DIM_K3}; "
                             f"here (d, k) = ({S.d}, {S.k})")
-    from ._moment import moment_relaxation
+    from ._moment import branch_tree, moment_relaxation
 
     # the whole stage runs even when the time budget is used up: its size gate bounds its cost
     res = moment_relaxation(S)
@@ -663,26 +668,26 @@ def _moment_sdp(ctx: StageContext) -> StageOutcome:
             if out.candidate is not None:
                 return StageOutcome(status=out.status, message=out.message, candidate=out.candidate,
                                     evidence={**res.evidence(), **out.evidence})
-    levels = [res]
+    levels: list[tuple[tuple, Any]] = [((), res)]
     if res.status in ("feasible", "inconclusive"):  # retry with all cross-system products
         res = moment_relaxation(S, products="all")
-        levels.append(res)
+        levels.append(((), res))
     if len(levels) > 1:
-        res = replace(res, seconds=sum(r.seconds for r in levels),
-                      message=f"within-system products: {levels[0].message}; all products: {res.message}")
+        res = replace(res, seconds=sum(r.seconds for _, r in levels),
+                      message=f"within-system products: {levels[0][1].message}; all products: {res.message}")
     split = None
-    if res.status == "feasible" and res.K is not None:  # split at the first moment of z_0: both halves
-        s0 = float(res.K.ravel()[0])
-        halves = [moment_relaxation(S, products="all", branch=(0, s0, side)) for side in (1, -1)]
-        levels += halves
-        pieces = [h.certificate for h in halves if h.status == "refuted" and h.certificate is not None]
-        if len(pieces) == 2:
-            split = BranchCertificate(pieces=(pieces[0], pieces[1]))
-            res = replace(res, status="refuted", seconds=sum(r.seconds for r in levels),
-                          message=f"{res.message}; split at z_0 = {s0:.6g}: both halves refuted ("
-                          f"t* = {halves[0].t:.3g}, {halves[1].t:.3g}), exact rational re-checks passed")
-    per_level = [{"products": r.sizes.get("products"), "status": r.status, "t": r.t, "seconds": r.seconds,
-                  "solver_status": r.solver_status, "sizes": r.sizes} for r in levels]
+    if res.status == "feasible" and res.Y is not None:  # a tree of half-spaces, each leaf refuted
+        tree = branch_tree(S, res, max_nodes=MAX_BRANCH_NODES)
+        levels += tree.nodes
+        split, last, message = tree.certificate, tree.nodes[-1][1], f"{res.message}; {tree.message}"
+        if split is not None:
+            res = replace(res, status="refuted")
+        elif last.status == "candidate":  # a half with a rank-one moment matrix: its gain is tried below
+            res = last
+        res = replace(res, seconds=sum(r.seconds for _, r in levels), message=message)
+    per_level = [{"products": r.sizes.get("products"), "path": path, "status": r.status, "t": r.t,
+                  "seconds": r.seconds, "solver_status": r.solver_status, "sizes": r.sizes}
+                 for path, r in levels]
     evidence = {**res.evidence(), "levels": per_level}
     if split is not None:
         refutation = Refutation(method="moment_sdp", explanation=split.explanation, certificate=split,

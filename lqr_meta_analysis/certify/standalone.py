@@ -38,13 +38,14 @@ Claims and what is checked, for systems ``x+ = A_i x + B_i u`` and gains ``u = -
 ``no_common_stabilizer`` by ``moment`` (a Positivstellensatz identity)
     In ``z = (vec K, minors of K of sizes 2..k)``, ``k <= 3``: a Gram matrix ``Z_0 >= 0``,
     multipliers ``y >= 0`` of rows recomputed here (the Fam-Meditch ``lambda_j`` of a system,
-    products of two of them, and for a split the branch row ``side (z_v - at) >= 0`` and its
-    products with ``lambda_j``), and
+    products of two of them, and for a piece of a branch tree the rows ``side (z_v - at) >= 0`` of
+    the half-spaces on its path and their products with ``lambda_j``), and
     ``f_i >= 0``, ``L_i`` weighting the Schur-Cohn matrix ``H_i(K)`` of each closed-loop
     polynomial (positive definite at a stabilizer) with ``f_i L_i L_i^T``, such that
     ``(1,z) Z_0 (1,z)^T + sum y f(K) + sum_i f_i <L_i L_i^T, H_i(K)> = c < 0`` identically in
-    ``vec(K)``: at a stabilizer the left side is ``>= 0``. A split has two pieces, the two sides
-    of one hyperplane ``z_v = at``.
+    ``vec(K)``: at a stabilizer the left side is ``>= 0``. The pieces are the leaves of a complete
+    binary tree (each internal node split into the two sides of one hyperplane ``z_v = at``), so
+    they cover every ``z``; one piece with no half-space is the tree of depth 0.
 ``no_common_stabilizer`` by ``shor`` (the scaled Shor relaxation, ``k = 1``)
     The identity of ``moment`` in ``u``, ``vec(K) = x0 + s u`` on the ``active`` entries (the pivot
     columns, recomputed here, of the closed-loop coefficients' dependence on ``vec(K)``: every
@@ -679,10 +680,22 @@ def moment_basis(d: int, k: int) -> list[Poly]:
     return out
 
 
-def _moment_piece(pc: object, where: str, d: int, k: int, data: list, cache: dict) -> tuple | None:
+def piece_path(pc: object, where: str, n: int) -> tuple:
+    """The half-spaces ``(coordinate, at, side)`` a piece assumes, root first (its ``branch``: null,
+    one half-space, or a list of them), for ``(1, z)`` of length ``n``."""
+    br, path = field(pc, "branch", where), []
+    for h in [] if br is None else br if isinstance(br, list) else [br]:
+        v, side = field(h, "coordinate", f"{where}.branch"), field(h, "side", f"{where}.branch")
+        if not (type(v) is int and 0 <= v < n - 1 and type(side) is int and side in (1, -1)):
+            raise Malformed(f"{where}.branch: coordinate in 0..{n - 2} and side +1 or -1 expected")
+        path.append((v, number(field(h, "at", f"{where}.branch"), f"{where}.branch.at"), side))
+    return tuple(path)
+
+
+def _moment_piece(pc: object, where: str, d: int, k: int, data: list, cache: dict, path: tuple) -> None:
     """Check ``(1,z) Z0 (1,z)^T + sum y f(K) + sum_i f_i <L_i L_i^T, H_i(K)> = c < 0`` identically in
-    ``vec(K)``, with ``Z0 >= 0``, ``y, f_i >= 0`` and each row ``f(K) >= 0`` at every stabilizer (in
-    the piece's half-space); returns its branch ``(coordinate, at, side)`` or None."""
+    ``vec(K)``, with ``Z0 >= 0``, ``y, f_i >= 0`` and each row ``f(K) >= 0`` at every stabilizer in
+    the half-spaces of ``path`` (:func:`piece_path`)."""
     basis = moment_basis(d, k)
     n = len(basis)
     c = number(field(pc, "c", where), f"{where}.c")
@@ -693,20 +706,24 @@ def _moment_piece(pc: object, where: str, d: int, k: int, data: list, cache: dic
         raise NotProved(f"{where}: gram is not symmetric")
     if definiteness(integer_matrix(G)[0]) == "no":
         raise NotProved(f"{where}: gram is not positive semidefinite")
-    br = field(pc, "branch", where)
-    ell = None
-    if br is not None:
-        v, side = field(br, "coordinate", f"{where}.branch"), field(br, "side", f"{where}.branch")
-        if not (type(v) is int and 0 <= v < n - 1 and type(side) is int and side in (1, -1)):
-            raise Malformed(f"{where}.branch: coordinate in 0..{n - 2} and side +1 or -1 expected")
-        at = number(field(br, "at", f"{where}.branch"), f"{where}.branch.at")
+    ells = []
+    for v, at, side in path:
         ell = {m: side * x for m, x in basis[1 + v].items()}
         ell[()] = ell.get((), Fraction(0)) - side * at
+        ells.append(ell)
+
+    def level(tail: list) -> Poly:  # the branch row of level tail[0] (0 if absent)
+        if len(tail) > 1 or not all(type(x) is int and 0 <= x < len(ells) for x in tail) or not ells:
+            raise Malformed(f"{where}: branch row of level {tail} not on the path of {len(ells)} half-spaces")
+        return ells[tail[0] if tail else 0]
+
     total: Poly = {}
     for a in range(n):
         for b in range(n):
             if G[a][b]:
-                _padd(total, _pmul(basis[a], basis[b]), G[a][b])
+                if ("basis", a, b) not in cache:
+                    cache["basis", a, b] = _pmul(basis[a], basis[b])
+                _padd(total, cache["basis", a, b], G[a][b])
 
     def hull(i: object, j: object) -> Poly:
         if not (type(i) is int and 0 <= i < len(data) and type(j) is int and 0 <= j <= d):
@@ -729,11 +746,14 @@ def _moment_piece(pc: object, where: str, d: int, k: int, data: list, cache: dic
             f = hull(src[1], src[2])
         elif kind == "product" and len(src) == 3 and all(isinstance(x, list) and len(x) == 2
                                                           for x in src[1:]):
-            f = _pmul(hull(*src[1]), hull(*src[2]))
-        elif kind == "branch" and len(src) == 1 and ell is not None:
-            f = ell
-        elif kind == "branch_hull" and len(src) == 3 and ell is not None:
-            f = _pmul(ell, hull(src[1], src[2]))
+            f, g = hull(*src[1]), hull(*src[2])  # validated, then the product shared by the pieces
+            if (key := ("product", *src[1], *src[2])) not in cache:
+                cache[key] = _pmul(f, g)
+            f = cache[key]
+        elif kind == "branch":
+            f = level(src[1:])
+        elif kind == "branch_hull" and len(src) >= 3:
+            f = _pmul(level(src[3:]), hull(src[1], src[2]))
         else:
             raise Malformed(f"{where}.rows[{r}].source: unknown row {src!r}")
         _padd(total, f, y)
@@ -746,26 +766,45 @@ def _moment_piece(pc: object, where: str, d: int, k: int, data: list, cache: dic
             cache["schur", i] = schur_cohn(*data[i])
         _add_gram(total, cache["schur", i], fct, L)
     _identity_holds(total, c, where, lambda x: f"K[{x // d}][{x % d}]")
-    return None if br is None else (v, at, side)
+
+
+def tree_gap(paths: list[tuple], depth: int = 0) -> str | None:
+    """None if ``paths`` (sharing their first ``depth`` half-spaces) are the leaves of a complete
+    binary tree below that node (the two sides of one hyperplane at each split), else why not."""
+    if len(paths) == 1 and len(paths[0]) == depth:
+        return None
+    if any(len(p) == depth for p in paths):
+        return f"at depth {depth} a piece is repeated or has pieces below it"
+    cuts = sorted({p[depth][:2] for p in paths})
+    if len(cuts) > 1:
+        return f"at depth {depth} the pieces split on different hyperplanes {cuts}"
+    for side in (1, -1):
+        below = [p for p in paths if p[depth][2] == side]
+        gap = tree_gap(below, depth + 1) if below else (
+            f"at depth {depth} no piece is on the side {side:+d} of z_{cuts[0][0]} = {cuts[0][1]}")
+        if gap is not None:
+            return gap
+    return None
 
 
 def check_moment(ref: dict, d: int, k: int, names: list[str], data: list) -> str:
     pieces = field(ref, "pieces", "refutation")
-    if k > 3 or not isinstance(pieces, list) or len(pieces) not in (1, 2):
-        raise Malformed("refutation.pieces: one piece, or two (a split), for k <= 3")
+    if k > 3 or not isinstance(pieces, list) or not pieces:
+        raise Malformed("refutation.pieces: a nonempty list (the leaves of a branch tree), for k <= 3")
     if len(data) * d**4 * (d + 1) ** k > MAX_POLY_WORK:
         raise NotProved(f"too large for this checker: n d^4 (d + 1)^k exceeds {MAX_POLY_WORK}")
     cache: dict = {}
-    branches = [_moment_piece(pc, f"refutation.pieces[{n}]", d, k, data, cache)
-                for n, pc in enumerate(pieces)]
-    if len(pieces) == 1 and branches[0] is not None:
+    n = len(moment_basis(d, k))
+    paths = [piece_path(pc, f"refutation.pieces[{i}]", n) for i, pc in enumerate(pieces)]
+    if len(paths) == 1 and paths[0]:
         raise NotProved("refutation: the single piece covers only a half-space")
-    how = ""
-    if len(pieces) == 2:
-        b0, b1 = branches
-        if b0 is None or b1 is None or b0[:2] != b1[:2] or {b0[2], b1[2]} != {1, -1}:
-            raise NotProved("refutation: the two pieces are not the two sides of one hyperplane")
-        how = f" on each side of z_{b0[0]} = {b0[1]}"
+    gap = tree_gap(paths)
+    if gap is not None:
+        raise NotProved(f"refutation: the pieces are not the two sides of one hyperplane: {gap}")
+    for i, (pc, path) in enumerate(zip(pieces, paths, strict=True)):
+        _moment_piece(pc, f"refutation.pieces[{i}]", d, k, data, cache, path)
+    how = f" on each side of z_{paths[0][0][0]} = {paths[0][0][1]}" if len(paths) == 2 else (
+        f" on each of the {len(paths)} leaves of a tree of half-spaces" if len(paths) > 2 else "")
     return (f"no K stabilizes all {len(data)} systems: an SOS polynomial plus nonnegative multiples of "
             f"constraints every stabilizer satisfies is identically a negative constant{how}")
 
