@@ -3,8 +3,8 @@ phase diagram's hardest cells, with the verdict and the method that decided.
 
 The sets are exactly those of ``experiments/fig_phase_diagram.py`` (same seeds and recipe:
 ``similar_systems(d, k, 5, spread=s, rho_max=None, nominal_rho=1.5)``, 10 sets per cell), run
-serially in this process with BLAS limited to one thread (as ``lqr-meta`` does) and the phase
-diagram's time budget. For each set: wall seconds, CPU seconds of this process
+serially in this process with BLAS limited to one thread (as ``lqr-meta`` does) and the
+certifier's work budgets (as the phase diagram). For each set: wall seconds, CPU seconds of this process
 (``time.process_time``: includes Clarabel, which runs in-process), verdict, deciding method and
 the seconds of every stage. As a yardstick measured in the same run, one common-quadratic-Lyapunov
 LMI solve (cvxpy + Clarabel) per set; ``/proc/loadavg`` is recorded before and after (the machine
@@ -63,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 g_set, g_cert = g.spawn(2)
                 S = PD.unstable_similar_set(d, k, cfg["n_systems"], spread, cfg["rho_open"], g_set)
                 w0, c0 = time.perf_counter(), time.process_time()
-                cert = certify_common_stabilizer(S, rng=g_cert, time_budget=cfg["time_budget"])
+                cert = certify_common_stabilizer(S, rng=g_cert)
                 wall, cpu = time.perf_counter() - w0, time.process_time() - c0
                 w1 = time.perf_counter()
                 _lmi.cqlf_lmi(S)
