@@ -565,3 +565,29 @@ def test_non_stabilizable_system_refuted_by_pbh():
     assert d["refutation"]["eigenvalue"] == pytest.approx([1.5, 0.0], abs=1e-12)
     for K in (np.zeros((1, 2)), np.array([[3.0, -7.0]])):  # any gain leaves the mode at 1.5
         assert np.min(np.abs(np.linalg.eigvals(S[1].A - S[1].B @ K) - 1.5)) < 1e-12
+
+
+def test_undecided_message_says_what_it_rests_on():
+    """An undecided verdict names the searches' best max rho and, when both SDP relaxations were
+    skipped for size, that "undecided" means none found, not none exists; not when one ran."""
+    from types import SimpleNamespace
+
+    from lqr_meta_analysis.certify._result import MethodOutcome
+    from lqr_meta_analysis.certify.meta_learnability import _undecided_why
+
+    S = SimpleNamespace(d=6, k=3)
+
+    def attempts(moment_status: str, moment_message: str):
+        return SimpleNamespace(attempts=(
+            MethodOutcome("coeff_hull", "inconclusive", 1.0, "LP feasible", {}),
+            MethodOutcome("search", "inconclusive", 1.0, "best", {"best_max_rho": 1.3456}),
+            MethodOutcome("moment_sdp", moment_status, 0.0, moment_message, {}),
+            MethodOutcome("shor_sdp", "skipped", 0.0, "implemented for k = 1, 3 <= d <= 12", {}),
+            MethodOutcome("wide_search", "inconclusive", 1.0, "best", {"best_max_rho": 1.2341}),
+        ))
+
+    sized = _undecided_why(attempts("skipped", "implemented for k <= 2, d <= 8"), S)
+    assert "best gain has max rho = 1.234." in sized  # the smaller of the two searches
+    assert "(d, k) = (6, 3)" in sized and "not that none exists" in sized and "LP ones" in sized
+    ran = _undecided_why(attempts("inconclusive", "relaxation feasible (t* = 1e-5)"), S)
+    assert "best gain has max rho = 1.234." in ran and "none exists" not in ran

@@ -677,10 +677,31 @@ def _message(verdict: str, cert: StabilizerCertificate, S: SystemSet, candidate:
         )
     return (
         f"Assumption 1.1 is undecided for {len(S)} systems: no method certified or refuted a common "
-        f"stabilizer (tried: {tried or 'nothing'}).{cand} What you could change: pass a candidate "
-        "--gain, use fewer systems or a smaller spread between them, or rerun without --quick / "
-        "without --methods / with more --search-starts."
+        f"stabilizer (tried: {tried or 'nothing'}).{_undecided_why(cert, S)}{cand} What you could change: "
+        "pass a candidate --gain, use fewer systems or a smaller spread between them, or rerun without "
+        "--quick / without --methods / with more --search-starts."
     )
+
+
+#: The SDP relaxations that can refute; each is skipped beyond its size ("implemented for ...").
+_SDP_RELAXATIONS = ("moment_sdp", "shor_sdp")
+
+
+def _undecided_why(cert: StabilizerCertificate, S: SystemSet) -> str:
+    """What an undecided verdict rests on: the searches' best max rho, and whether an SDP relaxation
+    that could refute ran at this size."""
+    best = [float(a.evidence["best_max_rho"]) for a in cert.attempts
+            if a.evidence.get("best_max_rho") is not None]
+    out = f" The searches' best gain has max rho = {min(best):.4g}." if best else ""
+    sized_out = [a for a in cert.attempts if a.method in _SDP_RELAXATIONS and a.status == "skipped"
+                 and a.message.startswith("implemented for")]
+    if len(sized_out) == len(_SDP_RELAXATIONS):
+        lps = any(a.method in ("necessary_lp", "coeff_hull") and a.status != "skipped" for a in cert.attempts)
+        lp_note = " and the LP ones found no contradiction" if lps else ""
+        out += (f" Neither SDP relaxation runs at (d, k) = ({S.d}, {S.k}) (moment_sdp and shor_sdp are "
+                f"size-limited; see their messages){lp_note}, so this verdict says that no common "
+                "stabilizer was found, not that none exists.")
+    return out
 
 
 #: The short counterexample search of a full check: random instances only, at the set's (d, k)
